@@ -1,0 +1,158 @@
+"""Exact planar geometry in NumPy: footprints, polygon tests and distance fields.
+
+Everything here is float64 NumPy and independent of the planner's grids and discs: it is the
+"truth" the occupancy grid is derived from and the basis of the independent path checker.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def footprint_corners(poses: np.ndarray, length_m: float, width_m: float,
+                      rear_overhang_m: float) -> np.ndarray:
+    """Corners of the vehicle rectangle for rear-axle poses.
+
+    Args:
+      poses: (N, 3) array of x [m], y [m], heading [rad] of the rear-axle centre.
+      length_m, width_m, rear_overhang_m: vehicle body dimensions.
+
+    Returns:
+      (N, 4, 2) corners, counter-clockwise: rear-right, front-right, front-left, rear-left.
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    front = length_m - rear_overhang_m
+    half_w = 0.5 * width_m
+    local = np.array([[-rear_overhang_m, -half_w], [front, -half_w],
+                      [front, half_w], [-rear_overhang_m, half_w]])
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    x = poses[:, None, 0] + c[:, None] * local[None, :, 0] - s[:, None] * local[None, :, 1]
+    y = poses[:, None, 1] + s[:, None] * local[None, :, 0] + c[:, None] * local[None, :, 1]
+    return np.stack([x, y], axis=-1)
+
+
+def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Even-odd test of points against a simple polygon (convex or concave, any orientation).
+
+    Args:
+      points: (..., 2) query points.
+      polygon: (V, 2) vertices; the polygon closes implicitly.
+
+    Returns:
+      (...) bool, True strictly inside (points on the boundary may go either way).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    px, py = pts[..., 0, None], pts[..., 1, None]
+    a = np.asarray(polygon, dtype=np.float64)
+    b = np.roll(a, -1, axis=0)
+    crosses = (a[:, 1] > py) != (b[:, 1] > py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_int = a[:, 0] + (py - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return np.sum(crosses & (px < x_int), axis=-1) % 2 == 1
+
+
+def _segments_intersect(p1, p2, q1, q2) -> np.ndarray:
+    """Closed-segment intersection test, broadcast over leading axes of (..., 2) endpoints."""
+    def orient(a, b, c):
+        return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - \
+               (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+
+    d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
+    d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
+    proper = (((d1 > 0) & (d2 < 0)) | ((d1 < 0) & (d2 > 0))) & \
+             (((d3 > 0) & (d4 < 0)) | ((d3 < 0) & (d4 > 0)))
+
+    def on_seg(a, b, c, d):  # c collinear with a-b and within its box
+        return (d == 0) & (np.minimum(a[..., 0], b[..., 0]) <= c[..., 0]) & \
+               (c[..., 0] <= np.maximum(a[..., 0], b[..., 0])) & \
+               (np.minimum(a[..., 1], b[..., 1]) <= c[..., 1]) & \
+               (c[..., 1] <= np.maximum(a[..., 1], b[..., 1]))
+
+    touch = on_seg(q1, q2, p1, d1) | on_seg(q1, q2, p2, d2) | \
+        on_seg(p1, p2, q1, d3) | on_seg(p1, p2, q2, d4)
+    return proper | touch
+
+
+def rectangles_hit_polygon(rects: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Exact intersection test of many rectangles (or any quads) with one polygon.
+
+    Two simple polygons intersect iff an edge of one crosses an edge of the other or one
+    contains a vertex of the other.
+
+    Args:
+      rects: (N, 4, 2) rectangle corners in order.
+      polygon: (V, 2) polygon vertices.
+
+    Returns:
+      (N,) bool, True where the closed rectangle and the polygon share a point.
+    """
+    rects = np.asarray(rects, dtype=np.float64)
+    poly = np.asarray(polygon, dtype=np.float64)
+    r1 = rects[:, :, None, :]
+    r2 = np.roll(rects, -1, axis=1)[:, :, None, :]
+    q1 = poly[None, None, :, :]
+    q2 = np.roll(poly, -1, axis=0)[None, None, :, :]
+    edges = _segments_intersect(r1, r2, q1, q2).any(axis=(1, 2))
+    corner_in_poly = points_in_polygon(rects, poly).any(axis=1)
+    # Polygon vertex inside the rectangle: half-plane tests against the 4 edges.
+    e = np.roll(rects, -1, axis=1) - rects                              # (N, 4, 2)
+    rel = poly[None, None, :, :] - rects[:, :, None, :]                 # (N, 4, V, 2)
+    cross = e[:, :, None, 0] * rel[..., 1] - e[:, :, None, 1] * rel[..., 0]
+    vert_in_rect = ((cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)).any(axis=1)
+    return edges | corner_in_poly | vert_in_rect
+
+
+def distance_field(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
+                   polygons: list[np.ndarray], bounds_are_walls: bool = True) -> np.ndarray:
+    """Exact Euclidean distance from each pixel centre to the nearest obstacle.
+
+    Args:
+      shape_hw: (H, W) grid shape; row i spans y in [oy + i*res, oy + (i+1)*res).
+      origin_xy: (2,) world coordinates of the grid's lower-left corner [m].
+      resolution_m: pixel size [m].
+      polygons: obstacle polygons, each (V, 2) in metres.
+      bounds_are_walls: also measure the distance to the map's rectangular boundary.
+
+    Returns:
+      (H, W) float32 distances [m]; 0 at pixel centres inside an obstacle.
+    """
+    h, w = shape_hw
+    ox, oy = float(origin_xy[0]), float(origin_xy[1])
+    xs = ox + (np.arange(w) + 0.5) * resolution_m
+    ys = oy + (np.arange(h) + 0.5) * resolution_m
+    px, py = np.meshgrid(xs, ys)                                        # (H, W)
+    dist = np.full((h, w), np.inf)
+    if bounds_are_walls:
+        dist = np.minimum.reduce([px - ox, ox + w * resolution_m - px,
+                                  py - oy, oy + h * resolution_m - py])
+    inside = np.zeros((h, w), dtype=bool)
+    pts = np.stack([px, py], axis=-1)
+    for poly in polygons:
+        poly = np.asarray(poly, dtype=np.float64)
+        a, b = poly, np.roll(poly, -1, axis=0)
+        for (ax, ay), (bx, by) in zip(a, b):
+            dx, dy = bx - ax, by - ay
+            seg2 = dx * dx + dy * dy
+            t = np.clip(((px - ax) * dx + (py - ay) * dy) / max(seg2, 1e-18), 0.0, 1.0)
+            d = np.hypot(px - (ax + t * dx), py - (ay + t * dy))
+            np.minimum(dist, d, out=dist)
+        inside |= points_in_polygon(pts, poly)
+    dist[inside] = 0.0
+    return dist.astype(np.float32)
+
+
+def occupancy(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
+              polygons: list[np.ndarray]) -> np.ndarray:
+    """(H, W) bool grid, True where the pixel centre lies inside an obstacle polygon."""
+    h, w = shape_hw
+    xs = origin_xy[0] + (np.arange(w) + 0.5) * resolution_m
+    ys = origin_xy[1] + (np.arange(h) + 0.5) * resolution_m
+    pts = np.stack(np.meshgrid(xs, ys), axis=-1)
+    occ = np.zeros((h, w), dtype=bool)
+    for poly in polygons:
+        occ |= points_in_polygon(pts, poly)
+    return occ
+
+
+def wrap_angle(theta):
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(theta) + np.pi) % (2.0 * np.pi) - np.pi

@@ -1,0 +1,140 @@
+"""Heuristics: obstacle-aware holonomic cost-to-go map and the Reeds-Shepp term, both in JAX."""
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from nhastar_jax import reeds_shepp
+
+_NEIGHBOURS = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0)]
+
+
+@struct.dataclass
+class HoloMap:
+    """Coarse 2-D cost-to-go [m] of the rear-axle point, +inf where unreachable."""
+    cost: jax.Array          # (h, w) float32
+    origin_xy: jax.Array     # (2,)
+    cell_m: float = struct.field(pytree_node=False)
+
+
+def blocked_cells(coarse_distance_m: np.ndarray, cell_m: float, clearance_m: float) -> np.ndarray:
+    """Cells where no point can hold the rear axle (clearance < `clearance_m` everywhere in them).
+
+    `coarse_distance_m` is the exact obstacle distance at the cell centres; a point of the cell
+    is at most cell_m/sqrt(2) away from the centre, so this never blocks a reachable cell.
+    """
+    return np.asarray(coarse_distance_m) + cell_m / math.sqrt(2.0) < clearance_m
+
+
+@jax.jit
+def _relax(blocked: jax.Array, goal_rc: jax.Array, cell_m: jax.Array) -> jax.Array:
+    h, w = blocked.shape
+    big = jnp.float32(jnp.inf)
+    init = jnp.full((h, w), big).at[goal_rc[0], goal_rc[1]].set(0.0)
+    init = jnp.where(blocked, big, init)
+
+    def body(state):
+        cost, _, it = state
+        pad = jnp.pad(cost, 1, constant_values=big)
+        best = cost
+        for dr, dc in _NEIGHBOURS:
+            step = cell_m * (math.sqrt(2.0) if dr and dc else 1.0)
+            best = jnp.minimum(best, pad[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] + step)
+        best = jnp.where(blocked, big, best)
+        return best, jnp.any(best < cost), it + 1
+
+    cost, _, _ = jax.lax.while_loop(lambda s: s[1] & (s[2] < h * w), body,
+                                    (init, jnp.array(True), jnp.array(0)))
+    return cost
+
+
+def holonomic_map(blocked: np.ndarray | jax.Array, origin_xy, cell_m: float, goal_xy) -> HoloMap:
+    """8-connected shortest-path cost from the goal over free coarse cells (jitted relaxation).
+
+    Args:
+      blocked: (h, w) bool from `blocked_cells`.
+      origin_xy: (2,) lower-left corner of the coarse grid [m].
+      cell_m: coarse cell size [m].
+      goal_xy: (2,) goal rear-axle position [m].
+    """
+    h, w = np.shape(blocked)
+    col = int(np.clip((goal_xy[0] - origin_xy[0]) // cell_m, 0, w - 1))
+    row = int(np.clip((goal_xy[1] - origin_xy[1]) // cell_m, 0, h - 1))
+    blocked = jnp.asarray(blocked).at[row, col].set(False)
+    cost = _relax(blocked, jnp.array([row, col]), jnp.float32(cell_m))
+    return HoloMap(cost=cost, origin_xy=jnp.asarray(origin_xy, jnp.float32), cell_m=float(cell_m))
+
+
+def holonomic_lookup(hmap: HoloMap, xy: jax.Array) -> jax.Array:
+    """(..., 2) -> (...) cost-to-go lower bound: cell value minus one cell diagonal, inf off the map."""
+    h, w = hmap.cost.shape
+    ij = jnp.floor((xy - hmap.origin_xy) / hmap.cell_m)
+    ij = jnp.where(jnp.isfinite(ij), ij, -1.0)
+    col, row = ij[..., 0], ij[..., 1]
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    v = hmap.cost[jnp.clip(row, 0, h - 1).astype(jnp.int32), jnp.clip(col, 0, w - 1).astype(jnp.int32)]
+    return jnp.where(inside, jnp.maximum(v - hmap.cell_m * math.sqrt(2.0), 0.0), jnp.inf)
+
+
+@struct.dataclass
+class RSTable:
+    """Reeds-Shepp lengths (unit turning radius) on a grid over x, y in [0, extent], phi in [-pi, pi).
+
+    Only one quadrant is stored: reflection (x, -y, -phi) and time-flip (-x, y, -phi) map
+    every query onto it.
+    """
+    length: jax.Array        # (n, n, n_yaw) float32
+    res: float = struct.field(pytree_node=False)
+    extent: float = struct.field(pytree_node=False)
+
+
+@functools.lru_cache(maxsize=4)
+def _rs_table_np(extent: float, res: float, n_yaw: int) -> np.ndarray:
+    n = int(round(extent / res)) + 1
+    x = np.arange(n) * res
+    phi = -np.pi + np.arange(n_yaw) * (2 * np.pi / n_yaw)
+    xx, yy, pp = np.meshgrid(x, x, phi, indexing="ij")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        valid, seg = reeds_shepp.candidates(xx, yy, pp)
+    total = np.where(valid, np.abs(seg).sum(-1), np.inf).min(-1)
+    return total.astype(np.float32)
+
+
+def make_rs_table(extent: float = 8.0, res: float = 0.1, n_yaw: int = 72) -> RSTable:
+    """Tabulate Reeds-Shepp lengths once (about a second); cached per resolution."""
+    return RSTable(length=jnp.asarray(_rs_table_np(extent, res, n_yaw)), res=res, extent=extent)
+
+
+def rs_lookup(table: RSTable, poses: jax.Array, goal: jax.Array, turn_radius_m: float) -> jax.Array:
+    """(..., 3) poses -> (...) Reeds-Shepp length to `goal` [m], trilinear in the table.
+
+    Beyond the table's extent the Euclidean distance (a lower bound) is used. Interpolation
+    makes the term approximately, not strictly, admissible (error well below a cell).
+    """
+    x, y, phi = reeds_shepp.relative(poses, goal, jnp)
+    x, y = x / turn_radius_m, y / turn_radius_m
+    phi = jnp.mod(phi + jnp.pi, 2 * jnp.pi) - jnp.pi
+    phi = phi * jnp.sign(x + 1e-12) * jnp.sign(y + 1e-12)
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    n, _, n_yaw = table.length.shape
+    fx = jnp.clip(ax / table.res, 0, n - 1.001)
+    fy = jnp.clip(ay / table.res, 0, n - 1.001)
+    fp = (phi + jnp.pi) / (2 * jnp.pi / n_yaw)
+    ix, iy, ip = jnp.floor(fx), jnp.floor(fy), jnp.floor(fp)
+    tx, ty, tp = fx - ix, fy - iy, fp - ip
+    ix, iy = ix.astype(jnp.int32), iy.astype(jnp.int32)
+    ip0 = jnp.mod(ip.astype(jnp.int32), n_yaw)
+    ip1 = jnp.mod(ip0 + 1, n_yaw)
+    t = table.length
+    v = 0.0
+    for dx, wx in ((0, 1 - tx), (1, tx)):
+        for dy, wy in ((0, 1 - ty), (1, ty)):
+            for p_idx, wp in ((ip0, 1 - tp), (ip1, tp)):
+                v = v + wx * wy * wp * t[ix + dx, iy + dy, p_idx]
+    inside = (ax <= table.extent) & (ay <= table.extent)
+    return jnp.where(inside, v, jnp.hypot(x, y)) * turn_radius_m

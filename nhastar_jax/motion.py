@@ -1,0 +1,290 @@
+"""Vehicle, transition model of eq. (1), disc-cover collision check and the jitted batched expand.
+
+This is the reusable core: `make_primitives` tabulates the paper's 18 motion primitives once,
+`make_grid` turns an obstacle distance field into the collision grid, and `expand` /
+`expand_batch` evaluate every action of one node (or of many nodes) in one jitted call.
+
+Collision model (conservative by construction). The body rectangle is covered by `n_discs`
+equal discs centred on its long axis. A pixel of `Grid.free` is True only when the exact
+distance from its centre to every obstacle (and to the map boundary) is at least
+`r + res/sqrt(2) + margin`; since the distance function is 1-Lipschitz, any disc centre that
+falls in a free pixel has true clearance >= `r + margin`, so its disc, and with all discs the
+whole rectangle, misses every obstacle by at least `margin`. Conversely any pose whose
+rectangle touches an obstacle has a disc centre within `r` of it and is always rejected.
+What the cover costs is conservatism: a pose is rejected when an obstacle comes closer than
+the disc overhang (`lateral_overhang_m` sideways, `end_overhang_m` at the bumpers) plus
+`res*sqrt(2) + margin`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+
+@dataclasses.dataclass(frozen=True)
+class Vehicle:
+    """Vehicle body and steering limit; the reference point is the rear-axle centre."""
+    wheelbase_m: float = 2.7
+    length_m: float = 4.6
+    width_m: float = 1.9
+    rear_overhang_m: float = 0.9
+    max_steer_rad: float = math.radians(40.0)
+
+    @property
+    def min_turn_radius_m(self) -> float:
+        return self.wheelbase_m / math.tan(self.max_steer_rad)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionConfig:
+    """Action set and collision model.
+
+    Attributes:
+      step_m: arc length of one primitive (the paper's d).
+      substep_m: upper bound on the spacing of collision-checked poses along a primitive.
+      n_steer: steering angles, evenly spaced over [-max, max] (9 gives -40..40 deg by 10).
+      n_discs: discs covering the body rectangle.
+      margin_m: guaranteed clearance of every accepted pose.
+    """
+    step_m: float = 2.5
+    substep_m: float = 0.1
+    n_steer: int = 9
+    n_discs: int = 4
+    margin_m: float = 0.02
+
+    @property
+    def n_substeps(self) -> int:
+        return max(1, math.ceil(self.step_m / self.substep_m - 1e-9))
+
+
+@struct.dataclass
+class Costs:
+    """Step-cost weights (traced, so changing them does not recompile).
+
+    cost = length * (1 + reverse_factor * [reverse]) + steer_w * |delta| / max * length
+           + steer_change_w * |delta - delta_prev| / max + switch_m * [direction change]
+    """
+    reverse_factor: float = 0.5
+    switch_m: float = 3.0
+    steer_w: float = 0.1
+    steer_change_w: float = 0.5
+
+
+class Discs(NamedTuple):
+    """Disc cover of the body in the vehicle frame."""
+    centers_x_m: np.ndarray  # (D,) along the long axis, from the rear axle
+    radius_m: float
+    lateral_overhang_m: float
+    end_overhang_m: float
+
+
+def disc_cover(vehicle: Vehicle, n_discs: int) -> Discs:
+    """Cover the body rectangle with `n_discs` equal discs on its long axis."""
+    seg = vehicle.length_m / n_discs
+    r = math.hypot(0.5 * seg, 0.5 * vehicle.width_m)
+    xs = -vehicle.rear_overhang_m + seg * (np.arange(n_discs) + 0.5)
+    return Discs(xs, r, r - 0.5 * vehicle.width_m, r - 0.5 * seg)
+
+
+@struct.dataclass
+class Primitives:
+    """Tabulated motion primitives, all relative to a node at the origin with heading 0.
+
+    A = 2 * n_steer actions (forward first, then reverse), K substeps, D discs.
+    """
+    local_poses: jax.Array   # (A, K, 3) sub-poses; [:, -1] is the successor
+    local_discs: jax.Array   # (A, K, D, 2) disc centres at each sub-pose
+    steer: jax.Array         # (A,) steering angle [rad]
+    direction: jax.Array     # (A,) +1 forward, -1 reverse
+    body_discs: jax.Array    # (D, 2) disc centres at the node itself
+    step_m: float = struct.field(pytree_node=False)
+    max_steer_rad: float = struct.field(pytree_node=False)
+    disc_radius_m: float = struct.field(pytree_node=False)
+
+
+def arc_poses(steer: np.ndarray, direction: np.ndarray, s: np.ndarray,
+              wheelbase_m: float) -> np.ndarray:
+    """Exact solution of eq. (1) for constant steering: poses after arc length s.
+
+    Eq. (1) is the forward-Euler step of the bicycle model; for constant steering its
+    limit is the circular arc computed here in closed form.
+
+    Args:
+      steer, direction: (...,) steering [rad] and +-1; broadcast against s.
+      s: (...,) travelled arc length [m], >= 0.
+
+    Returns:
+      (..., 3) local x, y, heading.
+    """
+    steer, direction, s = np.broadcast_arrays(np.asarray(steer, np.float64),
+                                              np.asarray(direction, np.float64),
+                                              np.asarray(s, np.float64))
+    kappa = np.tan(steer) / wheelbase_m
+    ds = direction * s
+    th = ds * kappa
+    small = np.abs(kappa) < 1e-9
+    safe = np.where(small, 1.0, kappa)
+    x = np.where(small, ds, np.sin(th) / safe)
+    y = np.where(small, 0.0, (1.0 - np.cos(th)) / safe)
+    return np.stack([x, y, th], axis=-1)
+
+
+def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionConfig()) -> Primitives:
+    """Tabulate the action set: n_steer steering angles x {forward, reverse}."""
+    steer = np.linspace(-vehicle.max_steer_rad, vehicle.max_steer_rad, motion.n_steer)
+    steer = np.concatenate([steer, steer])
+    direction = np.concatenate([np.ones(motion.n_steer), -np.ones(motion.n_steer)])
+    k = motion.n_substeps
+    s = motion.step_m * np.arange(1, k + 1) / k
+    poses = arc_poses(steer[:, None], direction[:, None], s[None, :], vehicle.wheelbase_m)
+    discs = disc_cover(vehicle, motion.n_discs)
+    cx = discs.centers_x_m
+    dx = poses[..., None, 0] + np.cos(poses[..., None, 2]) * cx
+    dy = poses[..., None, 1] + np.sin(poses[..., None, 2]) * cx
+    body = np.stack([cx, np.zeros_like(cx)], axis=-1)
+    return Primitives(
+        local_poses=jnp.asarray(poses, jnp.float32),
+        local_discs=jnp.asarray(np.stack([dx, dy], axis=-1), jnp.float32),
+        steer=jnp.asarray(steer, jnp.float32),
+        direction=jnp.asarray(direction, jnp.float32),
+        body_discs=jnp.asarray(body, jnp.float32),
+        step_m=float(motion.step_m),
+        max_steer_rad=float(vehicle.max_steer_rad),
+        disc_radius_m=float(discs.radius_m))
+
+
+@struct.dataclass
+class Grid:
+    """Collision grid: True where a disc centre is provably clear (see module docstring).
+
+    Row i covers y in [oy + i*res, oy + (i+1)*res); column j covers x likewise.
+    """
+    free: jax.Array          # (H, W) bool
+    origin_xy: jax.Array     # (2,) float32 [m]
+    resolution_m: float = struct.field(pytree_node=False)
+
+
+def free_mask(distance_m: np.ndarray, resolution_m: float, disc_radius_m: float,
+              margin_m: float) -> np.ndarray:
+    """Pixels whose centre clearance proves a disc anywhere in the pixel is clear."""
+    need = disc_radius_m + resolution_m / math.sqrt(2.0) + margin_m
+    return np.asarray(distance_m) >= need
+
+
+def make_grid(distance_m: np.ndarray, origin_xy, resolution_m: float,
+              prims: Primitives, motion: MotionConfig = MotionConfig()) -> Grid:
+    """Build the collision grid from an exact distance field (geometry.distance_field)."""
+    free = free_mask(distance_m, resolution_m, prims.disc_radius_m, motion.margin_m)
+    return Grid(free=jnp.asarray(free), origin_xy=jnp.asarray(origin_xy, jnp.float32),
+                resolution_m=float(resolution_m))
+
+
+def points_free(grid: Grid, xy: jax.Array) -> jax.Array:
+    """(..., 2) disc centres -> (...,) bool: inside the map, finite and clear."""
+    h, w = grid.free.shape
+    ij = jnp.floor((xy - grid.origin_xy) / grid.resolution_m)
+    finite = jnp.all(jnp.isfinite(xy), axis=-1)
+    ij = jnp.where(finite[..., None], ij, -1.0)
+    col, row = ij[..., 0], ij[..., 1]
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    flat = jnp.clip(row, 0, h - 1).astype(jnp.int32) * w + jnp.clip(col, 0, w - 1).astype(jnp.int32)
+    return inside & grid.free.reshape(-1)[flat]
+
+
+def _cos_sin(theta: jax.Array):
+    # The barrier keeps XLA from fusing the scalar cos/sin into every element of the
+    # broadcasts below, which would evaluate them thousands of times per node.
+    return jax.lax.optimization_barrier((jnp.cos(theta), jnp.sin(theta)))
+
+
+def _to_world(pose: jax.Array, local_xy: jax.Array) -> jax.Array:
+    c, s = _cos_sin(pose[2])
+    x = pose[0] + c * local_xy[..., 0] - s * local_xy[..., 1]
+    y = pose[1] + s * local_xy[..., 0] + c * local_xy[..., 1]
+    return jnp.stack([x, y], axis=-1)
+
+
+def pose_free(prims: Primitives, grid: Grid, pose: jax.Array) -> jax.Array:
+    """Single pose (3,) -> scalar bool, True when the whole body is provably clear."""
+    return jnp.all(points_free(grid, _to_world(pose, prims.body_discs)))
+
+
+poses_free = jax.jit(jax.vmap(pose_free, in_axes=(None, None, 0)))
+"""(N, 3) poses -> (N,) bool; jitted, vmapped form of `pose_free`."""
+
+
+class Successors(NamedTuple):
+    """All successors of one node, fixed shapes (A actions, K substeps)."""
+    pose: jax.Array    # (A, 3) end poses, heading wrapped to [-pi, pi)
+    path: jax.Array    # (A, K, 3) intermediate poses, last one equal to `pose`
+    cost: jax.Array    # (A,) step cost
+    valid: jax.Array   # (A,) bool: every sub-pose inside the map and collision-free
+
+
+def step_costs(prims: Primitives, costs: Costs, prev_dir: jax.Array,
+               prev_steer: jax.Array) -> jax.Array:
+    """(A,) step costs of every action after an action with (prev_dir, prev_steer).
+
+    prev_dir = 0 marks the start node (no switch or steering-change cost).
+    """
+    length = prims.step_m
+    norm = prims.max_steer_rad
+    base = length * (1.0 + costs.reverse_factor * (prims.direction < 0))
+    steer = costs.steer_w * jnp.abs(prims.steer) / norm * length
+    started = prev_dir != 0
+    change = costs.steer_change_w * jnp.abs(prims.steer - prev_steer) / norm * started
+    switch = costs.switch_m * (started & (prims.direction != prev_dir))
+    return base + steer + change + switch
+
+
+def expand(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: jax.Array,
+           prev_steer: jax.Array, costs: Costs = Costs()) -> Successors:
+    """Evaluate every action of one node.
+
+    Args:
+      prims: tabulated primitives (`make_primitives`).
+      grid: collision grid (`make_grid`).
+      pose: (3,) node pose x [m], y [m], heading [rad].
+      prev_dir: scalar, direction of the action that reached the node (+1, -1, 0 at start).
+      prev_steer: scalar, its steering angle [rad].
+      costs: step-cost weights.
+
+    Returns:
+      Successors with fixed shapes; NaN/inf poses and poses off the map are invalid.
+    """
+    pose = jnp.asarray(pose, jnp.float32)
+    c, s = _cos_sin(pose[2])
+    lp = prims.local_poses
+    x = pose[0] + c * lp[..., 0] - s * lp[..., 1]
+    y = pose[1] + s * lp[..., 0] + c * lp[..., 1]
+    th = jnp.mod(pose[2] + lp[..., 2] + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+    path = jnp.stack([x, y, th], axis=-1)
+    discs = _to_world(pose, prims.local_discs)                       # (A, K, D, 2)
+    ok = points_free(grid, discs).reshape(discs.shape[0], -1).all(axis=-1)
+    ok = ok & jnp.all(jnp.isfinite(pose))
+    cost = step_costs(prims, costs, prev_dir, prev_steer)
+    return Successors(pose=path[:, -1], path=path, cost=cost, valid=ok)
+
+
+expand_jit = jax.jit(expand)
+"""Jitted `expand`; compiles once per (primitive table, grid) shape."""
+
+expand_batch = jax.jit(jax.vmap(expand, in_axes=(None, None, 0, 0, 0, None)))
+"""Batched `expand`: poses (B, 3), prev_dir (B,), prev_steer (B,) -> Successors with a leading B."""
+
+
+@functools.lru_cache(maxsize=None)
+def action_labels(n_steer: int = 9) -> tuple[str, ...]:
+    """Human-readable labels for the action indices (forward first, then reverse)."""
+    idx = np.linspace(-1.0, 1.0, n_steer)
+    return tuple(f"{'F' if d > 0 else 'R'}{v:+.2f}" for d in (1, -1) for v in idx)

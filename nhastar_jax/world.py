@@ -1,0 +1,307 @@
+"""Parking-lot world: scenarios, their JSON format, the random generator and the condition image.
+
+Obstacles are polygons in metres (the truth); every grid is derived from them. Grids use
+row i <-> y in [oy + i*res, oy + (i+1)*res), so images are drawn with origin='lower'.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+from nhastar_jax import geometry
+from nhastar_jax.motion import Vehicle
+
+
+class ScenarioError(ValueError):
+    """A scenario file or scenario object is malformed or infeasible."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scenario:
+    """One planning query on a rectangular map.
+
+    Attributes:
+      width_m, height_m: map extent [m]; the map spans origin + [0, width] x [0, height].
+      resolution_m: grid pixel size [m].
+      obstacles: tuple of (V, 2) float64 polygons [m].
+      start, goal: (3,) rear-axle poses x [m], y [m], heading [rad].
+      vehicle: vehicle to plan for (None: the default `Vehicle()`).
+      origin: (2,) lower-left corner [m].
+      name: free-form label.
+    """
+    width_m: float
+    height_m: float
+    obstacles: tuple
+    start: np.ndarray
+    goal: np.ndarray
+    resolution_m: float = 0.1
+    vehicle: Vehicle | None = None
+    origin: tuple = (0.0, 0.0)
+    name: str = ""
+
+    @property
+    def shape_hw(self) -> tuple[int, int]:
+        return (int(round(self.height_m / self.resolution_m)),
+                int(round(self.width_m / self.resolution_m)))
+
+    @property
+    def vehicle_or_default(self) -> Vehicle:
+        return self.vehicle if self.vehicle is not None else Vehicle()
+
+
+@dataclasses.dataclass(frozen=True)
+class LotConfig:
+    """The paper-like lot: one row of perpendicular slots above an aisle and a kerb strip."""
+    width_m: float = 25.0
+    height_m: float = 15.0
+    resolution_m: float = 0.1
+    n_slots: int = 9
+    slot_width_m: float = 2.7
+    slot_depth_m: float = 5.5
+    kerb_m: float = 1.5                 # obstacle strip along the bottom edge
+    parked_length_m: float = 4.6
+    parked_width_m: float = 1.85
+    parked_back_gap_m: float = 0.4      # parked car's far end to the back wall
+    occupied_prob: float = 0.8          # chance that a non-target slot holds a car
+    goal_back_gap_m: float = 0.8        # target car's far end to the back wall
+    start_margin_m: float = 0.5         # start sampled at least this far inside the aisle box
+
+    @property
+    def slot_y0(self) -> float:
+        return self.height_m - self.slot_depth_m
+
+    @property
+    def slot_x0(self) -> float:
+        return 0.5 * (self.width_m - self.n_slots * self.slot_width_m)
+
+
+def rectangle(cx: float, cy: float, length: float, width: float, heading: float = 0.0) -> np.ndarray:
+    """(4, 2) corners of a rectangle centred at (cx, cy)."""
+    c, s = math.cos(heading), math.sin(heading)
+    local = np.array([[-length / 2, -width / 2], [length / 2, -width / 2],
+                      [length / 2, width / 2], [-length / 2, width / 2]])
+    return np.stack([cx + c * local[:, 0] - s * local[:, 1],
+                     cy + s * local[:, 0] + c * local[:, 1]], axis=-1)
+
+
+def lot_obstacles(lot: LotConfig, occupied: np.ndarray) -> list[np.ndarray]:
+    """Obstacle polygons: the kerb strip and a parked car in every occupied slot."""
+    obs = [np.array([[0.0, 0.0], [lot.width_m, 0.0], [lot.width_m, lot.kerb_m], [0.0, lot.kerb_m]])]
+    for i in np.flatnonzero(occupied):
+        cx = lot.slot_x0 + (i + 0.5) * lot.slot_width_m
+        cy = lot.height_m - lot.parked_back_gap_m - 0.5 * lot.parked_length_m
+        obs.append(rectangle(cx, cy, lot.parked_width_m, lot.parked_length_m))
+    return obs
+
+
+def goal_pose(lot: LotConfig, slot: int, heading: float, vehicle: Vehicle) -> np.ndarray:
+    """Rear-axle goal pose in `slot`, heading +pi/2 (nose in) or -pi/2 (reversed in)."""
+    cx = lot.slot_x0 + (slot + 0.5) * lot.slot_width_m
+    cy = lot.height_m - lot.goal_back_gap_m - 0.5 * vehicle.length_m
+    to_rear_axle = 0.5 * vehicle.length_m - vehicle.rear_overhang_m
+    return np.array([cx, cy - math.sin(heading) * to_rear_axle, heading])
+
+
+def lot_scenario(lot: LotConfig, occupied, slot: int, goal_heading: float, start,
+                 vehicle: Vehicle | None = None, name: str = "") -> Scenario:
+    """A lot scenario with the given occupancy, target slot and start pose."""
+    occupied = np.asarray(occupied, dtype=bool).copy()
+    occupied[slot] = False
+    veh = vehicle or Vehicle()
+    return Scenario(width_m=lot.width_m, height_m=lot.height_m, resolution_m=lot.resolution_m,
+                    obstacles=tuple(lot_obstacles(lot, occupied)),
+                    start=np.asarray(start, dtype=np.float64),
+                    goal=goal_pose(lot, slot, goal_heading, veh), vehicle=vehicle, name=name)
+
+
+def footprint_clear(scenario: Scenario, pose: np.ndarray, clearance_m: float = 0.0) -> bool:
+    """Exact test: the body rectangle, grown by `clearance_m`, lies inside the map and off obstacles."""
+    v = scenario.vehicle_or_default
+    rect = geometry.footprint_corners(np.asarray(pose)[None], v.length_m + 2 * clearance_m,
+                                      v.width_m + 2 * clearance_m, v.rear_overhang_m + clearance_m)
+    ox, oy = scenario.origin
+    if not np.all(np.isfinite(rect)):
+        return False
+    if (rect[..., 0].min() < ox or rect[..., 0].max() > ox + scenario.width_m or
+            rect[..., 1].min() < oy or rect[..., 1].max() > oy + scenario.height_m):
+        return False
+    return not any(geometry.rectangles_hit_polygon(rect, p)[0] for p in scenario.obstacles)
+
+
+def sample_scenario(rng: np.random.Generator, lot: LotConfig = LotConfig(),
+                    vehicle: Vehicle | None = None, pose_ok=None,
+                    start_heading: float | None = None, max_tries: int = 1000,
+                    name: str = "") -> Scenario:
+    """Random scenario as the paper samples them.
+
+    Start uniformly in the aisle with heading 0 or pi (or `start_heading`), goal in a random
+    free slot with heading +-pi/2. Both must pass `pose_ok(scenario, pose)` (default: exact
+    footprint test); the planner passes its own conservative check so that every sampled
+    scenario is one it accepts.
+
+    Raises:
+      ScenarioError: no valid start found within `max_tries`.
+    """
+    veh = vehicle or Vehicle()
+    pose_ok = pose_ok or footprint_clear
+    slot = int(rng.integers(lot.n_slots))
+    occupied = rng.random(lot.n_slots) < lot.occupied_prob
+    goal_heading = float(rng.choice([math.pi / 2, -math.pi / 2]))
+    base = lot_scenario(lot, occupied, slot, goal_heading, np.zeros(3), vehicle, name)
+    if not pose_ok(base, base.goal):
+        raise ScenarioError(f"goal in slot {slot} is in collision: check LotConfig dimensions")
+    y_lo, y_hi = lot.kerb_m + lot.start_margin_m, lot.slot_y0 - lot.start_margin_m
+    for _ in range(max_tries):
+        heading = start_heading if start_heading is not None else float(rng.choice([0.0, math.pi]))
+        start = np.array([rng.uniform(lot.start_margin_m, lot.width_m - lot.start_margin_m),
+                          rng.uniform(y_lo, y_hi), heading])
+        if pose_ok(base, start) and np.hypot(*(start[:2] - base.goal[:2])) > 3.0:
+            return dataclasses.replace(base, start=start)
+    raise ScenarioError(f"no collision-free start found in {max_tries} tries")
+
+
+# ----------------------------------------------------------------------------- condition image
+
+def draw_arrow(img: np.ndarray, pose, value: int, origin_xy, resolution_m: float,
+               length_m: float = 2.0, head_m: float = 0.7, radius_m: float = 0.3,
+               thickness_m: float = 0.2) -> None:
+    """Burn an arrow (dot at the pose, shaft along the heading, two-barb head) into `img`."""
+    h, w = img.shape
+    x, y, th = (float(v) for v in pose)
+    tip = np.array([x + length_m * math.cos(th), y + length_m * math.sin(th)])
+    segs = [(np.array([x, y]), tip)]
+    for barb in (math.pi * 5 / 6, -math.pi * 5 / 6):
+        segs.append((tip, tip + head_m * np.array([math.cos(th + barb), math.sin(th + barb)])))
+    xs = origin_xy[0] + (np.arange(w) + 0.5) * resolution_m
+    ys = origin_xy[1] + (np.arange(h) + 0.5) * resolution_m
+    pad = length_m + head_m + radius_m
+    c0, c1 = np.searchsorted(xs, [x - pad, x + pad])
+    r0, r1 = np.searchsorted(ys, [y - pad, y + pad])
+    if c1 <= c0 or r1 <= r0:
+        return
+    px, py = np.meshgrid(xs[c0:c1], ys[r0:r1])
+    mask = np.hypot(px - x, py - y) <= radius_m
+    for a, b in segs:
+        d = b - a
+        t = np.clip(((px - a[0]) * d[0] + (py - a[1]) * d[1]) / (d @ d), 0.0, 1.0)
+        mask |= np.hypot(px - a[0] - t * d[0], py - a[1] - t * d[1]) <= 0.5 * thickness_m
+    img[r0:r1, c0:c1][mask] = value
+
+
+def condition_image(scenario: Scenario) -> np.ndarray:
+    """The paper's condition c: (H, W) uint8, 0 free, 1 obstacle, 2 start arrow, 3 goal arrow."""
+    img = geometry.occupancy(scenario.shape_hw, scenario.origin, scenario.resolution_m,
+                             list(scenario.obstacles)).astype(np.uint8)
+    draw_arrow(img, scenario.start, 2, scenario.origin, scenario.resolution_m)
+    draw_arrow(img, scenario.goal, 3, scenario.origin, scenario.resolution_m)
+    return img
+
+
+# ----------------------------------------------------------------------------- JSON format
+
+def scenario_to_dict(s: Scenario) -> dict:
+    """Scenario -> the documented JSON structure (headings in degrees)."""
+    def pose(p):
+        return {"x": float(p[0]), "y": float(p[1]), "heading_deg": math.degrees(float(p[2]))}
+    out = {"name": s.name,
+           "map": {"width_m": s.width_m, "height_m": s.height_m,
+                   "resolution_m": s.resolution_m, "origin": [float(v) for v in s.origin]},
+           "obstacles": [np.asarray(p).round(6).tolist() for p in s.obstacles],
+           "start": pose(s.start), "goal": pose(s.goal)}
+    if s.vehicle is not None:
+        out["vehicle"] = s.vehicle.to_dict()
+    return out
+
+
+def _field(d: dict, key: str, where: str, kind=None):
+    if not isinstance(d, dict) or key not in d:
+        raise ScenarioError(f"{where}: missing field '{key}'")
+    v = d[key]
+    if kind is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ScenarioError(f"{where}: field '{key}' must be a finite number, got {v!r}")
+        return float(v)
+    return v
+
+
+def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
+    """Parse and validate the JSON structure; errors name `where` and the field."""
+    if not isinstance(d, dict):
+        raise ScenarioError(f"{where}: top level must be an object")
+    m = _field(d, "map", where)
+    w = _field(m, "width_m", f"{where}: map", float)
+    h = _field(m, "height_m", f"{where}: map", float)
+    res = float(m.get("resolution_m", 0.1))
+    if w <= 0 or h <= 0 or not (0 < res <= min(w, h)):
+        raise ScenarioError(f"{where}: map: width_m, height_m and resolution_m must be positive")
+    origin = m.get("origin", [0.0, 0.0])
+    if (not isinstance(origin, list) or len(origin) != 2
+            or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in origin)):
+        raise ScenarioError(f"{where}: map: field 'origin' must be [x, y]")
+    obstacles = _field(d, "obstacles", where)
+    if not isinstance(obstacles, list):
+        raise ScenarioError(f"{where}: field 'obstacles' must be a list of polygons")
+    polys = []
+    for i, p in enumerate(obstacles):
+        try:
+            arr = np.asarray(p, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 3 \
+                or not np.all(np.isfinite(arr)):
+            raise ScenarioError(f"{where}: obstacles[{i}] must be a list of >= 3 finite [x, y] points")
+        polys.append(arr)
+
+    def pose(key):
+        p = _field(d, key, where)
+        return np.array([_field(p, "x", f"{where}: {key}", float),
+                         _field(p, "y", f"{where}: {key}", float),
+                         math.radians(_field(p, "heading_deg", f"{where}: {key}", float))])
+    vehicle = None
+    if "vehicle" in d:
+        vd = d["vehicle"]
+        names = {f.name for f in dataclasses.fields(Vehicle)}
+        if not isinstance(vd, dict) or set(vd) - names:
+            raise ScenarioError(f"{where}: vehicle: unknown fields {sorted(set(vd) - names) if isinstance(vd, dict) else vd!r}")
+        vals = {k: _field(vd, k, f"{where}: vehicle", float) for k in vd}
+        if any(v <= 0 for v in vals.values()):
+            raise ScenarioError(f"{where}: vehicle: dimensions must be positive")
+        vehicle = Vehicle(**vals)
+    return Scenario(width_m=w, height_m=h, resolution_m=res, obstacles=tuple(polys),
+                    start=pose("start"), goal=pose("goal"), vehicle=vehicle,
+                    origin=(float(origin[0]), float(origin[1])), name=str(d.get("name", "")))
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read a scenario JSON file; a malformed file raises ScenarioError naming file and field."""
+    try:
+        with open(path) as f:
+            d = json.load(f)
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read scenario file ({e.strerror})") from e
+    except json.JSONDecodeError as e:
+        raise ScenarioError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from e
+    return scenario_from_dict(d, where=str(path))
+
+
+def save_scenario(s: Scenario, path: str | os.PathLike) -> None:
+    with open(path, "w") as f:
+        json.dump(scenario_to_dict(s), f, indent=1)
+        f.write("\n")
+
+
+def fixed_scenario_path(n: int) -> str:
+    """Path of shipped fixed test scenario n (1..4)."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return os.path.join(here, "configs", "scenarios", f"scenario_{n}.json")
+
+
+def load_fixed_scenario(n: int) -> Scenario:
+    if n not in (1, 2, 3, 4):
+        raise ScenarioError(f"fixed scenarios are 1..4, got {n}")
+    return load_scenario(fixed_scenario_path(n))

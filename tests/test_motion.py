@@ -1,0 +1,199 @@
+"""Transition model, collision grid and the jitted expand: shapes, parity, kinematics, conservatism."""
+import math
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import shapely.geometry as sg
+
+from nhastar_jax import geometry, motion, reference, world
+
+VEH = motion.Vehicle()
+MOT = motion.MotionConfig()
+PRIMS = motion.make_primitives(VEH, MOT)
+A, K, D = 18, MOT.n_substeps, MOT.n_discs
+
+
+def grid_for(polys, w=25.0, h=15.0, res=0.1):
+    dist = geometry.distance_field((int(round(h / res)), int(round(w / res))), (0.0, 0.0), res, polys)
+    return motion.make_grid(dist, (0.0, 0.0), res, PRIMS, MOT), dist
+
+
+EMPTY_GRID, _ = grid_for([])
+LOT = world.load_fixed_scenario(1)
+LOT_GRID, _ = grid_for(list(LOT.obstacles))
+
+
+def test_action_set_is_the_papers():
+    steer_deg = np.degrees(np.asarray(PRIMS.steer))
+    np.testing.assert_allclose(steer_deg[:9], np.arange(-40, 41, 10), atol=1e-4)
+    np.testing.assert_allclose(steer_deg[9:], np.arange(-40, 41, 10), atol=1e-4)
+    np.testing.assert_array_equal(np.asarray(PRIMS.direction), [1.0] * 9 + [-1.0] * 9)
+    assert MOT.step_m / K <= 0.1 + 1e-9
+
+
+def test_shapes_and_dtypes_single_and_batch():
+    pose = jnp.array([12.0, 5.0, 0.3])
+    out = motion.expand_jit(PRIMS, LOT_GRID, pose, 1.0, 0.0)
+    chex.assert_shape(out.pose, (A, 3))
+    chex.assert_shape(out.path, (A, K, 3))
+    chex.assert_shape(out.cost, (A,))
+    chex.assert_shape(out.valid, (A,))
+    chex.assert_type([out.pose, out.path, out.cost], jnp.float32)
+    assert out.valid.dtype == jnp.bool_
+    poses = jnp.tile(pose, (5, 1))
+    b = motion.expand_batch(PRIMS, LOT_GRID, poses, jnp.ones(5), jnp.zeros(5), motion.Costs())
+    chex.assert_shape([b.pose, b.path, b.cost, b.valid], [(5, A, 3), (5, A, K, 3), (5, A), (5, A)])
+    chex.assert_trees_all_close(b.pose[3], out.pose)
+
+
+def test_jit_equals_plain():
+    pose = jnp.array([10.0, 6.0, -2.0])
+    jitted = motion.expand_jit(PRIMS, LOT_GRID, pose, -1.0, 0.2)
+    plain = motion.expand(PRIMS, LOT_GRID, pose, -1.0, 0.2)
+    chex.assert_trees_all_close(jitted, plain, atol=1e-6)
+
+
+def test_parity_with_numpy_reference():
+    rng = np.random.default_rng(0)
+    free = np.asarray(LOT_GRID.free)
+    agree = 0
+    for _ in range(40):
+        pose = np.array([rng.uniform(2, 23), rng.uniform(2, 13), rng.uniform(-math.pi, math.pi)])
+        prev_dir, prev_steer = float(rng.choice([-1, 0, 1])), float(rng.uniform(-0.7, 0.7))
+        out = motion.expand_jit(PRIMS, LOT_GRID, jnp.asarray(pose, jnp.float32), prev_dir, prev_steer)
+        p_ref, path_ref, c_ref, v_ref = reference.expand_np(pose, prev_dir, prev_steer, free, (0, 0), 0.1)
+        np.testing.assert_allclose(np.asarray(out.path)[..., :2], path_ref[..., :2], atol=1e-5)
+        dth = geometry.wrap_angle(np.asarray(out.path)[..., 2] - path_ref[..., 2])
+        np.testing.assert_allclose(dth, 0.0, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(out.cost), c_ref, atol=1e-5)
+        agree += int(np.array_equal(np.asarray(out.valid), v_ref))
+    # float32 vs float64 may put a disc centre on the other side of a pixel edge; rarely.
+    assert agree >= 38
+
+
+def test_compiles_once_per_configuration():
+    fn = jax.jit(chex.assert_max_traces(motion.expand, n=1))
+    for i in range(4):
+        pose = jnp.array([5.0 + i, 6.0, 0.1 * i])
+        fn(PRIMS, LOT_GRID if i % 2 else EMPTY_GRID, pose, jnp.float32(1), jnp.float32(0.1), motion.Costs())
+    chex.clear_trace_counter()
+
+
+def test_straight_action_moves_arc_length_along_heading():
+    th = 0.7
+    out = motion.expand_jit(PRIMS, EMPTY_GRID, jnp.array([10.0, 7.0, th]), 1.0, 0.0)
+    fwd, rev = np.asarray(out.pose[4]), np.asarray(out.pose[13])
+    np.testing.assert_allclose(fwd, [10 + 2.5 * math.cos(th), 7 + 2.5 * math.sin(th), th], atol=1e-5)
+    np.testing.assert_allclose(rev, [10 - 2.5 * math.cos(th), 7 - 2.5 * math.sin(th), th], atol=1e-5)
+
+
+@pytest.mark.parametrize("action", [0, 2, 6, 8, 9, 12, 17])
+def test_constant_steer_traces_circle_of_radius_L_over_tan(action):
+    delta = float(PRIMS.steer[action])
+    if abs(delta) < 1e-6:
+        pytest.skip("straight")
+    r = VEH.wheelbase_m / math.tan(delta)
+    x0, y0, th0 = 12.0, 7.0, 0.4
+    cx, cy = x0 - r * math.sin(th0), y0 + r * math.cos(th0)
+    path = np.asarray(motion.expand_jit(PRIMS, EMPTY_GRID, jnp.array([x0, y0, th0]), 1.0, 0.0).path[action])
+    np.testing.assert_allclose(np.hypot(path[:, 0] - cx, path[:, 1] - cy), abs(r), atol=2e-5)
+    turned = geometry.wrap_angle(path[-1, 2] - th0)
+    np.testing.assert_allclose(turned, float(PRIMS.direction[action]) * 2.5 / r, atol=1e-5)
+
+
+def test_reverse_undoes_forward():
+    start = jnp.array([12.0, 7.0, 0.2])
+    for a in range(9):
+        mid = motion.expand_jit(PRIMS, EMPTY_GRID, start, 1.0, 0.0).pose[a]
+        back = motion.expand_jit(PRIMS, EMPTY_GRID, mid, 1.0, 0.0).pose[a + 9]
+        chex.assert_trees_all_close(back, start, atol=2e-5)
+
+
+def test_costs_penalise_reverse_switch_and_steering():
+    c = np.asarray(motion.expand_jit(PRIMS, EMPTY_GRID, jnp.array([12.0, 7.0, 0.0]), 1.0, 0.0).cost)
+    assert c[4] == pytest.approx(2.5)          # straight forward, no change: pure length
+    assert c[13] > c[4]                        # reverse costs more (and switches direction)
+    assert c[0] > c[4] and c[8] > c[4]         # steering costs more
+    c0 = np.asarray(motion.expand_jit(PRIMS, EMPTY_GRID, jnp.array([12.0, 7.0, 0.0]), 0.0, 0.0).cost)
+    assert c0[13] < c[13]                      # no switch penalty at the start node
+
+
+def _body_rect(pose):
+    return geometry.footprint_corners(np.asarray(pose)[None], VEH.length_m, VEH.width_m,
+                                      VEH.rear_overhang_m)[0]
+
+
+@pytest.mark.parametrize("where", ["rear-right", "front-right", "front-left", "rear-left",
+                                   "right", "left", "front", "rear"])
+def test_obstacle_at_each_corner_and_side_is_detected(where):
+    pose = np.array([12.0, 7.0, 0.35])
+    rect = _body_rect(pose)
+    corners = dict(zip(["rear-right", "front-right", "front-left", "rear-left"], rect))
+    sides = {"right": (rect[0] + rect[1]) / 2, "front": (rect[1] + rect[2]) / 2,
+             "left": (rect[2] + rect[3]) / 2, "rear": (rect[3] + rect[0]) / 2}
+    p = {**corners, **sides}[where]
+    centre = rect.mean(axis=0)
+    inward = (centre - p) / np.linalg.norm(centre - p)
+    q = p + 0.02 * inward                       # 2 cm inside the body
+    square = np.array([[-0.05, -0.05], [0.05, -0.05], [0.05, 0.05], [-0.05, 0.05]]) + q
+    grid, _ = grid_for([square])
+    assert not bool(motion.poses_free(PRIMS, grid, jnp.asarray(pose[None], jnp.float32))[0])
+
+
+@pytest.mark.parametrize("side", ["left", "right", "front", "rear"])
+def test_pose_clearing_obstacle_by_more_than_margin_is_accepted(side):
+    pose = np.array([12.0, 7.0, 0.0])
+    discs = motion.disc_cover(VEH, MOT.n_discs)
+    slack = 0.1 * math.sqrt(2) + MOT.margin_m + 0.03
+    over = discs.lateral_overhang_m if side in ("left", "right") else discs.end_overhang_m
+    gap = over + slack
+    front_x = pose[0] + VEH.length_m - VEH.rear_overhang_m
+    rear_x = pose[0] - VEH.rear_overhang_m
+    box = {"left": (rear_x, pose[1] + VEH.width_m / 2 + gap, front_x, pose[1] + VEH.width_m / 2 + gap + 0.5),
+           "right": (rear_x, pose[1] - VEH.width_m / 2 - gap - 0.5, front_x, pose[1] - VEH.width_m / 2 - gap),
+           "front": (front_x + gap, pose[1] - 1, front_x + gap + 0.5, pose[1] + 1),
+           "rear": (rear_x - gap - 0.5, pose[1] - 1, rear_x - gap, pose[1] + 1)}[side]
+    x0, y0, x1, y1 = box
+    grid, _ = grid_for([np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])])
+    assert bool(motion.poses_free(PRIMS, grid, jnp.asarray(pose[None], jnp.float32))[0])
+
+
+def test_random_poses_agree_with_exact_shapely_check():
+    rng = np.random.default_rng(3)
+    polys = [sg.Polygon(p) for p in LOT.obstacles]
+    bounds = sg.box(0, 0, LOT.width_m, LOT.height_m)
+    poses = np.c_[rng.uniform(0, 25, 3000), rng.uniform(0, 15, 3000), rng.uniform(-math.pi, math.pi, 3000)]
+    ok = np.asarray(motion.poses_free(PRIMS, LOT_GRID, jnp.asarray(poses, jnp.float32)))
+    discs = motion.disc_cover(VEH, MOT.n_discs)
+    worst = max(discs.lateral_overhang_m, discs.end_overhang_m) + 0.1 * math.sqrt(2) * 2 + MOT.margin_m
+    accepted_far = 0
+    for pose, acc in zip(poses, ok):
+        body = sg.Polygon(_body_rect(pose))
+        hits = (not bounds.contains(body)) or any(body.intersects(p) for p in polys)
+        if acc:
+            assert not hits, f"accepted a colliding pose {pose}"
+            assert min(body.distance(p) for p in polys) >= MOT.margin_m - 1e-6
+        else:
+            clear = bounds.contains(body.buffer(worst)) and \
+                min(body.distance(p) for p in polys) > worst
+            assert not clear, f"rejected a pose {pose} that clears everything by > {worst:.2f} m"
+        accepted_far += int(acc)
+    assert accepted_far > 300      # the test saw plenty of accepted poses
+
+
+def test_nan_and_off_map_poses_are_invalid_not_errors():
+    for pose in ([np.nan, 5.0, 0.0], [5.0, 5.0, np.inf], [-10.0, 5.0, 0.0], [12.0, 40.0, 0.0]):
+        out = motion.expand_jit(PRIMS, EMPTY_GRID, jnp.array(pose, jnp.float32), 1.0, 0.0)
+        assert not np.asarray(out.valid).any(), pose
+    assert not bool(motion.poses_free(PRIMS, EMPTY_GRID, jnp.array([[np.nan, 1.0, 0.0]]))[0])
+
+
+def test_edge_of_map_is_a_wall():
+    # Close to the map boundary with no obstacles: the body would leave the map.
+    out = motion.expand_jit(PRIMS, EMPTY_GRID, jnp.array([0.5, 7.0, 0.0]), 1.0, 0.0)
+    assert not np.asarray(out.valid).any()
+    out = motion.expand_jit(PRIMS, EMPTY_GRID, jnp.array([12.0, 7.0, 0.0]), 1.0, 0.0)
+    assert np.asarray(out.valid).all()

@@ -1,0 +1,97 @@
+"""Parking world: condition image, scenario files, the random generator."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from nhastar_jax import search, world
+
+
+def test_condition_image_values_and_arrows():
+    sc = world.load_fixed_scenario(2)
+    img = world.condition_image(sc)
+    assert img.shape == (150, 250) and img.dtype == np.uint8
+    assert set(np.unique(img)) == {0, 1, 2, 3}
+    for value, pose in ((2, sc.start), (3, sc.goal)):
+        r, c = int(pose[1] / 0.1), int(pose[0] / 0.1)
+        assert img[r, c] == value
+        rows, cols = np.nonzero(img == value)
+        centroid = np.array([cols.mean() + 0.5, rows.mean() + 0.5]) * 0.1
+        offset = centroid - pose[:2]
+        # the arrow extends along the heading, so its pixels' centroid lies ahead of the pose
+        assert offset @ np.array([math.cos(pose[2]), math.sin(pose[2])]) > 0.3
+    # kerb along the bottom is obstacle; the aisle is free
+    assert img[5, 100] == 1 and img[50, 50] in (0, 2, 3)
+
+
+def test_scenario_json_roundtrip(tmp_path):
+    sc = world.load_fixed_scenario(3)
+    p = tmp_path / "s.json"
+    world.save_scenario(sc, p)
+    back = world.load_scenario(p)
+    np.testing.assert_allclose(back.start, sc.start)
+    np.testing.assert_allclose(back.goal, sc.goal)
+    assert len(back.obstacles) == len(sc.obstacles)
+    np.testing.assert_allclose(back.obstacles[1], sc.obstacles[1], atol=1e-6)
+
+
+@pytest.mark.parametrize("mutate,needle", [
+    (lambda d: d.pop("start"), "missing field 'start'"),
+    (lambda d: d["goal"].update(heading_deg="north"), "goal: field 'heading_deg'"),
+    (lambda d: d["map"].pop("width_m"), "map: missing field 'width_m'"),
+    (lambda d: d["obstacles"].append([[0, 0], [1, 1]]), "obstacles[3]"),
+    (lambda d: d["start"].update(x=float("nan")), "start: field 'x'"),
+    (lambda d: d.update(vehicle={"wheelbase": 2.0}), "vehicle: unknown fields"),
+])
+def test_malformed_scenario_file_names_file_and_field(tmp_path, mutate, needle):
+    d = world.scenario_to_dict(world.load_fixed_scenario(1))
+    d["obstacles"] = d["obstacles"][:3]
+    mutate(d)
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(world.ScenarioError) as e:
+        world.load_scenario(p)
+    assert str(p) in str(e.value) and needle in str(e.value)
+
+
+def test_unparseable_and_missing_files(tmp_path):
+    p = tmp_path / "x.json"
+    p.write_text("{not json")
+    with pytest.raises(world.ScenarioError, match="not valid JSON"):
+        world.load_scenario(p)
+    with pytest.raises(world.ScenarioError, match="cannot read"):
+        world.load_scenario(tmp_path / "absent.json")
+
+
+def test_generator_is_reproducible_and_follows_the_paper():
+    check = search.make_pose_check()
+    a = world.sample_scenario(np.random.default_rng(7), pose_ok=check)
+    b = world.sample_scenario(np.random.default_rng(7), pose_ok=check)
+    np.testing.assert_array_equal(a.start, b.start)
+    np.testing.assert_array_equal(a.goal, b.goal)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        s = world.sample_scenario(rng, pose_ok=check)
+        assert s.start[2] in (0.0, math.pi)
+        assert s.goal[2] in (math.pi / 2, -math.pi / 2)
+        assert check(s, s.start) and check(s, s.goal)
+        assert world.footprint_clear(s, s.start) and world.footprint_clear(s, s.goal)
+
+
+def test_generator_rejects_collisions():
+    with pytest.raises(world.ScenarioError, match="collision"):
+        world.sample_scenario(np.random.default_rng(0), pose_ok=lambda s, p: False)
+    # a check that only rejects starts exhausts the tries and says so
+    with pytest.raises(world.ScenarioError, match="no collision-free start"):
+        world.sample_scenario(np.random.default_rng(0), max_tries=20,
+                              pose_ok=lambda s, p: abs(p[2]) == math.pi / 2)
+
+
+def test_fixed_scenarios_match_the_paper_headings():
+    assert math.degrees(world.load_fixed_scenario(2).start[2]) == pytest.approx(170.0)
+    assert math.degrees(world.load_fixed_scenario(3).start[2]) == pytest.approx(30.0)
+    goals = {tuple(np.round(world.load_fixed_scenario(n).goal, 3)) for n in (1, 2, 3, 4)}
+    assert len(goals) == 4
+    with pytest.raises(world.ScenarioError):
+        world.load_fixed_scenario(5)
