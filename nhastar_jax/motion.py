@@ -4,8 +4,8 @@ This is the reusable core: `make_primitives` tabulates the paper's 18 motion pri
 `make_grid` turns an obstacle distance field into the collision grid, and `expand` /
 `expand_batch` evaluate every action of one node (or of many nodes) in one jitted call.
 
-Collision model (conservative by construction). The body rectangle is covered by `n_discs`
-equal discs centred on its long axis. A pixel of `Grid.free` is True only when the exact
+Collision model (conservative by construction). The body rectangle is split into a lattice
+of `disc_rows` x `disc_cols` equal cells, each covered by the disc through its corners. A pixel of `Grid.free` is True only when the exact
 distance from its centre to every obstacle (and to the map boundary) is at least
 `r + res/sqrt(2) + margin`; since the distance function is 1-Lipschitz, any disc centre that
 falls in a free pixel has true clearance >= `r + margin`, so its disc, and with all discs the
@@ -53,14 +53,20 @@ class MotionConfig:
       step_m: arc length of one primitive (the paper's d).
       substep_m: upper bound on the spacing of collision-checked poses along a primitive.
       n_steer: steering angles, evenly spaced over [-max, max] (9 gives -40..40 deg by 10).
-      n_discs: discs covering the body rectangle.
+      disc_rows, disc_cols: lattice of covering discs across and along the body. 1 x 4 is
+        fast; tight cases (TPCAP) want a finer cover such as 4 x 12 on a 0.05 m grid.
       margin_m: guaranteed clearance of every accepted pose.
     """
     step_m: float = 2.5
     substep_m: float = 0.1
     n_steer: int = 9
-    n_discs: int = 4
+    disc_rows: int = 1
+    disc_cols: int = 4
     margin_m: float = 0.02
+
+    @property
+    def n_discs(self) -> int:
+        return self.disc_rows * self.disc_cols
 
     @property
     def n_substeps(self) -> int:
@@ -82,18 +88,21 @@ class Costs:
 
 class Discs(NamedTuple):
     """Disc cover of the body in the vehicle frame."""
-    centers_x_m: np.ndarray  # (D,) along the long axis, from the rear axle
+    centers_m: np.ndarray    # (D, 2) x forward from the rear axle, y to the left
     radius_m: float
     lateral_overhang_m: float
     end_overhang_m: float
 
 
-def disc_cover(vehicle: Vehicle, n_discs: int) -> Discs:
-    """Cover the body rectangle with `n_discs` equal discs on its long axis."""
-    seg = vehicle.length_m / n_discs
-    r = math.hypot(0.5 * seg, 0.5 * vehicle.width_m)
-    xs = -vehicle.rear_overhang_m + seg * (np.arange(n_discs) + 0.5)
-    return Discs(xs, r, r - 0.5 * vehicle.width_m, r - 0.5 * seg)
+def disc_cover(vehicle: Vehicle, motion: "MotionConfig") -> Discs:
+    """Cover the body rectangle with a rows x cols lattice of equal discs."""
+    rows, cols = motion.disc_rows, motion.disc_cols
+    seg_l, seg_w = vehicle.length_m / cols, vehicle.width_m / rows
+    r = math.hypot(0.5 * seg_l, 0.5 * seg_w)
+    xs = -vehicle.rear_overhang_m + seg_l * (np.arange(cols) + 0.5)
+    ys = -0.5 * vehicle.width_m + seg_w * (np.arange(rows) + 0.5)
+    centers = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    return Discs(centers, r, r - 0.5 * seg_w, r - 0.5 * seg_l)
 
 
 @struct.dataclass
@@ -147,11 +156,12 @@ def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionC
     k = motion.n_substeps
     s = motion.step_m * np.arange(1, k + 1) / k
     poses = arc_poses(steer[:, None], direction[:, None], s[None, :], vehicle.wheelbase_m)
-    discs = disc_cover(vehicle, motion.n_discs)
-    cx = discs.centers_x_m
-    dx = poses[..., None, 0] + np.cos(poses[..., None, 2]) * cx
-    dy = poses[..., None, 1] + np.sin(poses[..., None, 2]) * cx
-    body = np.stack([cx, np.zeros_like(cx)], axis=-1)
+    discs = disc_cover(vehicle, motion)
+    cx, cy = discs.centers_m[:, 0], discs.centers_m[:, 1]
+    c, sn = np.cos(poses[..., None, 2]), np.sin(poses[..., None, 2])
+    dx = poses[..., None, 0] + c * cx - sn * cy
+    dy = poses[..., None, 1] + sn * cx + c * cy
+    body = discs.centers_m
     return Primitives(
         local_poses=jnp.asarray(poses, jnp.float32),
         local_discs=jnp.asarray(np.stack([dx, dy], axis=-1), jnp.float32),

@@ -24,7 +24,8 @@ def expand_np(pose, prev_dir: float, prev_steer: float, free: np.ndarray, origin
     steers = np.linspace(-vehicle.max_steer_rad, vehicle.max_steer_rad, motion.n_steer)
     k = motion.n_substeps
     s = motion.step_m * np.arange(1, k + 1) / k
-    discs = disc_cover(vehicle, motion.n_discs)
+    discs = disc_cover(vehicle, motion)
+    disc_x, disc_y = discs.centers_m[:, 0], discs.centers_m[:, 1]
     h, w = free.shape
     paths, costs_out, valid = [], [], []
     for direction in (1.0, -1.0):
@@ -44,8 +45,9 @@ def expand_np(pose, prev_dir: float, prev_steer: float, free: np.ndarray, origin
             paths.append(np.stack([xs, ys, ths_w], axis=-1))
             ok = np.isfinite([x0, y0, th0]).all()
             if ok:
-                px = xs[:, None] + np.cos(ths)[:, None] * discs.centers_x_m[None, :]
-                py = ys[:, None] + np.sin(ths)[:, None] * discs.centers_x_m[None, :]
+                c, sn = np.cos(ths)[:, None], np.sin(ths)[:, None]
+                px = xs[:, None] + c * disc_x[None, :] - sn * disc_y[None, :]
+                py = ys[:, None] + sn * disc_x[None, :] + c * disc_y[None, :]
                 col = np.floor((px - origin_xy[0]) / resolution_m)
                 row = np.floor((py - origin_xy[1]) / resolution_m)
                 inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)

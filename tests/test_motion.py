@@ -146,7 +146,7 @@ def test_obstacle_at_each_corner_and_side_is_detected(where):
 @pytest.mark.parametrize("side", ["left", "right", "front", "rear"])
 def test_pose_clearing_obstacle_by_more_than_margin_is_accepted(side):
     pose = np.array([12.0, 7.0, 0.0])
-    discs = motion.disc_cover(VEH, MOT.n_discs)
+    discs = motion.disc_cover(VEH, MOT)
     slack = 0.1 * math.sqrt(2) + MOT.margin_m + 0.03
     over = discs.lateral_overhang_m if side in ("left", "right") else discs.end_overhang_m
     gap = over + slack
@@ -167,7 +167,7 @@ def test_random_poses_agree_with_exact_shapely_check():
     bounds = sg.box(0, 0, LOT.width_m, LOT.height_m)
     poses = np.c_[rng.uniform(0, 25, 3000), rng.uniform(0, 15, 3000), rng.uniform(-math.pi, math.pi, 3000)]
     ok = np.asarray(motion.poses_free(PRIMS, LOT_GRID, jnp.asarray(poses, jnp.float32)))
-    discs = motion.disc_cover(VEH, MOT.n_discs)
+    discs = motion.disc_cover(VEH, MOT)
     worst = max(discs.lateral_overhang_m, discs.end_overhang_m) + 0.1 * math.sqrt(2) * 2 + MOT.margin_m
     accepted_far = 0
     for pose, acc in zip(poses, ok):

@@ -1,0 +1,94 @@
+"""Matplotlib figures: scenarios, condition images, planned paths, distribution maps."""
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon as MplPolygon  # noqa: E402
+
+from nhastar_jax import geometry  # noqa: E402
+from nhastar_jax.world import Scenario  # noqa: E402
+
+
+def _extent(s: Scenario):
+    ox, oy = s.origin
+    return (ox, ox + s.width_m, oy, oy + s.height_m)
+
+
+def draw_scenario(ax, s: Scenario, show_grid: bool = False):
+    """Obstacles (grey), map boundary, start (green) and goal (red) arrows with body outlines."""
+    ox, oy = s.origin
+    ax.add_patch(MplPolygon([[ox, oy], [ox + s.width_m, oy], [ox + s.width_m, oy + s.height_m],
+                             [ox, oy + s.height_m]], closed=True, fill=False, ec="k", lw=1))
+    for p in s.obstacles:
+        ax.add_patch(MplPolygon(p, closed=True, fc="0.55", ec="0.3", lw=0.8))
+    v = s.vehicle_or_default
+    for pose, col in ((s.start, "tab:green"), (s.goal, "tab:red")):
+        rect = geometry.footprint_corners(pose[None], v.length_m, v.width_m, v.rear_overhang_m)[0]
+        ax.add_patch(MplPolygon(rect, closed=True, fill=False, ec=col, lw=1.5))
+        ax.arrow(pose[0], pose[1], 1.5 * math.cos(pose[2]), 1.5 * math.sin(pose[2]),
+                 head_width=0.5, head_length=0.5, fc=col, ec=col, length_includes_head=True)
+    ax.set_xlim(ox - 0.5, ox + s.width_m + 0.5)
+    ax.set_ylim(oy - 0.5, oy + s.height_m + 0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def draw_dmap(ax, s: Scenario, dmap: np.ndarray, threshold: float | None = None):
+    """Distribution map in blue (transparent where zero), optional threshold contour."""
+    cmap = plt.get_cmap("Blues").copy()
+    cmap.set_under(alpha=0.0)
+    ax.imshow(np.asarray(dmap), origin="lower", extent=_extent(s), cmap=cmap, vmin=1e-3,
+              vmax=1.0, alpha=0.8, interpolation="nearest")
+    if threshold is not None:
+        xs = s.origin[0] + (np.arange(dmap.shape[1]) + 0.5) * s.resolution_m
+        ys = s.origin[1] + (np.arange(dmap.shape[0]) + 0.5) * s.resolution_m
+        ax.contour(xs, ys, dmap, levels=[threshold], colors="tab:blue", linewidths=0.6)
+
+
+def draw_result(ax, s: Scenario, result, color="tab:purple", outlines: bool = True,
+                expanded: bool = True):
+    """Expanded nodes (yellow), the path and body outlines along it."""
+    if expanded and len(result.expanded_xy):
+        ax.scatter(result.expanded_xy[:, 0], result.expanded_xy[:, 1], s=9, c="gold",
+                   edgecolors="darkgoldenrod", linewidths=0.3, zorder=3, label="expanded nodes")
+    if result.success:
+        p = result.path
+        ax.plot(p[:, 0], p[:, 1], "-", c=color, lw=1.6, zorder=4)
+        if outlines:
+            v = s.vehicle_or_default
+            idx = np.unique(np.r_[np.arange(0, len(p), 12), len(p) - 1])
+            for rect in geometry.footprint_corners(p[idx, :3], v.length_m, v.width_m, v.rear_overhang_m):
+                ax.add_patch(MplPolygon(rect, closed=True, fill=False, ec=color, lw=0.5, alpha=0.5))
+
+
+def result_figure(s: Scenario, result, path: str, title: str = "", dmap=None, threshold=None):
+    fig, ax = plt.subplots(figsize=(9, 5.8 * s.height_m / max(s.width_m, 1) + 1.2))
+    if dmap is not None:
+        draw_dmap(ax, s, dmap, threshold)
+    draw_scenario(ax, s)
+    draw_result(ax, s, result)
+    ax.set_title(title or s.name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def scenario_figure(s: Scenario, condition: np.ndarray, path: str):
+    """The scenario in metres beside its condition image (0/1/2/3)."""
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.6))
+    draw_scenario(axes[0], s)
+    axes[0].set_title(f"{s.name}: polygons")
+    im = axes[1].imshow(condition, origin="lower", extent=_extent(s), cmap="viridis", vmin=0,
+                        vmax=3, interpolation="nearest")
+    axes[1].set_title("condition image (0 free, 1 obstacle, 2 start, 3 goal)")
+    axes[1].set_aspect("equal")
+    fig.colorbar(im, ax=axes[1], ticks=[0, 1, 2, 3], fraction=0.03)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,66 @@
+"""Import of TPCAP benchmark cases (Trajectory Planning Competition for Automated Parking)."""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from nhastar_jax.motion import MotionConfig, Vehicle
+from nhastar_jax.world import Scenario, ScenarioError
+
+#: The benchmark's vehicle (wheelbase 2.8, overhangs 0.96 / 0.929, width 1.942, steer 0.75 rad).
+TPCAP_VEHICLE = Vehicle(wheelbase_m=2.8, length_m=0.96 + 2.8 + 0.929, width_m=1.942,
+                        rear_overhang_m=0.929, max_steer_rad=0.75)
+
+
+#: Motion settings for TPCAP's tight slots: a fine disc cover on a 0.05 m grid keeps the
+#: collision model's conservatism near 0.12 m sideways and 0.17 m at the bumpers.
+TPCAP_MOTION = MotionConfig(disc_rows=4, disc_cols=12)
+
+
+def load_tpcap(path: str | os.PathLike, margin_m: float = 3.0, resolution_m: float = 0.05,
+               max_extent_m: float = 80.0) -> Scenario:
+    """Read one TPCAP `CaseN.csv` into a Scenario.
+
+    Coordinates are re-centred in float64 on the midpoint of start and goal before anything
+    else (some cases lie ~1e9 m from the origin), headings are wrapped to [-pi, pi), and the map
+    is the bounding box of obstacles, start and goal grown by `margin_m`, clipped to
+    `max_extent_m` around the centre, with its size rounded up to whole pixels.
+
+    Raises:
+      ScenarioError: unreadable file or a malformed record, naming the file.
+    """
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read TPCAP case ({e.strerror})") from e
+    try:
+        vals = np.array([float(v) for v in text.replace("\r", "").replace("\n", ",").split(",")
+                         if v.strip()], dtype=np.float64)
+    except ValueError as e:
+        raise ScenarioError(f"{path}: not a comma-separated list of numbers ({e})") from e
+    if len(vals) < 7:
+        raise ScenarioError(f"{path}: too short for a TPCAP case ({len(vals)} numbers)")
+    start, goal, n_obs = vals[0:3], vals[3:6], int(vals[6])
+    counts = vals[7:7 + n_obs].astype(int)
+    coords = vals[7 + n_obs:]
+    if n_obs < 0 or len(counts) != n_obs or np.any(counts < 3) or len(coords) != 2 * counts.sum():
+        raise ScenarioError(f"{path}: obstacle counts do not match the coordinates")
+    centre = 0.5 * (start[:2] + goal[:2])
+    pts = coords.reshape(-1, 2) - centre
+    polys, i = [], 0
+    for n in counts:
+        polys.append(pts[i:i + n].copy())
+        i += n
+    s = np.array([*(start[:2] - centre), math.remainder(start[2], 2 * math.pi)])
+    g = np.array([*(goal[:2] - centre), math.remainder(goal[2], 2 * math.pi)])
+    allpts = np.concatenate([pts, s[None, :2], g[None, :2]])
+    lo = np.maximum(allpts.min(0) - margin_m, -max_extent_m)
+    hi = np.minimum(allpts.max(0) + margin_m, max_extent_m)
+    size = np.ceil((hi - lo) / resolution_m) * resolution_m
+    name = os.path.splitext(os.path.basename(str(path)))[0]
+    return Scenario(width_m=float(size[0]), height_m=float(size[1]), resolution_m=resolution_m,
+                    obstacles=tuple(polys), start=s, goal=g, vehicle=TPCAP_VEHICLE,
+                    origin=(float(lo[0]), float(lo[1])), name=f"tpcap-{name}")
