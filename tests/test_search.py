@@ -1,0 +1,138 @@
+"""Hybrid A*: solves the shipped scenarios with paths the independent checker accepts."""
+import dataclasses
+import glob
+import math
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from nhastar_jax import checker, search, tpcap, world
+
+from conftest import SHARED_TPCAP
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_fixed_scenarios_solved_and_valid(n, fixed_problems, config):
+    pr = fixed_problems[n]
+    r = search.plan(pr, config)
+    assert r.success, r.reason
+    rep = checker.check_path(pr.scenario, r.path)
+    assert rep.ok, rep.problems
+    assert np.hypot(*(r.path[-1, :2] - pr.scenario.goal[:2])) <= 0.1
+    assert r.path_length_m > np.hypot(*(pr.scenario.goal[:2] - pr.scenario.start[:2]))
+    assert r.open_list_nodes >= r.expanded_nodes >= 1
+    assert r.time_s >= r.search_time_s > 0 and r.inference_time_s is None
+
+
+def test_deterministic(fixed_problems, config):
+    a = search.plan(fixed_problems[2], config)
+    b = search.plan(fixed_problems[2], config)
+    np.testing.assert_array_equal(a.path, b.path)
+    assert (a.expanded_nodes, a.open_list_nodes) == (b.expanded_nodes, b.open_list_nodes)
+
+
+def _with(sc, **kw):
+    return dataclasses.replace(sc, **kw)
+
+
+@pytest.mark.parametrize("field,pose,needle", [
+    ("start", [40.0, 5.0, 0.0], "start (40.00, 5.00) is off the map"),
+    ("goal", [12.0, -3.0, 0.0], "goal (12.00, -3.00) is off the map"),
+    ("start", [1.5, 12.0, 0.0], "start (1.50, 12.00, 0.0 deg) is in collision"),
+    ("goal", [float("nan"), 5.0, 0.0], "goal pose must be 3 finite numbers"),
+])
+def test_bad_queries_raise_clear_errors(field, pose, needle, config):
+    sc = _with(world.load_fixed_scenario(1), **{field: np.array(pose)})
+    with pytest.raises(search.PlanningError) as e:
+        search.plan(search.prepare(sc, config), config)
+    assert needle in str(e.value)
+
+
+def test_enclosed_goal_ends_with_open_list_exhausted(config):
+    sc = world.load_fixed_scenario(1)
+    gx, gy = sc.goal[:2]
+    # box the target slot in (walls on its lines, a bar across its mouth): nothing reaches the goal
+    def box(x0, y0, x1, y1):
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    walls = (box(gx - 1.45, 8.0, gx - 1.35, 15.0), box(gx + 1.35, 8.0, gx + 1.45, 15.0),
+             box(gx - 1.45, 8.0, gx + 1.45, 8.2))
+    sealed = _with(sc, obstacles=sc.obstacles + walls)
+    pr = search.prepare(sealed, config)
+    r = search.plan(pr, config)
+    # the obstacle-aware heuristic already knows: every successor has infinite cost-to-go
+    assert not r.success and r.reason == "open list exhausted" and len(r.path) == 0
+    assert r.expanded_nodes == 1
+    blind = dataclasses.replace(config, search=dataclasses.replace(config.search, use_holonomic=False))
+    r = search.plan(pr, blind)
+    assert not r.success and r.reason == "open list exhausted" and r.expanded_nodes > 50
+
+
+def test_budget_is_respected(config):
+    sc = world.load_fixed_scenario(4)
+    tight = dataclasses.replace(config, search=dataclasses.replace(
+        config.search, max_expansions=3, analytic_every_m=1e9))
+    pr = search.prepare(sc, tight)
+    r = search.plan(pr, tight)
+    assert not r.success and r.reason == "expansion budget reached (3)" and r.expanded_nodes == 3
+    quick = dataclasses.replace(config, search=dataclasses.replace(
+        config.search, time_limit_s=1e-4, analytic_every_m=1e9))
+    r = search.plan(pr, quick)
+    assert not r.success and r.reason.startswith("time limit reached")
+
+
+def test_heuristic_switches_still_plan(fixed_problems, config):
+    for rs, holo in ((True, False), (False, True)):
+        cfg = dataclasses.replace(config, search=dataclasses.replace(config.search, use_rs=rs, use_holonomic=holo))
+        r = search.plan(fixed_problems[2], cfg)
+        assert r.success and checker.check_path(fixed_problems[2].scenario, r.path).ok
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10 ** 6), heading=st.sampled_from([None, None, 0.5, 2.6, -1.2]))
+def test_random_scenarios_give_valid_paths(seed, heading, config):
+    sc = world.sample_scenario(np.random.default_rng(seed), pose_ok=search.make_pose_check(config),
+                               start_heading=heading)
+    r = search.plan(search.prepare(sc, config), config)
+    assert r.success, r.reason
+    rep = checker.check_path(sc, r.path)
+    assert rep.ok, rep.problems
+
+
+TPCAP_FILES = sorted(glob.glob(os.path.join(SHARED_TPCAP, "Case*.csv")))
+
+
+@pytest.mark.skipif(not TPCAP_FILES, reason="../shared/tpcap not present")
+@pytest.mark.parametrize("path", TPCAP_FILES[:6], ids=os.path.basename)
+def test_tpcap_paths_are_valid_when_found(path):
+    cfg = search.PlannerConfig(motion=tpcap.TPCAP_MOTION)
+    sc = tpcap.load_tpcap(path)
+    r = search.plan(search.prepare(sc, cfg), cfg)
+    assert r.success, r.reason
+    rep = checker.check_path(sc, r.path)
+    assert rep.ok, rep.problems
+
+
+def test_own_small_tpcap_style_case(tmp_path, config):
+    # A case written in TPCAP's format, far from the origin, with an unnormalised heading.
+    off = 1.0e9
+    start = (off + 2.0, off + 5.0, 2 * math.pi)
+    goal = (off + 14.0, off + 2.2, -2 * math.pi)
+    wall = [(off - 3, off + 0.4), (off + 22, off + 0.4), (off + 22, off - 1), (off - 3, off - 1)]
+    car = [(off + 8, off + 1.0), (off + 10, off + 1.0), (off + 10, off + 3), (off + 8, off + 3)]
+    vals = [*start, *goal, 2, 4, 4] + [c for xy in wall + car for c in xy]
+    p = tmp_path / "Case0.csv"
+    p.write_text(",".join(repr(float(v)) for v in vals) + "\r\n")
+    sc = tpcap.load_tpcap(p)
+    assert abs(sc.start[0]) < 50 and -math.pi <= sc.goal[2] < math.pi
+    cfg = search.PlannerConfig(motion=tpcap.TPCAP_MOTION)
+    r = search.plan(search.prepare(sc, cfg), cfg)
+    assert r.success and checker.check_path(sc, r.path).ok
+
+
+def test_malformed_tpcap_file(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("1,2,3,4,5,6,2,4,4,0,0,1,1")
+    with pytest.raises(world.ScenarioError, match="bad.csv: obstacle counts"):
+        tpcap.load_tpcap(p)
