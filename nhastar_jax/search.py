@@ -275,21 +275,24 @@ class _Search:
 
 
 def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
-         guidance: Guidance | None = None, seed: int = 0, fallback: bool = True) -> PlanResult:
+         guidance: Guidance | None = None, seed: int = 0, fallback: bool = True,
+         action_order: np.ndarray | None = None) -> PlanResult:
     """Plan from the scenario's start to its goal.
 
     With `guidance`, successors are pruned as in Algorithm 2 (seeded by `seed`); if that search
     fails and `fallback` is set, the unguided search runs and both attempts are reported
-    together. Compilation is done before the clock starts.
+    together. Compilation is done before the clock starts. `action_order` (a permutation of
+    the action indices) sets the order successors are offered to the open list, which decides
+    ties: the paper's way of diversifying expert paths.
 
     Raises:
       PlanningError: start or goal off the map, non-finite or in collision.
     """
     validate_query(problem)
     warmup(problem, config, guided=guidance is not None)
-    result = _plan_once(problem, config, guidance, seed)
+    result = _plan_once(problem, config, guidance, seed, action_order)
     if guidance is not None and not result.success and fallback:
-        second = _plan_once(problem, config, None, seed)
+        second = _plan_once(problem, config, None, seed, action_order)
         second.fallback = True
         second.reason = f"guided search failed ({result.reason}); unguided: {second.reason}"
         for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
@@ -347,7 +350,7 @@ def _step_args(problem: Problem, config: PlannerConfig, hmap, guided: bool,
 
 
 def _plan_once(problem: Problem, config: PlannerConfig, guidance: Guidance | None,
-               seed: int) -> PlanResult:
+               seed: int, action_order: np.ndarray | None = None) -> PlanResult:
     sc, s, costs = problem.scenario, config.search, config.costs
     veh = problem.vehicle
     rho = veh.min_turn_radius_m
@@ -362,6 +365,9 @@ def _plan_once(problem: Problem, config: PlannerConfig, guidance: Guidance | Non
     steer_tab = np.asarray(problem.prims.steer, np.float64)
     dir_tab = np.asarray(problem.prims.direction, np.float64)
     zeros_u = np.zeros(n_act, np.float32)
+    order = None if action_order is None else np.asarray(action_order, dtype=np.int64)
+    if order is not None and sorted(order.tolist()) != list(range(n_act)):
+        raise ValueError(f"action_order must be a permutation of 0..{n_act - 1}")
 
     st = _Search()
     start = tuple(float(v) for v in sc.start)
@@ -417,7 +423,8 @@ def _plan_once(problem: Problem, config: PlannerConfig, guidance: Guidance | Non
         if guidance is not None:
             pruned_total += int(np.count_nonzero(flags >= 2))
         g = st.g[nid]
-        for a in np.flatnonzero(flags == 1.0):
+        kept = np.flatnonzero(flags == 1.0) if order is None else order[flags[order] == 1.0]
+        for a in kept:
             row = out[a]
             ckey = int(row[5])
             if ckey in closed:

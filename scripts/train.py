@@ -1,0 +1,69 @@
+#!/usr/bin/env python
+"""Train the CVAE on an expert dataset and write Orbax checkpoints.
+
+Example:
+  python scripts/make_dataset.py --out data/train.npz     # once
+  python scripts/train.py --data data/train.npz --workdir runs/cvae
+  python scripts/train.py --data data/train.npz --workdir runs/cvae --resume   # continue
+
+Writes WORKDIR/latest and WORKDIR/best (full training state), history.json and loss.png;
+--export PATH also writes a small inference checkpoint (float16) of the best model.
+"""
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from nhastar_jax import cli, dataset, training  # noqa: E402
+from nhastar_jax.config import ConfigError, read_json  # noqa: E402
+from nhastar_jax.progress import Progress  # noqa: E402
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default=os.path.join(cli.REPO, "configs", "train.json"))
+    p.add_argument("--data", default="data/train.npz")
+    p.add_argument("--workdir", default="runs/cvae")
+    p.add_argument("--epochs", type=int, help="override the config's epochs")
+    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--resume", action="store_true", help="continue from WORKDIR/latest")
+    p.add_argument("--export", help="write an inference checkpoint of the best model here")
+    a = p.parse_args(argv)
+    try:
+        d = read_json(a.config)
+        if a.epochs is not None:
+            d["epochs"] = a.epochs
+        if a.seed is not None:
+            d["seed"] = a.seed
+        try:
+            cfg = training.TrainConfig.from_dict(d, a.config)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(str(e)) from e
+        if not os.path.exists(a.data):
+            raise dataset.DatasetError(f"{a.data}: no dataset there; make one with scripts/make_dataset.py")
+        data = dataset.load(a.data)
+        t0 = time.perf_counter()
+        res = training.train_and_evaluate(cfg, data, a.workdir, resume=a.resume,
+                                          progress_factory=lambda n, desc: Progress(n, desc))
+    except (ConfigError, dataset.DatasetError, training.CheckpointError, training.TrainingError) as e:
+        cli.fail(str(e))
+    wall = time.perf_counter() - t0
+    hist = res["history"]
+    best = min(hist, key=lambda h: h["val_loss"]) if hist else None
+    summary = {"epochs": len(hist), "wall_time_s": wall,
+               "mean_epoch_time_s": sum(h["epoch_time_s"] for h in hist) / max(1, len(hist)),
+               "best": best}
+    print(json.dumps(summary, indent=1))
+    if a.export:
+        m = training.load_model(os.path.join(a.workdir, "best"))
+        meta = {"dataset": data["metadata"].get("config_key"), "dataset_counts": data["metadata"]["counts"],
+                "train_config": cfg.to_dict(), "history": hist, "best": best}
+        training.save_inference_model(a.export, m.params, m.stats, m.config, meta)
+        print(f"wrote {a.export}")
+
+
+if __name__ == "__main__":
+    main()
