@@ -14,6 +14,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from nhastar_jax import checker, cli, search, world  # noqa: E402
 from nhastar_jax.config import ConfigError  # noqa: E402
+from nhastar_jax.training import CheckpointError  # noqa: E402
 
 
 def main(argv=None):
@@ -28,19 +29,20 @@ def main(argv=None):
     try:
         sc, cfg, label = cli.scenario_from_args(a)
         problem = search.prepare(sc, cfg)
+        search.validate_query(problem)
         guidance = dmap = threshold = None
         if a.planner == "neural":
             from nhastar_jax import guidance as guidance_lib
             guide = guidance_lib.load_guide(a.checkpoint)
             guidance = guide.guidance_for(sc, seed=a.seed)
-            dmap, threshold = guidance.dmap, guidance.threshold
+            if guidance is None:
+                print("note: guidance unavailable for this map (the model knows 25 x 15 m at "
+                      "0.1 m only); planning unguided", file=sys.stderr)
+            else:
+                dmap, threshold = guidance.dmap, guidance.threshold
         r = search.plan(problem, cfg, guidance=guidance, seed=a.seed)
-    except (world.ScenarioError, ConfigError, search.PlanningError) as e:
+    except (world.ScenarioError, ConfigError, search.PlanningError, CheckpointError) as e:
         cli.fail(str(e))
-    except Exception as e:  # checkpoint problems and the like: say what, not a traceback
-        if type(e).__name__ in ("CheckpointError",):
-            cli.fail(str(e))
-        raise
     report = checker.check_path(sc, r.path) if r.success else None
     row = {"scenario": label, "planner": a.planner, "success": r.success,
            "time_ms": 1e3 * r.time_s, "expanded": r.expanded_nodes, "open_list": r.open_list_nodes,
