@@ -326,7 +326,6 @@ def merge(cfg: DatasetConfig, workdir: str, out: str, n_chunks: int) -> dict:
             "config_key": cfg.key(), "seed": cfg.seed, "num_scenarios": int(len(split)),
             "counts": {s: int(np.sum(split == i)) for i, s in enumerate(SPLITS)},
             "resampled_unsolvable": int(cat("resamples").sum()),
-            "expert_plan_time_s": {"mean": float(ptimes.mean()), "max": float(ptimes.max())},
             "image_shape": list(parts[0]["condition"].shape[1:]),
             "layout": "rows are y upwards (origin='lower'), 0.1 m pixels"}
     arrays = {"index": cat("index"), "condition": cat("condition"), "target": cat("target"),
@@ -337,6 +336,8 @@ def merge(cfg: DatasetConfig, workdir: str, out: str, n_chunks: int) -> dict:
               "paths_per_scenario": cat("paths_per_scenario"),
               "metadata": np.array(json.dumps(meta, sort_keys=True))}
     save_npz(out, arrays)
+    # Timings differ from run to run, so they are returned but kept out of the file's bytes.
+    meta["expert_plan_time_s"] = {"mean": float(ptimes.mean()), "max": float(ptimes.max())}
     return meta
 
 
