@@ -262,30 +262,40 @@ def best_words(valid, seg, turn_radius_m: float, max_paths: int = 3):
 
 
 def sample_path(start, segments_m, kinds, turn_radius_m: float, step_m: float = 0.1):
-    """Dense poses along a word, exact arcs, spacing <= step_m.
+    """Dense poses along a word, exact arcs, spacing <= step_m (one vectorised pass).
 
     Returns:
       poses (N, 3) excluding the start pose, directions (N,) +-1, steer kinds (N,) of the
-      segment each pose ends.
+      segment each pose lies on.
     """
-    x, y, th = (float(v) for v in start)
-    poses, dirs, kind_out = [], [], []
-    for seg, kind in zip(segments_m, kinds):
-        if abs(seg) < 1e-9:
-            continue
-        n = max(1, math.ceil(abs(seg) / step_m - 1e-9))
-        s = np.arange(1, n + 1) * (seg / n)                  # signed arc length
-        kappa = kind / turn_radius_m
-        if kind == 0:
-            xs, ys, ths = x + s * math.cos(th), y + s * math.sin(th), np.full(n, th)
-        else:
-            ths = th + s * kappa
-            xs = x + (np.sin(ths) - math.sin(th)) / kappa
-            ys = y - (np.cos(ths) - math.cos(th)) / kappa
-        poses.append(np.stack([xs, ys, ths], -1))
-        dirs.append(np.full(n, 1.0 if seg > 0 else -1.0))
-        kind_out.append(np.full(n, kind))
-        x, y, th = float(xs[-1]), float(ys[-1]), float(ths[-1])
-    if not poses:
+    seg = np.asarray(segments_m, np.float64)
+    kinds = np.asarray(kinds)
+    keep = np.abs(seg) >= 1e-9
+    seg, kinds = seg[keep], kinds[keep]
+    if len(seg) == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
-    return np.concatenate(poses), np.concatenate(dirs), np.concatenate(kind_out)
+    n = np.maximum(1, np.ceil(np.abs(seg) / step_m - 1e-9)).astype(int)
+    # pose at the start of every segment
+    x, y, th = (float(v) for v in start)
+    starts = []
+    for l, k in zip(seg, kinds):
+        starts.append((x, y, th))
+        if k == 0:
+            x, y = x + l * math.cos(th), y + l * math.sin(th)
+        else:
+            kap = k / turn_radius_m
+            th2 = th + l * kap
+            x, y = x + (math.sin(th2) - math.sin(th)) / kap, y - (math.cos(th2) - math.cos(th)) / kap
+            th = th2
+    which = np.repeat(np.arange(len(seg)), n)
+    frac = np.concatenate([np.arange(1, m + 1) / m for m in n])
+    s_arc = frac * seg[which]                                    # signed arc within the segment
+    st = np.asarray(starts)[which]
+    k = kinds[which].astype(np.float64)
+    kap = k / turn_radius_m
+    curved = k != 0
+    safe = np.where(curved, kap, 1.0)
+    ths = st[:, 2] + s_arc * kap
+    xs = np.where(curved, st[:, 0] + (np.sin(ths) - np.sin(st[:, 2])) / safe, st[:, 0] + s_arc * np.cos(st[:, 2]))
+    ys = np.where(curved, st[:, 1] - (np.cos(ths) - np.cos(st[:, 2])) / safe, st[:, 1] + s_arc * np.sin(st[:, 2]))
+    return np.stack([xs, ys, ths], -1), np.where(seg[which] > 0, 1.0, -1.0), kinds[which]

@@ -455,34 +455,37 @@ def _plan_once(problem: Problem, config: PlannerConfig, guidance: Guidance | Non
 
 
 def _analytic(problem: Problem, config: PlannerConfig, pose, prev_dir, prev_steer):
-    """Try the shortest Reeds-Shepp words from `pose` to the goal; the cheapest free one wins."""
+    """Try the shortest Reeds-Shepp words from `pose` to the goal, cheapest first.
+
+    Words are priced with the search's costs, sampled, and collision-checked in one batched
+    call; the cheapest free word wins.
+    """
     veh, costs = problem.vehicle, config.costs
     rho = veh.min_turn_radius_m
     words = reeds_shepp.shortest_paths(pose, problem.scenario.goal, rho,
                                        config.search.analytic_paths)
-    if not words:
+    priced = []
+    for seg, kinds in words:
+        c, pd, ps = 0.0, prev_dir, prev_steer
+        for l, k in zip(seg, kinds):
+            if abs(l) < 1e-9:
+                continue
+            d = 1.0 if l > 0 else -1.0
+            st = float(k) * veh.max_steer_rad
+            c += _segment_cost(costs, abs(l), d, st, pd, ps, veh.max_steer_rad)
+            pd, ps = d, st
+        priced.append((c, seg, kinds))
+    if not priced:
         return None
-    samples = [reeds_shepp.sample_path(pose, seg, kinds, rho, config.motion.substep_m)
-               for seg, kinds in words]
-    ok = check_poses(problem.prims, problem.grid, np.concatenate([p for p, _, _ in samples]))
-    scored = []
-    i = 0
-    for (seg, kinds), (poses, dirs, _) in zip(words, samples):
-        n = len(poses)
-        if ok[i:i + n].all():
-            c, pd, ps = 0.0, prev_dir, prev_steer
-            for l, k in zip(seg, kinds):
-                if abs(l) < 1e-9:
-                    continue
-                d = 1.0 if l > 0 else -1.0
-                st = float(k) * veh.max_steer_rad
-                c += _segment_cost(costs, abs(l), d, st, pd, ps, veh.max_steer_rad)
-                pd, ps = d, st
-            scored.append((c, poses, dirs, float(np.abs(seg).sum())))
-        i += n
-    if not scored:
-        return None
-    return min(scored, key=lambda t: t[0])
+    samples = [reeds_shepp.sample_path(pose, seg, kinds, rho, config.motion.substep_m)[:2]
+               for _, seg, kinds in priced]
+    ok = check_poses(problem.prims, problem.grid, np.concatenate([p for p, _ in samples]))
+    best, i = None, 0
+    for (c, seg, _), (poses, dirs) in zip(priced, samples):
+        if ok[i:i + len(poses)].all() and (best is None or c < best[0]):
+            best = (c, poses, dirs, float(np.abs(seg).sum()))
+        i += len(poses)
+    return best
 
 
 def _reconstruct(problem: Problem, config: PlannerConfig, st: _Search, nid: int, shot):
