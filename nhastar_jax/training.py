@@ -37,6 +37,7 @@ class TrainConfig:
     epochs: int = 20
     seed: int = 0
     log_every: int = 1
+    flip_augment: bool = True
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -83,9 +84,16 @@ def make_train_step(graphdef, cfg: TrainConfig, tx: optax.GradientTransformation
 
     @jax.jit
     def train_step(state, cond, target, key):
-        eps = jax.random.normal(key, (cond.shape[0], cfg.model.latent_dim))
+        k_eps, k_flip = jax.random.split(key)
+        eps = jax.random.normal(k_eps, (cond.shape[0], cfg.model.latent_dim))
         c = jax.vmap(cvae.encode_condition_image)(cond)
         xi = jnp.asarray(target, jnp.float32)
+        if cfg.flip_augment:
+            # The lot is mirror-symmetric across x = W/2: a mirrored scenario (headings
+            # pi - theta, arrows mirrored with it) is another valid scenario with mirrored paths.
+            flip = jax.random.bernoulli(k_flip, 0.5, (cond.shape[0],))
+            c = jnp.where(flip[:, None, None, None], c[:, :, ::-1], c)
+            xi = jnp.where(flip[:, None, None], xi[:, :, ::-1], xi)
         (loss, (stats, rec, kl)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state["params"], state["stats"], c, xi, eps)
         updates, opt_state = tx.update(grads, state["opt"], state["params"])
