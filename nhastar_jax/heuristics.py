@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -95,6 +96,27 @@ class RSTable:
 
 @functools.lru_cache(maxsize=4)
 def _rs_table_np(extent: float, res: float, n_yaw: int) -> np.ndarray:
+    """The table, cached on disk (it takes seconds to compute and never changes)."""
+    cache_dir = os.environ.get("NHASTAR_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "nhastar_jax"))
+    path = os.path.join(cache_dir, f"rs_table_v1_{extent:g}_{res:g}_{n_yaw}.npy")
+    try:
+        table = np.load(path)
+        if table.shape == (int(round(extent / res)) + 1,) * 2 + (n_yaw,):
+            return table
+    except (OSError, ValueError):
+        pass
+    table = _compute_rs_table(extent, res, n_yaw)
+    try:
+        os.makedirs(cache_dir, exist_ok=True)
+        tmp = f"{path}.{os.getpid()}.tmp.npy"
+        np.save(tmp, table)
+        os.replace(tmp, path)
+    except OSError:
+        pass     # a read-only home only costs the recomputation next time
+    return table
+
+
+def _compute_rs_table(extent: float, res: float, n_yaw: int) -> np.ndarray:
     n = int(round(extent / res)) + 1
     x = np.arange(n) * res
     phi = -np.pi + np.arange(n_yaw) * (2 * np.pi / n_yaw)

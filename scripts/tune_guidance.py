@@ -3,9 +3,9 @@
 
 For every validation scenario of the dataset it decodes the distribution map and measures, per
 threshold, the recall of expert-path pixels and the fraction of free space above it; then it
-runs conventional and neural Hybrid A* on a subset for each tau and picks the tau with the
-largest median open-list reduction whose success rate matches the baseline and whose median
-path-cost ratio is at most 1.05. Writes configs/guidance.json (with the sweep) and a figure.
+runs conventional and neural Hybrid A* on a subset for each tau and picks the (K, tau) with the
+lowest median time ratio (inference included) whose success rate matches the baseline and whose
+median path-cost ratio is at most 1.05. Writes configs/guidance.json (with the sweep) and a figure.
 
 Example: python scripts/tune_guidance.py --data data/train.npz
 """
@@ -66,45 +66,58 @@ def main(argv=None):
     print("Map quality on the validation split (mean over scenarios):")
     print(cli.table(rows, ["K", "tau", "recall", "free_above"]))
 
-    k_best = max(a.samples)
-    guide = guidance.Guide(model, guidance.GuidanceConfig(num_samples=k_best))
+    latency = {}
+    sc0 = dataset.scenario_at(data, int(val[0]))
+    for k in sorted(set(a.samples) | {1}):
+        g = guidance.Guide(model, guidance.GuidanceConfig(num_samples=k))
+        g.warmup()
+        ts = sorted(g.distribution_map(sc0, seed=j)[1] for j in range(20))
+        latency[k] = {"median_ms": 1e3 * ts[10], "min_ms": 1e3 * ts[0]}
+    print("\nDecoder latency after compilation (condition image + K decodes + mean), 20 runs:")
+    print(cli.table([{"K": k, **v} for k, v in latency.items()], ["K", "median_ms", "min_ms"]))
+
     subset = val[:a.plan_scenarios]
     problems = [search.prepare(dataset.scenario_at(data, i), cfg) for i in subset]
     base = [run_pair(pr, cfg, None, 0) for pr in problems]
     sweep = []
-    bar = Progress(len(THRESHOLDS) * len(subset), "tau sweep")
-    for t in THRESHOLDS:
-        res = []
-        for pr, b in zip(problems, base):
-            g = guide.guidance_for(pr.scenario, seed=0, threshold=t)
-            res.append(run_pair(pr, cfg, None, 0, guidance=g))
-            bar.update(1)
-        pairs = [(r, b) for r, b in zip(res, base) if r["success"] and b["success"]]
-        sweep.append({
-            "tau": t, "success_rate": float(np.mean([r["success"] for r in res])),
-            "baseline_success_rate": float(np.mean([b["success"] for b in base])),
-            "median_open_list_ratio": float(np.median([r["open_list"] / b["open_list"] for r, b in pairs])),
-            "median_time_ratio": float(np.median([r["time_s"] / b["time_s"] for r, b in pairs])),
-            "median_cost_ratio": float(np.median([r["cost"] / b["cost"] for r, b in pairs])),
-            "fallback_rate": float(np.mean([r["fallback"] for r in res])),
-            "recall": quality[k_best][t]["recall"], "free_above": quality[k_best][t]["free_above"]})
-    print(f"\nPlanner sweep on {len(subset)} validation scenarios (K={k_best}, p=0.8):")
+    bar = Progress(len(a.samples) * len(THRESHOLDS) * len(subset), "tau sweep")
+    for k in a.samples:
+        guide = guidance.Guide(model, guidance.GuidanceConfig(num_samples=k))
+        for t in THRESHOLDS:
+            res = []
+            for pr, b in zip(problems, base):
+                g = guide.guidance_for(pr.scenario, seed=0, threshold=t)
+                res.append(run_pair(pr, cfg, None, 0, guidance=g))
+                bar.update(1)
+            pairs = [(r, b) for r, b in zip(res, base) if r["success"] and b["success"]]
+            sweep.append({
+                "K": k, "tau": t, "success_rate": float(np.mean([r["success"] for r in res])),
+                "baseline_success_rate": float(np.mean([b["success"] for b in base])),
+                "median_open_list_ratio": float(np.median([r["open_list"] / b["open_list"] for r, b in pairs])),
+                "median_time_ratio": float(np.median([r["time_s"] / b["time_s"] for r, b in pairs])),
+                "median_cost_ratio": float(np.median([r["cost"] / b["cost"] for r, b in pairs])),
+                "fallback_rate": float(np.mean([r["fallback"] for r in res])),
+                "recall": quality[k][t]["recall"], "free_above": quality[k][t]["free_above"]})
+    print(f"\nPlanner sweep on {len(subset)} validation scenarios (p=0.8):")
     print(cli.table(sweep, list(sweep[0])))
     ok = [s for s in sweep if s["success_rate"] >= s["baseline_success_rate"] and s["median_cost_ratio"] <= 1.05]
-    chosen = min(ok or sweep, key=lambda s: (s["median_open_list_ratio"], s["median_time_ratio"]))
-    gcfg = guidance.GuidanceConfig(threshold=chosen["tau"], prob=0.8, num_samples=k_best)
+    # The method's purpose is speed: the lowest median time ratio (inference included) among
+    # the settings that keep success and path cost, ties broken by open-list nodes.
+    chosen = min(ok or sweep, key=lambda s: (round(s["median_time_ratio"], 3), s["median_open_list_ratio"]))
+    gcfg = guidance.GuidanceConfig(threshold=chosen["tau"], prob=0.8, num_samples=chosen["K"])
     guidance.save_guidance_config(gcfg, a.out, {"quality": {str(k): {str(t): v for t, v in q.items()}
                                                             for k, q in quality.items()},
-                                                "planner": sweep, "validation_scenarios": int(len(val)),
+                                                "planner": sweep, "latency": {str(k): v for k, v in latency.items()},
+                                                "validation_scenarios": int(len(val)),
                                                 "planned_scenarios": int(len(subset))})
     print(f"\nchosen: tau={gcfg.threshold}, p={gcfg.prob}, K={gcfg.num_samples} -> wrote {a.out}")
     if a.json:
         cli.write_json(a.json, {"quality": rows, "sweep": sweep, "chosen": dataclasses.asdict(gcfg)})
-    _figure(data, val, maps, k_best, gcfg.threshold, a.figure, guide)
+    _figure(data, val, maps, gcfg.num_samples, gcfg.threshold, a.figure)
     print(f"wrote {a.figure}")
 
 
-def _figure(data, val, maps, k, tau, path, guide):
+def _figure(data, val, maps, k, tau, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

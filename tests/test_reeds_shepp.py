@@ -57,3 +57,14 @@ def test_table_lookup_is_close_to_exact():
                                              jnp.asarray(g, jnp.float32), 3.2))
     err = approx - exact
     assert np.abs(err).mean() < 0.02 and np.percentile(np.abs(err), 99) < 0.1
+
+
+def test_table_matches_direct_computation_and_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("NHASTAR_CACHE", str(tmp_path))
+    heuristics._rs_table_np.cache_clear()
+    small = heuristics._rs_table_np(2.0, 0.5, 8)
+    np.testing.assert_allclose(small, heuristics._compute_rs_table(2.0, 0.5, 8))
+    assert (tmp_path / "rs_table_v1_2_0.5_8.npy").exists()
+    heuristics._rs_table_np.cache_clear()
+    np.testing.assert_array_equal(heuristics._rs_table_np(2.0, 0.5, 8), small)   # from disk
+    heuristics._rs_table_np.cache_clear()
