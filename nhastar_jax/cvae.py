@@ -30,6 +30,12 @@ class ModelConfig:
     code_dim: int = 32
     latent_dim: int = 32
     beta: float = 0.1
+    # "mean" averages the squared error over pixels (PyTorch's MSELoss default), "sum" is the
+    # squared norm. With "sum" the 0.1 * KL term is negligible next to ~37,500 pixel errors, z
+    # carries the trajectories and maps decoded from z ~ N(0, I) ignore the condition (seen in
+    # our first run: identical maps for every scenario); with "mean" the KL term keeps z
+    # uninformative and the decoder must read the condition.
+    rec_reduction: str = "mean"
 
     @property
     def bottleneck_hw(self) -> tuple[int, int]:
@@ -135,9 +141,10 @@ class CVAE(nnx.Module):
         return self.decoder(self.condition_code(c), z)
 
 
-def example_loss(recon, target, mu, logvar, beta: float):
+def example_loss(recon, target, mu, logvar, beta: float, reduction: str = "mean"):
     """Per-example L2 + beta * KL(q(z|c, xi) || N(0, I)); returns (loss, rec, kl)."""
-    rec = jnp.sum((recon - target) ** 2)
+    err = (recon - target) ** 2
+    rec = jnp.mean(err) if reduction == "mean" else jnp.sum(err)
     kl = -0.5 * jnp.sum(1.0 + logvar - mu ** 2 - jnp.exp(logvar))
     return rec + beta * kl, rec, kl
 

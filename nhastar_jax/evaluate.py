@@ -160,6 +160,9 @@ def summarise(rows, ablations: bool = True) -> dict:
         s["paired_vs_hybrid"]["neural_weak"] = _paired(rows, "neural_weak", "hybrid_weak")
     rec = [r["recall_of_hybrid_path"] for r in rows if not math.isnan(r["recall_of_hybrid_path"])]
     s["median_recall_of_hybrid_path"] = float(np.median(rec)) if rec else math.nan
+    hard = [r for r in rows if r["hybrid"]["time_s"] >= 0.1]
+    s["hard_subset"] = {"definition": "conventional plan time >= 100 ms", "n": len(hard),
+                        "paired": _paired(hard, "neural")}
     s["ood_heading"] = {
         "n": int(sum(1 for r in rows if r["start_heading_deg"] not in (0.0, 180.0))),
         "paired": _paired([r for r in rows if r["start_heading_deg"] not in (0.0, 180.0)], "neural")}

@@ -72,7 +72,7 @@ def make_train_step(graphdef, cfg: TrainConfig, tx: optax.GradientTransformation
         model = nnx.merge(graphdef, params, stats)
         model.train()
         recon, mu, logvar = model(c, xi, eps)
-        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, beta)
+        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, beta, cfg.model.rec_reduction)
         return (loss, rec, kl), nnx.state(model, nnx.BatchStat)
 
     batched = jax.vmap(one, in_axes=(None, None, 0, 0, 0), out_axes=(0, None),
@@ -112,7 +112,7 @@ def make_eval_step(graphdef, cfg: TrainConfig):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         recon, mu, logvar = model(cvae.encode_condition_image(cond), xi, eps)
-        return cvae.example_loss(recon, xi, mu, logvar, beta)
+        return cvae.example_loss(recon, xi, mu, logvar, beta, cfg.model.rec_reduction)
 
     @jax.jit
     def eval_step(params, stats, cond, target, key):
@@ -339,8 +339,8 @@ def train_and_evaluate(cfg: TrainConfig, data: dict, workdir: str, resume: bool 
                "train_kl": train_m[2], "val_loss": val_m[0], "val_rec": val_m[1],
                "val_kl": val_m[2], "epoch_time_s": ep_time}
         history.append(row)
-        log(f"epoch {epoch + 1}: train {train_m[0]:.1f} (rec {train_m[1]:.1f}, kl {train_m[2]:.2f}) "
-            f"val {val_m[0]:.1f} (rec {val_m[1]:.1f}, kl {val_m[2]:.2f})  {ep_time:.1f}s")
+        log(f"epoch {epoch + 1}: train {train_m[0]:.5g} (rec {train_m[1]:.5g}, kl {train_m[2]:.4g}) "
+            f"val {val_m[0]:.5g} (rec {val_m[1]:.5g}, kl {val_m[2]:.4g})  {ep_time:.1f}s")
         full = _to_disk(jstate, base_key)
         is_best = val_m[0] < best
         best = min(best, val_m[0])

@@ -84,7 +84,10 @@ def main(argv=None):
                  f"Median recall of the conventional path's poses by the map above tau: "
                  f"{s['median_recall_of_hybrid_path']:.3f}. Random-heading subset: median open-list "
                  f"ratio {ood['paired']['median_open_list_ratio']:.3f}, time ratio "
-                 f"{ood['paired']['median_time_ratio']:.3f}."]
+                 f"{ood['paired']['median_time_ratio']:.3f}. Hard subset ({s['hard_subset']['n']} "
+                 f"scenarios where conventional planning takes >= 100 ms): median open-list ratio "
+                 f"{s['hard_subset']['paired']['median_open_list_ratio']:.3f}, time ratio "
+                 f"{s['hard_subset']['paired']['median_time_ratio']:.3f}."]
         print("\n".join(block))
         md += block
         out["heldout"] = {"summary": s, "rows": h["rows"]}

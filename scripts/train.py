@@ -62,7 +62,31 @@ def main(argv=None):
         meta = {"dataset": data["metadata"].get("config_key"), "dataset_counts": data["metadata"]["counts"],
                 "train_config": cfg.to_dict(), "history": hist, "best": best}
         training.save_inference_model(a.export, m.params, m.stats, m.config, meta)
+        write_card(a.export, a.data, data["metadata"], cfg, hist, best, wall)
         print(f"wrote {a.export}")
+
+
+def write_card(path, data_path, dmeta, cfg, hist, best, wall):
+    """A short model card beside the exported checkpoint."""
+    lines = [
+        "# CVAE checkpoint card", "",
+        f"* Written: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `scripts/train.py --export`.",
+        f"* Dataset: `{os.path.basename(data_path)}`, {dmeta['num_scenarios']} scenarios "
+        f"(train {dmeta['counts']['train']}, val {dmeta['counts']['val']}, test {dmeta['counts']['test']}), "
+        f"{dmeta['config']['trajectories']} expert trajectories each, seed {dmeta['seed']}, "
+        f"generator v{dmeta['generator_version']} (config key `{dmeta['config_key']}`).",
+        f"* Training: seed {cfg.seed}, {len(hist)} epochs of batch {cfg.batch_size}, Adam lr {cfg.learning_rate}, "
+        f"beta {cfg.model.beta}, mirror augmentation {cfg.flip_augment}; {wall / 60:.1f} min on this "
+        f"2-core CPU ({sum(h['epoch_time_s'] for h in hist) / max(1, len(hist)):.0f} s per epoch).",
+        f"* Best validation loss {best['val_loss']:.5f} (L2 {best['val_rec']:.5f} + 0.1 x KL {best['val_kl']:.5f}) "
+        f"at epoch {best['epoch']}; this checkpoint is that epoch's parameters and batch statistics, "
+        f"stored as float16 (restored to float32).",
+        "", "| epoch | train loss | train L2 | train KL | val loss | val L2 | val KL |", "|---|---|---|---|---|---|---|"]
+    for h in hist:
+        lines.append(f"| {h['epoch']} | {h['train_loss']:.5f} | {h['train_rec']:.5f} | {h['train_kl']:.4f} | "
+                     f"{h['val_loss']:.5f} | {h['val_rec']:.5f} | {h['val_kl']:.4f} |")
+    with open(os.path.join(path, "CARD.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
