@@ -105,21 +105,29 @@ def make_train_step(graphdef, cfg: TrainConfig, tx: optax.GradientTransformation
 
 
 def make_eval_step(graphdef, cfg: TrainConfig):
-    """Validation loss with running batch statistics (eval mode), per example, vmapped."""
+    """Validation metrics with running batch statistics (eval mode), per example, vmapped.
+
+    Returns sums over the batch of: the training loss and its two terms (z from the
+    posterior), and the test-time error: L2 of the map decoded from z ~ N(0, I), which is what
+    the planner uses and what selects the best checkpoint.
+    """
     beta = cfg.model.beta
 
     def one(params, stats, cond, xi, eps):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
-        recon, mu, logvar = model(cvae.encode_condition_image(cond), xi, eps)
-        return cvae.example_loss(recon, xi, mu, logvar, beta, cfg.model.rec_reduction)
+        c = cvae.encode_condition_image(cond)
+        recon, mu, logvar = model(c, xi, eps)
+        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, beta, cfg.model.rec_reduction)
+        prior = model.generate(c, eps)
+        return loss, rec, kl, jnp.mean((prior - xi) ** 2)
 
     @jax.jit
     def eval_step(params, stats, cond, target, key):
         eps = jax.random.normal(key, (cond.shape[0], cfg.model.latent_dim))
-        loss, rec, kl = jax.vmap(one, in_axes=(None, None, 0, 0, 0))(
+        loss, rec, kl, prior = jax.vmap(one, in_axes=(None, None, 0, 0, 0))(
             params, stats, cond, jnp.asarray(target, jnp.float32), eps)
-        return loss.sum(), rec.sum(), kl.sum()
+        return loss.sum(), rec.sum(), kl.sum(), prior.sum()
 
     return eval_step
 
@@ -265,7 +273,7 @@ def train_and_evaluate(cfg: TrainConfig, data: dict, workdir: str, resume: bool 
     """Train on the dataset's train split, validate on its val split, checkpoint into workdir.
 
     `workdir/latest` holds the full training state after every epoch, `workdir/best` the one
-    with the lowest validation loss; `workdir/history.json` and `workdir/loss.png` the curves.
+    with the lowest validation error of maps decoded from the prior (the test-time use); `workdir/history.json` and `workdir/loss.png` the curves.
     With `resume`, training continues from `workdir/latest` and reaches the same result as an
     uninterrupted run (data order and noise are functions of (seed, epoch, step)).
 
@@ -299,7 +307,7 @@ def train_and_evaluate(cfg: TrainConfig, data: dict, workdir: str, resume: bool 
         got = restore_checkpoint(latest, _to_disk(jstate, base_key))
         jstate = _from_disk(got, params, stats, opt_tree)
         base_key = jax.random.wrap_key_data(jnp.asarray(got["key"]))
-        history, start_epoch, best = meta["history"], meta["epoch"] + 1, meta["best_val_loss"]
+        history, start_epoch, best = meta["history"], meta["epoch"] + 1, meta["best_val_prior_l2"]
         log(f"resumed from {latest} at epoch {start_epoch}")
     train_step = make_train_step(graphdef, cfg, tx)
     eval_step = make_eval_step(graphdef, cfg)
@@ -324,7 +332,7 @@ def train_and_evaluate(cfg: TrainConfig, data: dict, workdir: str, resume: bool 
             if bar:
                 bar.update(1, loss=m["loss"])
         train_m = sums / steps_per_epoch
-        val_m = np.zeros(3)
+        val_m = np.zeros(4)
         if len(va):
             vkey = jax.random.fold_in(base_key, 10 ** 6)
             for j in range(0, len(va), bs):
@@ -333,19 +341,22 @@ def train_and_evaluate(cfg: TrainConfig, data: dict, workdir: str, resume: bool 
                                                                 cond[idx], targ[idx], vkey)])
             val_m /= len(va)
         else:
-            val_m = train_m
+            val_m = np.r_[train_m, train_m[1]]
         ep_time = time.perf_counter() - t0
         row = {"epoch": epoch + 1, "train_loss": train_m[0], "train_rec": train_m[1],
                "train_kl": train_m[2], "val_loss": val_m[0], "val_rec": val_m[1],
-               "val_kl": val_m[2], "epoch_time_s": ep_time}
+               "val_kl": val_m[2], "val_prior_l2": val_m[3], "epoch_time_s": ep_time}
         history.append(row)
         log(f"epoch {epoch + 1}: train {train_m[0]:.5g} (rec {train_m[1]:.5g}, kl {train_m[2]:.4g}) "
-            f"val {val_m[0]:.5g} (rec {val_m[1]:.5g}, kl {val_m[2]:.4g})  {ep_time:.1f}s")
+            f"val {val_m[0]:.5g} (rec {val_m[1]:.5g}, kl {val_m[2]:.4g}; prior-sample L2 "
+            f"{val_m[3]:.5g})  {ep_time:.1f}s")
         full = _to_disk(jstate, base_key)
-        is_best = val_m[0] < best
-        best = min(best, val_m[0])
+        # Select on the test-time error: the recognition encoder's KL in eval mode is unstable
+        # (its batch statistics lag) and it plays no part at test time.
+        is_best = val_m[3] < best
+        best = min(best, val_m[3])
         meta = {"kind": "train", "train_config": cfg.to_dict(), "model": cfg.model.to_dict(),
-                "epoch": epoch, "history": history, "best_val_loss": best,
+                "epoch": epoch, "history": history, "best_val_prior_l2": best,
                 "dataset": data.get("metadata", {}).get("config_key")}
         save_checkpoint(latest, full, meta)
         if is_best:

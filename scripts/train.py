@@ -31,6 +31,8 @@ def main(argv=None):
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--resume", action="store_true", help="continue from WORKDIR/latest")
     p.add_argument("--export", help="write an inference checkpoint of the best model here")
+    p.add_argument("--export-from", help="skip training: export this training checkpoint "
+                                         "(e.g. WORKDIR/latest) to --export, measuring its validation error")
     a = p.parse_args(argv)
     try:
         d = read_json(a.config)
@@ -45,6 +47,10 @@ def main(argv=None):
         if not os.path.exists(a.data):
             raise dataset.DatasetError(f"{a.data}: no dataset there; make one with scripts/make_dataset.py")
         data = dataset.load(a.data)
+        if a.export_from:
+            if not a.export:
+                raise ConfigError("--export-from needs --export PATH")
+            return export_from(a.export_from, a.export, a.data, data, cfg)
         t0 = time.perf_counter()
         res = training.train_and_evaluate(cfg, data, a.workdir, resume=a.resume,
                                           progress_factory=lambda n, desc: Progress(n, desc))
@@ -52,7 +58,7 @@ def main(argv=None):
         cli.fail(str(e))
     wall = time.perf_counter() - t0
     hist = res["history"]
-    best = min(hist, key=lambda h: h["val_loss"]) if hist else None
+    best = min(hist, key=lambda h: h["val_prior_l2"]) if hist else None
     summary = {"epochs": len(hist), "wall_time_s": wall,
                "mean_epoch_time_s": sum(h["epoch_time_s"] for h in hist) / max(1, len(hist)),
                "best": best}
@@ -64,6 +70,33 @@ def main(argv=None):
         training.save_inference_model(a.export, m.params, m.stats, m.config, meta)
         write_card(a.export, a.data, data["metadata"], cfg, hist, best, wall)
         print(f"wrote {a.export}")
+
+
+def export_from(src, dst, data_path, data, cfg):
+    """Export a training checkpoint, with its history and a freshly measured validation error."""
+    import jax
+    import numpy as np
+    meta = training.read_meta(src)
+    m = training.load_model(src)
+    ev = training.make_eval_step(m.graphdef, training.TrainConfig(model=m.config))
+    va = np.flatnonzero(data["split"] == 1)
+    tot = np.zeros(4)
+    for j in range(0, len(va), 32):
+        idx = va[j:j + 32]
+        tot += [float(v) for v in ev(m.params, m.stats, data["condition"][idx], data["target"][idx],
+                                      jax.random.key(10 ** 6))]
+    tot /= len(va)
+    hist = meta["history"]
+    best = dict(hist[meta["epoch"]])
+    best.update(val_loss=tot[0], val_rec=tot[1], val_kl=tot[2], val_prior_l2=tot[3])
+    out = {"dataset": data["metadata"].get("config_key"), "dataset_counts": data["metadata"]["counts"],
+           "train_config": meta["train_config"], "history": hist, "best": best, "exported_from": src}
+    training.save_inference_model(dst, m.params, m.stats, m.config, out)
+    wall = sum(h["epoch_time_s"] for h in hist)
+    write_card(dst, data_path, data["metadata"], training.TrainConfig.from_dict(meta["train_config"]),
+               hist, best, wall)
+    print(json.dumps({"exported": src, "epoch": best["epoch"], "val_prior_l2": tot[3]}, indent=1))
+    print(f"wrote {dst}")
 
 
 def write_card(path, data_path, dmeta, cfg, hist, best, wall):
@@ -78,13 +111,16 @@ def write_card(path, data_path, dmeta, cfg, hist, best, wall):
         f"* Training: seed {cfg.seed}, {len(hist)} epochs of batch {cfg.batch_size}, Adam lr {cfg.learning_rate}, "
         f"beta {cfg.model.beta}, mirror augmentation {cfg.flip_augment}; {wall / 60:.1f} min on this "
         f"2-core CPU ({sum(h['epoch_time_s'] for h in hist) / max(1, len(hist)):.0f} s per epoch).",
-        f"* Best validation loss {best['val_loss']:.5f} (L2 {best['val_rec']:.5f} + 0.1 x KL {best['val_kl']:.5f}) "
-        f"at epoch {best['epoch']}; this checkpoint is that epoch's parameters and batch statistics, "
-        f"stored as float16 (restored to float32).",
-        "", "| epoch | train loss | train L2 | train KL | val loss | val L2 | val KL |", "|---|---|---|---|---|---|---|"]
+        f"* Selected: epoch {best['epoch']}, lowest validation L2 of maps decoded from z ~ N(0, I) "
+        f"({best['val_prior_l2']:.5f}); its validation loss {best['val_loss']:.5g} (L2 {best['val_rec']:.5f} "
+        f"+ 0.1 x KL {best['val_kl']:.4g}). Parameters and batch statistics, stored as float16 "
+        f"(restored to float32).",
+        "", "| epoch | train loss | train L2 | train KL | val loss | val L2 | val KL | val prior-sample L2 |",
+        "|---|---|---|---|---|---|---|---|"]
     for h in hist:
         lines.append(f"| {h['epoch']} | {h['train_loss']:.5f} | {h['train_rec']:.5f} | {h['train_kl']:.4f} | "
-                     f"{h['val_loss']:.5f} | {h['val_rec']:.5f} | {h['val_kl']:.4f} |")
+                     f"{h['val_loss']:.5g} | {h['val_rec']:.5f} | {h['val_kl']:.4g} | "
+                     f"{h.get('val_prior_l2', float('nan')):.5f} |")
     with open(os.path.join(path, "CARD.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
 
