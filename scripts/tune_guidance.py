@@ -4,8 +4,8 @@
 For every validation scenario of the dataset it decodes the distribution map and measures, per
 threshold, the recall of expert-path pixels and the fraction of free space above it; then it
 runs conventional and neural Hybrid A* on a subset for each tau and picks the (K, tau) with the
-lowest median time ratio (inference included) whose success rate matches the baseline and whose
-median path-cost ratio is at most 1.05. Writes configs/guidance.json (with the sweep) and a figure.
+fewest median open-list nodes (within 0.02 of the best, the fastest) whose success rate matches
+the baseline and whose median path-cost ratio is at most 1.05. Writes configs/guidance.json (with the sweep) and a figure.
 
 Example: python scripts/tune_guidance.py --data data/train.npz
 """
@@ -101,9 +101,14 @@ def main(argv=None):
     print(f"\nPlanner sweep on {len(subset)} validation scenarios (p=0.8):")
     print(cli.table(sweep, list(sweep[0])))
     ok = [s for s in sweep if s["success_rate"] >= s["baseline_success_rate"] and s["median_cost_ratio"] <= 1.05]
-    # The method's purpose is speed: the lowest median time ratio (inference included) among
-    # the settings that keep success and path cost, ties broken by open-list nodes.
-    chosen = min(ok or sweep, key=lambda s: (round(s["median_time_ratio"], 3), s["median_open_list_ratio"]))
+    # Algorithm 2 saves nodes; the decoder costs the same whatever tau. So: the fewest open-list
+    # nodes among settings that keep success and path cost, and among those within 0.02 of the
+    # best, the fastest (inference included). (Minimising time alone picks a tau that prunes
+    # nothing, since every tau pays the same inference.)
+    pool = ok or sweep
+    best_ol = min(s["median_open_list_ratio"] for s in pool)
+    chosen = min((s for s in pool if s["median_open_list_ratio"] <= best_ol + 0.02),
+                 key=lambda s: s["median_time_ratio"])
     gcfg = guidance.GuidanceConfig(threshold=chosen["tau"], prob=0.8, num_samples=chosen["K"])
     guidance.save_guidance_config(gcfg, a.out, {"quality": {str(k): {str(t): v for t, v in q.items()}
                                                             for k, q in quality.items()},
