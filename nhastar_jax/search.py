@@ -47,7 +47,7 @@ class SearchConfig:
     use_rs: bool = True
     use_holonomic: bool = True
     holo_cell_m: float = 0.5
-    analytic_every_m: float = 4.0
+    analytic_every_m: float = 2.0
     analytic_paths: int = 3
     max_expansions: int = 20000
     time_limit_s: float = 20.0

@@ -93,13 +93,18 @@ def export_from(src, dst, data_path, data, cfg):
            "train_config": meta["train_config"], "history": hist, "best": best, "exported_from": src}
     training.save_inference_model(dst, m.params, m.stats, m.config, out)
     wall = sum(h["epoch_time_s"] for h in hist)
+    note = (f"Exported with `--export-from {os.path.basename(os.path.dirname(src))}/{os.path.basename(src)}`"
+            f" (epoch {best['epoch']}); its validation L2 of maps decoded from z ~ N(0, I), measured at "
+            f"export: {tot[3]:.5f}. Epochs without that column were trained before checkpoints were "
+            f"selected on it; their validation loss is dominated by the recognition encoder's eval-mode "
+            f"KL, which is unstable and plays no part at test time.")
     write_card(dst, data_path, data["metadata"], training.TrainConfig.from_dict(meta["train_config"]),
-               hist, best, wall)
+               hist, best, wall, note)
     print(json.dumps({"exported": src, "epoch": best["epoch"], "val_prior_l2": tot[3]}, indent=1))
     print(f"wrote {dst}")
 
 
-def write_card(path, data_path, dmeta, cfg, hist, best, wall):
+def write_card(path, data_path, dmeta, cfg, hist, best, wall, selection_note=None):
     """A short model card beside the exported checkpoint."""
     lines = [
         "# CVAE checkpoint card", "",
@@ -111,10 +116,11 @@ def write_card(path, data_path, dmeta, cfg, hist, best, wall):
         f"* Training: seed {cfg.seed}, {len(hist)} epochs of batch {cfg.batch_size}, Adam lr {cfg.learning_rate}, "
         f"beta {cfg.model.beta}, mirror augmentation {cfg.flip_augment}; {wall / 60:.1f} min on this "
         f"2-core CPU ({sum(h['epoch_time_s'] for h in hist) / max(1, len(hist)):.0f} s per epoch).",
-        f"* Selected: epoch {best['epoch']}, lowest validation L2 of maps decoded from z ~ N(0, I) "
-        f"({best['val_prior_l2']:.5f}); its validation loss {best['val_loss']:.5g} (L2 {best['val_rec']:.5f} "
-        f"+ 0.1 x KL {best['val_kl']:.4g}). Parameters and batch statistics, stored as float16 "
-        f"(restored to float32).",
+        "* Selected: " + (selection_note or
+                          f"epoch {best['epoch']}, lowest validation L2 of maps decoded from z ~ N(0, I) "
+                          f"({best['val_prior_l2']:.5f}).") +
+        f" Validation loss {best['val_loss']:.5g} (L2 {best['val_rec']:.5f} + 0.1 x KL {best['val_kl']:.4g})."
+        " Parameters and batch statistics, stored as float16 (restored to float32).",
         "", "| epoch | train loss | train L2 | train KL | val loss | val L2 | val KL | val prior-sample L2 |",
         "|---|---|---|---|---|---|---|---|"]
     for h in hist:

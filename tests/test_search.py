@@ -72,12 +72,12 @@ def test_enclosed_goal_ends_with_open_list_exhausted(config):
 def test_budget_is_respected(config):
     sc = world.load_fixed_scenario(4)
     tight = dataclasses.replace(config, search=dataclasses.replace(
-        config.search, max_expansions=3, analytic_every_m=1e9))
+        config.search, max_expansions=3, analytic_every_m=1e-9))
     pr = search.prepare(sc, tight)
     r = search.plan(pr, tight)
     assert not r.success and r.reason == "expansion budget reached (3)" and r.expanded_nodes == 3
     quick = dataclasses.replace(config, search=dataclasses.replace(
-        config.search, time_limit_s=1e-4, analytic_every_m=1e9))
+        config.search, time_limit_s=1e-4, analytic_every_m=1e-9))
     r = search.plan(pr, quick)
     assert not r.success and r.reason.startswith("time limit reached")
 
