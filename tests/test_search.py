@@ -89,7 +89,8 @@ def test_heuristic_switches_still_plan(fixed_problems, config):
         assert r.success and checker.check_path(fixed_problems[2].scenario, r.path).ok
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=12, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10 ** 6), heading=st.sampled_from([None, None, 0.5, 2.6, -1.2]))
 def test_random_scenarios_give_valid_paths(seed, heading, config):
     sc = world.sample_scenario(np.random.default_rng(seed), pose_ok=search.make_pose_check(config),
