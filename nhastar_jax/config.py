@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from typing import Any
 
 from nhastar_jax.motion import Costs, MotionConfig
 from nhastar_jax.search import PlannerConfig, SearchConfig
+from nhastar_jax.world import read_json_file
 
 
 class ConfigError(ValueError):
@@ -15,13 +15,7 @@ class ConfigError(ValueError):
 
 
 def read_json(path: str | os.PathLike) -> dict:
-    try:
-        with open(path) as f:
-            d = json.load(f)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read config ({e.strerror})") from e
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from e
+    d = read_json_file(path, ConfigError, "config")
     if not isinstance(d, dict):
         raise ConfigError(f"{path}: top level must be an object")
     return d

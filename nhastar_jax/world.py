@@ -277,16 +277,20 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
                     origin=(float(origin[0]), float(origin[1])), name=str(d.get("name", "")))
 
 
-def load_scenario(path: str | os.PathLike) -> Scenario:
-    """Read a scenario JSON file; a malformed file raises ScenarioError naming file and field."""
+def read_json_file(path: str | os.PathLike, error=ValueError, what: str = "file"):
+    """json.load with errors that name the file: `error(f"{path}: ...")` on any failure."""
     try:
         with open(path) as f:
-            d = json.load(f)
+            return json.load(f)
     except OSError as e:
-        raise ScenarioError(f"{path}: cannot read scenario file ({e.strerror})") from e
+        raise error(f"{path}: cannot read {what} ({e.strerror})") from e
     except json.JSONDecodeError as e:
-        raise ScenarioError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from e
-    return scenario_from_dict(d, where=str(path))
+        raise error(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from e
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Read a scenario JSON file; a malformed file raises ScenarioError naming file and field."""
+    return scenario_from_dict(read_json_file(path, ScenarioError, "scenario file"), where=str(path))
 
 
 def save_scenario(s: Scenario, path: str | os.PathLike) -> None:
