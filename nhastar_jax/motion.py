@@ -18,7 +18,6 @@ the disc overhang (`lateral_overhang_m` sideways, `end_overhang_m` at the bumper
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from typing import NamedTuple
 
@@ -291,10 +290,3 @@ expand_jit = jax.jit(expand)
 
 expand_batch = jax.jit(jax.vmap(expand, in_axes=(None, None, 0, 0, 0, None)))
 """Batched `expand`: poses (B, 3), prev_dir (B,), prev_steer (B,) -> Successors with a leading B."""
-
-
-@functools.lru_cache(maxsize=None)
-def action_labels(n_steer: int = 9) -> tuple[str, ...]:
-    """Human-readable labels for the action indices (forward first, then reverse)."""
-    idx = np.linspace(-1.0, 1.0, n_steer)
-    return tuple(f"{'F' if d > 0 else 'R'}{v:+.2f}" for d in (1, -1) for v in idx)

@@ -518,12 +518,3 @@ def _reconstruct(problem: Problem, config: PlannerConfig, st: _Search, nid: int,
     length = len(chain) * config.motion.step_m + shot_len
     cost = (st.g[chain[-1]] if chain else 0.0) + shot_cost
     return path, length, cost
-
-
-def result_summary(r: PlanResult) -> dict[str, Any]:
-    """Scalar fields of a result, for tables and JSON."""
-    return {"success": r.success, "reason": r.reason, "time_s": r.time_s,
-            "inference_time_s": r.inference_time_s, "expanded_nodes": r.expanded_nodes,
-            "open_list_nodes": r.open_list_nodes, "path_length_m": r.path_length_m,
-            "gear_switches": r.gear_switches, "analytic_attempts": r.analytic_attempts,
-            "fallback": r.fallback, "cost": r.cost}

@@ -29,6 +29,8 @@ def main(argv=None):
     p.add_argument("--workdir", default=None, help="chunk folder (default: OUT minus .npz + .chunks)")
     p.add_argument("--chunk-size", type=int, default=25)
     p.add_argument("--thickness-px", type=int, default=1)
+    p.add_argument("--diversity", type=int, default=100,
+                   help="report the trajectories' mean pairwise IoU over this many scenarios")
     p.add_argument("--config", default=os.path.join(cli.REPO, "configs", "planner.json"),
                    help="planner config of the expert")
     a = p.parse_args(argv)
@@ -49,6 +51,14 @@ def main(argv=None):
         meta["scenarios_per_s"] = a.num_scenarios / wall
     print(json.dumps({k: meta[k] for k in ("num_scenarios", "counts", "resampled_unsolvable",
                                            "wall_time_s") + (("scenarios_per_s",) if "scenarios_per_s" in meta else ())}, indent=1))
+    d = dataset.load(a.out)
+    n = min(a.diversity, len(d["split"]))
+    if n and a.trajectories > 1:
+        ious = [dataset.pairwise_overlap(dataset.scenario_paths(d, i), (150, 250), (0.0, 0.0), 0.1,
+                                         a.thickness_px) for i in range(n)]
+        print(f"diversity over the first {n} scenarios: mean pairwise IoU of the trajectories "
+              f"{sum(ious) / n:.3f}; all {a.trajectories} identical in "
+              f"{sum(v > 0.999 for v in ious)} of {n}")
     print(f"wrote {a.out}")
 
 

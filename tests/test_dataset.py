@@ -104,3 +104,12 @@ def test_bad_input_errors(tmp_path):
     dataset.save_npz(dataset.chunk_path(str(work2), 0), {"chunk_key": np.array(other.key()), "index": np.arange(2)})
     with pytest.raises(dataset.DatasetError, match="different run"):
         dataset.generate(CFG, str(tmp_path / "c.npz"), workdir=str(work2))
+
+
+def test_pairwise_overlap_measures_diversity():
+    a = np.c_[np.linspace(2, 10, 81), np.full(81, 5.0), np.zeros(81), np.ones(81)]
+    b = a.copy()
+    b[:, 1] = 10.0
+    assert dataset.pairwise_overlap([a, a, a], (150, 250), (0, 0), 0.1) == 1.0
+    assert dataset.pairwise_overlap([a, b], (150, 250), (0, 0), 0.1) == 0.0
+    assert 0.0 < dataset.pairwise_overlap([a, a, b], (150, 250), (0, 0), 0.1) < 1.0
