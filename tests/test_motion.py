@@ -197,3 +197,13 @@ def test_edge_of_map_is_a_wall():
     assert not np.asarray(out.valid).any()
     out = motion.expand_jit(PRIMS, EMPTY_GRID, jnp.array([12.0, 7.0, 0.0]), 1.0, 0.0)
     assert np.asarray(out.valid).all()
+
+
+def test_core_imports_without_training_code():
+    import subprocess
+    import sys
+    code = ("import sys, nhastar_jax.motion, nhastar_jax.reference; "
+            "bad = [m for m in ('optax', 'orbax', 'orbax.checkpoint', 'nhastar_jax.training', 'nhastar_jax.cvae') "
+            "if m in sys.modules]; print(bad); assert not bad")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr

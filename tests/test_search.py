@@ -137,3 +137,14 @@ def test_malformed_tpcap_file(tmp_path):
     p.write_text("1,2,3,4,5,6,2,4,4,0,0,1,1")
     with pytest.raises(world.ScenarioError, match="bad.csv: obstacle counts"):
         tpcap.load_tpcap(p)
+
+
+def test_per_node_step_compiles_once_across_plans(fixed_problems, config):
+    for n in (1, 2, 3, 4):
+        search.plan(fixed_problems[n], config)
+    s = config.search
+    step = search._make_step(fixed_problems[1].vehicle.min_turn_radius_m, s.xy_cell_m,
+                             int(round(360.0 / s.yaw_cell_deg)), math.ceil(25.0 / s.xy_cell_m) + 1,
+                             s.use_rs, s.use_holonomic, False)
+    # four scenarios, hundreds of calls, one map shape: one compilation
+    assert step._cache_size() == 1
