@@ -207,7 +207,8 @@ def condition_image(scenario: Scenario) -> np.ndarray:
 def scenario_to_dict(s: Scenario) -> dict:
     """Scenario -> the documented JSON structure (headings in degrees)."""
     def pose(p):
-        return {"x": float(p[0]), "y": float(p[1]), "heading_deg": math.degrees(float(p[2]))}
+        return {"x": round(float(p[0]), 9), "y": round(float(p[1]), 9),
+                "heading_deg": round(math.degrees(float(p[2])), 9)}
     out = {"name": s.name,
            "map": {"width_m": s.width_m, "height_m": s.height_m,
                    "resolution_m": s.resolution_m, "origin": [float(v) for v in s.origin]},
@@ -294,9 +295,21 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
 
 
 def save_scenario(s: Scenario, path: str | os.PathLike) -> None:
+    """Write the JSON format, one obstacle polygon per line so that people can edit it."""
+    d = scenario_to_dict(s)
+    lines = ["{"]
+    items = list(d.items())
+    for k, (key, val) in enumerate(items):
+        comma = "," if k < len(items) - 1 else ""
+        if key == "obstacles":
+            polys = [json.dumps(p) for p in val]
+            body = ",\n    ".join(polys)
+            lines.append(f'  "obstacles": [\n    {body}\n  ]{comma}' if polys else f'  "obstacles": []{comma}')
+        else:
+            lines.append(f"  {json.dumps(key)}: {json.dumps(val)}{comma}")
+    lines.append("}")
     with open(path, "w") as f:
-        json.dump(scenario_to_dict(s), f, indent=1)
-        f.write("\n")
+        f.write("\n".join(lines) + "\n")
 
 
 def fixed_scenario_path(n: int) -> str:
