@@ -36,7 +36,6 @@ class TrainConfig:
     batch_size: int = 32
     epochs: int = 20
     seed: int = 0
-    log_every: int = 1
     flip_augment: bool = True
 
     def to_dict(self) -> dict:
@@ -48,6 +47,7 @@ class TrainConfig:
     def from_dict(d: dict, where: str = "config") -> "TrainConfig":
         d = dict(d)
         d.pop("description", None)
+        d.pop("log_every", None)     # written by the first release (training logs every epoch)
         known = {f.name for f in dataclasses.fields(TrainConfig)}
         if set(d) - known:
             raise ValueError(f"{where}: unknown keys {sorted(set(d) - known)}; known: {sorted(known)}")
