@@ -192,11 +192,7 @@ def figures(guide: Guide, cfg: search.PlannerConfig, outdir: str, runs: int = 5)
             ax.set_title(f"{name}: {r.expanded_nodes} expanded, {r.open_list_nodes} open-list nodes, "
                          f"{1e3 * r.time_s:.1f} ms")
         fig.suptitle(f"Scenario {n}: distribution map (blue), expanded nodes (yellow), path")
-        fig.tight_layout()
-        p = os.path.join(outdir, f"scenario{n}_nodes.png")
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(_save(fig, os.path.join(outdir, f"scenario{n}_nodes.png")))
         fig, axes = plt.subplots(1, 2, figsize=(15, 4.9))
         colors = plt.get_cmap("tab10").colors
         for ax, neural_flag, name in ((axes[0], True, "Neural Hybrid A*"), (axes[1], False, "Hybrid A*")):
@@ -211,11 +207,7 @@ def figures(guide: Guide, cfg: search.PlannerConfig, outdir: str, runs: int = 5)
                 if r.success:
                     ax.plot(r.path[:, 0], r.path[:, 1], c=colors[seed], lw=1.3)
             ax.set_title(f"{name}: {runs} runs")
-        fig.tight_layout()
-        p = os.path.join(outdir, f"scenario{n}_trajectories.png")
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(_save(fig, os.path.join(outdir, f"scenario{n}_trajectories.png")))
     # Fig. 4: same start and slot, goal heading +90 vs -90 degrees
     base = world.load_fixed_scenario(1)
     fig, axes = plt.subplots(1, 2, figsize=(15, 4.9))
@@ -229,9 +221,13 @@ def figures(guide: Guide, cfg: search.PlannerConfig, outdir: str, runs: int = 5)
         plot.draw_dmap(ax, sc, dmap)
         plot.draw_scenario(ax, sc)
         ax.set_title(f"goal heading {math.degrees(head):+.0f} deg")
-    fig.tight_layout()
-    p = os.path.join(outdir, "goal_heading_pm90.png")
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    written.append(p)
+    written.append(_save(fig, os.path.join(outdir, "goal_heading_pm90.png")))
     return written
+
+
+def _save(fig, path: str) -> str:
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

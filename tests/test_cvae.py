@@ -52,12 +52,16 @@ def _tiny_data(n=8, seed=0):
     return cond, targ
 
 
-def test_loss_is_finite_and_decreases_when_overfitting():
-    cfg = training.TrainConfig(model=SMALL, batch_size=8)
+def _step_and_state(batch_size):
+    cfg = training.TrainConfig(model=SMALL, batch_size=batch_size)
     gd, params, stats = training.split_model(cvae.make_model(SMALL))
     tx = optax.adam(1e-3)
-    step = training.make_train_step(gd, cfg, tx)
     state = {"params": params, "stats": stats, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
+    return training.make_train_step(gd, cfg, tx), state
+
+
+def test_loss_is_finite_and_decreases_when_overfitting():
+    step, state = _step_and_state(8)
     cond, targ = _tiny_data()
     losses = []
     for i in range(40):
@@ -69,11 +73,7 @@ def test_loss_is_finite_and_decreases_when_overfitting():
 
 
 def test_train_step_compiles_once():
-    cfg = training.TrainConfig(model=SMALL, batch_size=4)
-    gd, params, stats = training.split_model(cvae.make_model(SMALL))
-    tx = optax.adam(1e-3)
-    step = training.make_train_step(gd, cfg, tx)
-    state = {"params": params, "stats": stats, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
+    step, state = _step_and_state(4)
     cond, targ = _tiny_data(4)
     for i in range(3):
         state, _ = step(state, cond, targ, jax.random.key(i))

@@ -98,3 +98,17 @@ def test_missing_and_mismatched_checkpoint(tmp_path):
     guide = guidance.load_guide(str(tmp_path / "small"))
     # a model for another image size cannot guide the 150 x 250 lot: it says so by returning None
     assert guide.guidance_for(world.load_fixed_scenario(1)) is None
+
+
+@needs_model
+def test_table1_and_figures_run(tmp_path, config):
+    from nhastar_jax import evaluate
+    guide = guidance.load_guide()
+    t1 = evaluate.table1(guide, config, runs=1)
+    assert set(t1) == {1, 2, 3, 4}
+    for row in t1.values():
+        assert row["all_valid"]
+        assert row["neural_time_s"] >= row["neural_inference_s"] > 0
+        assert row["node_reduction_pct"] == pytest.approx(100 * (1 - row["neural_open_list"] / row["hybrid_open_list"]))
+    paths = evaluate.figures(guide, config, str(tmp_path), runs=2)
+    assert len(paths) == 9 and all(os.path.getsize(p) > 10_000 for p in paths)
