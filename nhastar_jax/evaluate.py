@@ -104,8 +104,9 @@ def heldout(guide: Guide, cfg: search.PlannerConfig, n: int = 200, seed: int = 0
         pr = search.prepare(sc, cfg)
         row = {"i": i, "start_heading_deg": math.degrees(sc.start[2])}
         conv = run_pair(pr, cfg, None, seed)
-        neur = run_pair(pr, cfg, guide, seed)
-        dmap, _ = guide.distribution_map(sc, seed)
+        g = guide.guidance_for(sc, seed=seed)
+        neur = run_pair(pr, cfg, None, seed, guidance=g)
+        dmap = g.dmap
         row["hybrid"], row["neural"] = strip(conv), strip(neur)
         row["recall_of_hybrid_path"] = cell_recall(conv["result"].path, dmap, tau) if conv["success"] else math.nan
         if ablations:

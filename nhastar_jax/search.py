@@ -11,7 +11,6 @@ import functools
 import heapq
 import math
 import time
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -324,8 +323,7 @@ def warmup(problem: Problem, config: PlannerConfig, guided: bool) -> None:
 def _step_args(problem: Problem, config: PlannerConfig, hmap, guided: bool,
                guidance: Guidance | None):
     sc, s = problem.scenario, config.search
-    n_yaw = int(round(360.0 / s.yaw_cell_deg))
-    nx = math.ceil(sc.width_m / s.xy_cell_m) + 1
+    n_yaw, nx = _cell_counts(sc, s)
     step = _make_step(problem.vehicle.min_turn_radius_m, s.xy_cell_m, n_yaw, nx,
                       s.use_rs, s.use_holonomic, guided)
     goal = jnp.asarray(sc.goal, jnp.float32)
@@ -349,9 +347,14 @@ def _step_args(problem: Problem, config: PlannerConfig, hmap, guided: bool,
     return step, args
 
 
+def _cell_counts(sc: Scenario, s: SearchConfig) -> tuple[int, int]:
+    """Heading bins and x cells of the closed list (the jitted key and the start's key agree)."""
+    return int(round(360.0 / s.yaw_cell_deg)), math.ceil(sc.width_m / s.xy_cell_m) + 1
+
+
 def _plan_once(problem: Problem, config: PlannerConfig, guidance: Guidance | None,
                seed: int, action_order: np.ndarray | None = None) -> PlanResult:
-    sc, s, costs = problem.scenario, config.search, config.costs
+    sc, s = problem.scenario, config.search
     veh = problem.vehicle
     rho = veh.min_turn_radius_m
     goal = np.asarray(sc.goal, np.float64)
@@ -371,8 +374,7 @@ def _plan_once(problem: Problem, config: PlannerConfig, guidance: Guidance | Non
 
     st = _Search()
     start = tuple(float(v) for v in sc.start)
-    n_yaw = int(round(360.0 / s.yaw_cell_deg))
-    nx = math.ceil(sc.width_m / s.xy_cell_m) + 1
+    n_yaw, nx = _cell_counts(sc, s)
     ix = math.floor((start[0] - sc.origin[0]) / s.xy_cell_m)
     iy = math.floor((start[1] - sc.origin[1]) / s.xy_cell_m)
     iyaw = min(n_yaw - 1, math.floor((start[2] % (2 * math.pi)) / (2 * math.pi / n_yaw)))

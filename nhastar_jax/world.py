@@ -147,7 +147,6 @@ def sample_scenario(rng: np.random.Generator, lot: LotConfig = LotConfig(),
     Raises:
       ScenarioError: no valid start found within `max_tries`.
     """
-    veh = vehicle or Vehicle()
     pose_ok = pose_ok or footprint_clear
     slot = int(rng.integers(lot.n_slots))
     occupied = rng.random(lot.n_slots) < lot.occupied_prob

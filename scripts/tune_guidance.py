@@ -11,8 +11,6 @@ Example: python scripts/tune_guidance.py --data data/train.npz
 """
 import argparse
 import dataclasses
-import json
-import math
 import os
 import sys
 

@@ -1,6 +1,5 @@
 """CVAE: shapes, the crop, the vmapped loss, training, checkpoints and their errors."""
 import json
-import os
 import shutil
 
 import chex
