@@ -70,16 +70,21 @@ def write_json(path: str, obj) -> None:
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     with open(path, "w") as f:
-        json.dump(obj, f, indent=1, allow_nan=False, default=_default)
+        json.dump(_finite(obj), f, indent=1, allow_nan=False)
         f.write("\n")
 
 
-def _default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
+def _finite(o):
+    """Plain JSON values: NumPy scalars unwrapped, NaN and infinities as null (JSON has neither)."""
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        o = o.item()
     if isinstance(o, float) and not math.isfinite(o):
         return None
-    raise TypeError(type(o))
+    return o
 
 
 def fail(msg: str, code: int = 2) -> None:

@@ -59,3 +59,11 @@ def test_readme_api_example_runs():
     p = subprocess.run([sys.executable, "-c", block], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "(18, 3) (18, 25, 3) (18,) (18,)" in p.stdout and "(2, 18)" in p.stdout
+
+
+def test_json_output_turns_nan_into_null(tmp_path):
+    import numpy as np
+    from nhastar_jax import cli
+    p = tmp_path / "x.json"
+    cli.write_json(str(p), {"a": float("nan"), "b": [np.float32(1.5), np.inf], "c": np.int64(3)})
+    assert json.loads(p.read_text()) == {"a": None, "b": [1.5, None], "c": 3}
