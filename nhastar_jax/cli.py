@@ -1,18 +1,48 @@
-"""Helpers shared by the scripts: choosing a scenario, JSON output, errors for people."""
+"""What every script shares: scenario and config arguments, the plan JSON, errors for people.
+
+Scripts call `run_main(main)`: any input or artefact problem the library reports (a
+`ConfigError` or one of its kinds, a `PlanningError`, a `TrainingError`) becomes one line on
+stderr, `error: ...`, and exit code 2; no traceback.
+"""
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import sys
 
 import numpy as np
 
 from nhastar_jax import config as config_lib
-from nhastar_jax import search, tpcap, world
+from nhastar_jax import problem, schema, tpcap, world
+from nhastar_jax.config import Experiment
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+def nonneg_int(text: str) -> int:
+    """argparse type: a whole number >= 0 (seeds, counts)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def pos_int(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    v = nonneg_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def parser(doc: str) -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+def add_config_arg(p: argparse.ArgumentParser, what: str = "") -> None:
+    p.add_argument("--config", help="experiment config JSON (default: configs/default.json"
+                                    + (", configs/tpcap.json for --tpcap" if what == "scenario" else "") + ")")
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -20,35 +50,37 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--scenario", type=int, choices=[1, 2, 3, 4], help="shipped test scenario")
     g.add_argument("--scenario-file", help="scenario JSON file (format: README)")
     g.add_argument("--tpcap", help="TPCAP case CSV, e.g. ../shared/tpcap/Case3.csv")
-    g.add_argument("--random", type=int, metavar="SEED", help="random lot scenario from SEED")
-    p.add_argument("--config", help="planner config JSON (default: configs/planner.json, "
-                                     "configs/planner_tpcap.json for --tpcap)")
+    g.add_argument("--random", type=nonneg_int, metavar="SEED", help="random lot scenario from SEED")
+    add_config_arg(p, "scenario")
 
 
-def scenario_from_args(a) -> tuple[world.Scenario, search.PlannerConfig, str]:
-    """Returns the scenario, the planner config and a label for it."""
+def experiment_from_args(a, default: str | None = None) -> Experiment:
+    return config_lib.load(a.config or default or config_lib.DEFAULT_CONFIG)
+
+
+def scenario_from_args(a) -> tuple[world.Scenario, Experiment, str]:
+    """The scenario, the experiment config and a label; a scenario's own vehicle wins over the
+    experiment's, which is used where the scenario names none."""
+    exp = experiment_from_args(a, config_lib.TPCAP_CONFIG if a.tpcap else None)
     if a.tpcap:
         sc = tpcap.load_tpcap(a.tpcap)
-        default_cfg = os.path.join(REPO, "configs", "planner_tpcap.json")
         label = sc.name
+    elif a.scenario:
+        sc, label = world.load_fixed_scenario(a.scenario), f"scenario-{a.scenario}"
+    elif a.scenario_file:
+        sc = world.load_scenario(a.scenario_file)
+        label = sc.name or os.path.basename(a.scenario_file)
     else:
-        default_cfg = os.path.join(REPO, "configs", "planner.json")
-        if a.scenario:
-            sc, label = world.load_fixed_scenario(a.scenario), f"scenario-{a.scenario}"
-        elif a.scenario_file:
-            sc = world.load_scenario(a.scenario_file)
-            label = sc.name or os.path.basename(a.scenario_file)
-        else:
-            cfg = config_lib.load_planner_config(a.config or default_cfg)
-            sc = world.sample_scenario(np.random.default_rng(a.random),
-                                       pose_ok=search.make_pose_check(cfg), name=f"random-{a.random}")
-            label = sc.name
-    cfg = config_lib.load_planner_config(a.config or default_cfg)
-    return sc, cfg, label
+        sc = world.sample_scenario(np.random.default_rng(a.random), exp.lot, vehicle=exp.vehicle,
+                                   pose_ok=problem.make_pose_check(exp.planner), name=f"random-{a.random}")
+        label = sc.name
+    if sc.vehicle is None:
+        sc = world.with_vehicle(sc, exp.vehicle)
+    return sc, exp, label
 
 
 def result_json(label: str, planner: str, seed: int, sc: world.Scenario, r) -> dict:
-    """The documented plan JSON (exactly these keys)."""
+    """The documented plan JSON (exactly these keys: other tools check the path from it)."""
     v = sc.vehicle_or_default
     m = {"width_m": sc.width_m, "height_m": sc.height_m, "resolution_m": sc.resolution_m}
     if tuple(sc.origin) != (0.0, 0.0):
@@ -59,46 +91,35 @@ def result_json(label: str, planner: str, seed: int, sc: world.Scenario, r) -> d
         "expanded_nodes": r.expanded_nodes, "open_list_nodes": r.open_list_nodes,
         "path_length_m": r.path_length_m, "gear_switches": r.gear_switches, "map": m,
         "obstacles": [np.asarray(p).tolist() for p in sc.obstacles],
-        "vehicle": {"wheelbase_m": v.wheelbase_m, "length_m": v.length_m, "width_m": v.width_m,
-                    "rear_overhang_m": v.rear_overhang_m, "max_steer_rad": v.max_steer_rad},
+        "vehicle": schema.to_dict(v),
         "start": [float(x) for x in sc.start], "goal": [float(x) for x in sc.goal],
         "path": [[float(x), float(y), float(t), int(d)] for x, y, t, d in r.path],
     }
 
 
-def write_json(path: str, obj) -> None:
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(_finite(obj), f, indent=1, allow_nan=False)
-        f.write("\n")
+def user_errors() -> tuple:
+    """The exception kinds that mean bad input or a bad artefact (reported, exit code 2)."""
+    from nhastar_jax import search
+    errors = [schema.ConfigError, problem.PlanningError, search.PlanningError]
+    if "nhastar_jax.training" in sys.modules:
+        errors.append(sys.modules["nhastar_jax.training"].TrainingError)
+    return tuple(errors)
 
 
-def _finite(o):
-    """Plain JSON values: NumPy scalars unwrapped, NaN and infinities as null (JSON has neither)."""
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        o = o.item()
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
-
-
-def fail(msg: str, code: int = 2) -> None:
+def fail(msg: str, code: int = 2):
     print(f"error: {msg}", file=sys.stderr)
     sys.exit(code)
 
 
-def table(rows: list[dict], cols: list[str]) -> str:
-    """A small markdown table."""
-    def fmt(v):
-        if isinstance(v, float):
-            return f"{v:.4g}"
-        return str(v)
-    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for r in rows:
-        out.append("| " + " | ".join(fmt(r.get(c, "")) for c in cols) + " |")
-    return "\n".join(out)
+def run_main(main, argv=None) -> None:
+    """Run a script's main: its return value is the exit code; user errors exit 2 in one line."""
+    try:
+        code = main(argv)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        sys.exit(130)
+    except Exception as e:  # noqa: BLE001 - filtered right below
+        if isinstance(e, user_errors()):
+            fail(str(e))
+        raise
+    sys.exit(code or 0)

@@ -1,76 +1,232 @@
-"""JSON config files -> frozen dataclasses, with errors that name the file and the key."""
+"""The experiment config: one frozen dataclass tree, one strict loader, hashed into artefacts.
+
+An `Experiment` says everything that produces a result: the vehicle, the lot, the planner
+(motion, search, costs), the expert dataset, the model, its training and the guidance rule.
+`load(path)` reads a JSON file of any subset of its sections (missing keys keep the defaults
+below, which are the paper's) and refuses unknown keys, wrong types, non-finite numbers and
+out-of-range values, naming the file and the field. `dataset_key` hashes what generated a
+dataset; checkpoints store the whole experiment they were trained with.
+"""
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
-from typing import Any
 
-from nhastar_jax.motion import Costs, MotionConfig
-from nhastar_jax.search import PlannerConfig, SearchConfig
-from nhastar_jax.world import read_json_file
+from nhastar_jax import schema
+from nhastar_jax.motion import Costs, MotionConfig, Vehicle
+from nhastar_jax.schema import ConfigError
+from nhastar_jax.world import LotConfig
 
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIG_DIR = os.path.join(REPO, "configs")
+DEFAULT_CONFIG = os.path.join(CONFIG_DIR, "default.json")
+TPCAP_CONFIG = os.path.join(CONFIG_DIR, "tpcap.json")
 
-class ConfigError(ValueError):
-    """A config file is unreadable or has unknown keys or wrongly typed values."""
-
-
-def read_json(path: str | os.PathLike) -> dict:
-    d = read_json_file(path, ConfigError, "config")
-    if not isinstance(d, dict):
-        raise ConfigError(f"{path}: top level must be an object")
-    return d
+__all__ = ["ConfigError", "SearchConfig", "PlannerConfig", "DatasetConfig", "ModelConfig",
+           "TrainConfig", "GuidanceConfig", "Experiment", "load", "from_dict", "dataset_key"]
 
 
-def build(cls, d: Any, where: str):
-    """Instantiate dataclass `cls` from dict `d`, type-checking against the defaults."""
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: must be an object")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - set(fields))
-    if unknown:
-        raise ConfigError(f"{where}: unknown keys {unknown}; known: {sorted(fields)}")
-    default = cls()
-    kwargs = {}
-    for k, v in d.items():
-        ref = getattr(default, k)
-        if isinstance(ref, bool):
-            ok = isinstance(v, bool)
-        elif isinstance(ref, int):
-            ok = isinstance(v, int) and not isinstance(v, bool)
-        elif isinstance(ref, float):
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-            v = float(v) if ok else v
-        else:
-            ok = True
-        if not ok:
-            raise ConfigError(f"{where}: key '{k}' must be {type(ref).__name__}, got {v!r}")
-        kwargs[k] = v
-    return cls(**kwargs)
+@dataclasses.dataclass(frozen=True)
+class SearchConfig:
+    """Search parameters. Defaults follow the paper where it gives them (2 m x 2 m x 15 deg).
+
+    Attributes:
+      xy_cell_m, yaw_cell_deg: closed-list cell size.
+      heuristic_weight: f = g + w * h.
+      use_rs, use_holonomic: switch the two heuristic terms (h is their maximum).
+      holo_cell_m: cell size of the holonomic cost map.
+      analytic_every_m: a Reeds-Shepp shot is tried when at least max(1, floor(h_rs / this))
+        expansions have passed since the last one (so every expansion once h_rs < this).
+      analytic_paths: how many of the shortest words each shot collision-checks.
+      max_expansions, time_limit_s: search budget.
+    """
+    xy_cell_m: float = 2.0
+    yaw_cell_deg: float = 15.0
+    heuristic_weight: float = 1.5
+    use_rs: bool = True
+    use_holonomic: bool = True
+    holo_cell_m: float = 0.5
+    analytic_every_m: float = 2.0
+    analytic_paths: int = 3
+    max_expansions: int = 20000
+    time_limit_s: float = 20.0
+
+    def problems(self):
+        out = [(k, "must be positive") for k in ("xy_cell_m", "holo_cell_m", "analytic_every_m",
+                                                 "time_limit_s") if not getattr(self, k) > 0]
+        if not 0 < self.yaw_cell_deg <= 180:
+            out.append(("yaw_cell_deg", "must lie in (0, 180]"))
+        if not self.heuristic_weight >= 0:
+            out.append(("heuristic_weight", "must be >= 0"))
+        if not 1 <= self.analytic_paths <= 44:
+            out.append(("analytic_paths", "must lie in 1..44 (the Reeds-Shepp words)"))
+        if self.max_expansions < 1:
+            out.append(("max_expansions", "must be at least 1"))
+        return out
+
+    @property
+    def n_yaw(self) -> int:
+        return max(1, int(round(360.0 / self.yaw_cell_deg)))
 
 
-def planner_config_from_dict(d: dict, where: str = "config") -> PlannerConfig:
-    unknown = sorted(set(d) - {"motion", "search", "costs", "description"})
-    if unknown:
-        raise ConfigError(f"{where}: unknown sections {unknown}; known: motion, search, costs")
-    cfg = PlannerConfig(motion=build(MotionConfig, d.get("motion", {}), f"{where}: motion"),
-                        search=build(SearchConfig, d.get("search", {}), f"{where}: search"),
-                        costs=build(Costs, d.get("costs", {}), f"{where}: costs"))
-    s, m = cfg.search, cfg.motion
-    if min(s.xy_cell_m, s.yaw_cell_deg, s.holo_cell_m, s.heuristic_weight, m.step_m, m.substep_m,
-           s.time_limit_s) <= 0 or s.max_expansions < 1 or m.n_steer < 2 or m.disc_rows < 1 \
-            or m.disc_cols < 1:
-        raise ConfigError(f"{where}: sizes, weights and budgets must be positive")
-    return cfg
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    motion: MotionConfig = MotionConfig()
+    search: SearchConfig = SearchConfig()
+    costs: Costs = Costs()
 
 
-def load_planner_config(path: str | os.PathLike | None) -> PlannerConfig:
-    """Planner config from a JSON file (None: built-in defaults)."""
-    if path is None:
-        return PlannerConfig()
-    return planner_config_from_dict(read_json(path), str(path))
+@dataclasses.dataclass(frozen=True)
+class DatasetConfig:
+    """What an expert dataset contains.
+
+    Attributes:
+      num_scenarios, trajectories: the paper's 1,000 x 5.
+      seed: base seed; scenario i uses the stream (seed, i, attempt).
+      chunk_size: scenarios per resumable chunk file.
+      thickness_px: target lines are dilated by this radius in pixels (1 -> 3 px wide).
+      cost_jitter: log-spread of the random cost weights and heuristic weight of trajectories
+        2..k, which also shoot Reeds-Shepp curves on a random, denser schedule (README: with a
+        deterministic search, shuffling the action order alone gave identical paths).
+      val_fraction, test_fraction: split by scenario, decided by a hash of (seed, index).
+      max_attempts: resamples of an index whose scenario the planner cannot solve.
+    """
+    num_scenarios: int = 1000
+    trajectories: int = 5
+    seed: int = 0
+    chunk_size: int = 25
+    thickness_px: int = 1
+    cost_jitter: float = 0.5
+    val_fraction: float = 0.1
+    test_fraction: float = 0.1
+    max_attempts: int = 20
+
+    def problems(self):
+        out = [(k, "must be at least 1") for k in ("num_scenarios", "trajectories", "chunk_size",
+                                                   "max_attempts") if getattr(self, k) < 1]
+        if self.seed < 0:
+            out.append(("seed", "must be >= 0"))
+        if self.thickness_px < 0:
+            out.append(("thickness_px", "must be >= 0"))
+        if not self.cost_jitter >= 0:
+            out.append(("cost_jitter", "must be >= 0"))
+        if not (0 <= self.val_fraction and 0 <= self.test_fraction
+                and self.val_fraction + self.test_fraction < 1):
+            out.append(("val_fraction", "val_fraction + test_fraction must lie in [0, 1)"))
+        return out
 
 
-def to_dict(obj) -> dict:
-    if dataclasses.is_dataclass(obj):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    return obj
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """CVAE architecture and loss; defaults are the paper's."""
+    height: int = 150
+    width: int = 250
+    channels: tuple = (16, 32, 64)
+    kernel: int = 4
+    code_dim: int = 32
+    latent_dim: int = 32
+    beta: float = 0.1
+    # "mean" averages the squared error over pixels (PyTorch's MSELoss default), "sum" is the
+    # squared norm. With "sum" the 0.1 * KL term is negligible next to ~37,500 pixel errors, z
+    # carries the trajectories and maps decoded from z ~ N(0, I) ignore the condition (seen in
+    # our first run: identical maps for every scenario); with "mean" the KL term keeps z
+    # uninformative and the decoder must read the condition.
+    rec_reduction: str = "mean"
+
+    def problems(self):
+        out = [(k, "must be at least 8") for k in ("height", "width") if getattr(self, k) < 8]
+        out += [(k, "must be at least 1") for k in ("kernel", "code_dim", "latent_dim")
+                if getattr(self, k) < 1]
+        if any(c < 1 for c in self.channels):
+            out.append(("channels", "must all be >= 1"))
+        if not self.beta >= 0:
+            out.append(("beta", "must be >= 0"))
+        if self.rec_reduction not in ("mean", "sum"):
+            out.append(("rec_reduction", "must be 'mean' or 'sum'"))
+        return out
+
+    @property
+    def bottleneck_hw(self) -> tuple[int, int]:
+        h, w = self.height, self.width
+        for _ in self.channels:
+            h, w = math.ceil(h / 2), math.ceil(w / 2)
+        return h, w
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation; `epochs` may grow on resume, everything else fixes what was trained."""
+    learning_rate: float = 1e-3
+    batch_size: int = 32
+    epochs: int = 18
+    seed: int = 0
+    flip_augment: bool = True
+
+    def problems(self):
+        out = []
+        if not self.learning_rate > 0:
+            out.append(("learning_rate", "must be positive"))
+        out += [(k, "must be at least 1") for k in ("batch_size", "epochs") if getattr(self, k) < 1]
+        if self.seed < 0:
+            out.append(("seed", "must be >= 0"))
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class GuidanceConfig:
+    """Algorithm 2's knobs, chosen on the validation split (scripts/tune_guidance.py).
+
+    threshold: tau; a successor whose map value is below it may be skipped.
+    prob: p, the chance that a below-threshold successor is skipped (the paper's 0.8).
+    num_samples: K decoder samples averaged into the map.
+    """
+    threshold: float = 0.4
+    prob: float = 0.8
+    num_samples: int = 4
+
+    def problems(self):
+        out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]
+        if self.num_samples < 1:
+            out.append(("num_samples", "must be at least 1"))
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """Everything that produces a result, section by section."""
+    description: str = ""
+    vehicle: Vehicle = Vehicle()
+    lot: LotConfig = LotConfig()
+    motion: MotionConfig = MotionConfig()
+    search: SearchConfig = SearchConfig()
+    costs: Costs = Costs()
+    dataset: DatasetConfig = DatasetConfig()
+    model: ModelConfig = ModelConfig()
+    train: TrainConfig = TrainConfig()
+    guidance: GuidanceConfig = GuidanceConfig()
+
+    @property
+    def planner(self) -> PlannerConfig:
+        return PlannerConfig(self.motion, self.search, self.costs)
+
+    def to_dict(self) -> dict:
+        return schema.to_dict(self)
+
+
+def from_dict(d, where: str = "config") -> Experiment:
+    """Build and check an Experiment; errors name `where` and the field."""
+    return schema.build(Experiment, d, where)
+
+
+def load(path: str | os.PathLike | None = None) -> Experiment:
+    """Read an experiment file (None: configs/default.json)."""
+    path = DEFAULT_CONFIG if path is None else path
+    return from_dict(schema.read_json(path, ConfigError, "config file"), str(path))
+
+
+def dataset_key(exp: Experiment, generator_version: str) -> str:
+    """Hash of everything that determines a dataset's bytes but its size: a chunk, a merged
+    file and a checkpoint trained on it all carry it, and a mismatch is refused."""
+    ds = dataclasses.replace(exp.dataset, num_scenarios=0)
+    return schema.digest(generator_version, ds, exp.vehicle, exp.lot, exp.planner)

@@ -10,50 +10,15 @@ The modules are plain NNX modules; training and inference use them functionally 
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from nhastar_jax.config import ModelConfig
+
 BATCH_AXIS = "batch"
-
-
-@dataclasses.dataclass(frozen=True)
-class ModelConfig:
-    """Architecture; defaults are the paper's."""
-    height: int = 150
-    width: int = 250
-    channels: tuple = (16, 32, 64)
-    kernel: int = 4
-    code_dim: int = 32
-    latent_dim: int = 32
-    beta: float = 0.1
-    # "mean" averages the squared error over pixels (PyTorch's MSELoss default), "sum" is the
-    # squared norm. With "sum" the 0.1 * KL term is negligible next to ~37,500 pixel errors, z
-    # carries the trajectories and maps decoded from z ~ N(0, I) ignore the condition (seen in
-    # our first run: identical maps for every scenario); with "mean" the KL term keeps z
-    # uninformative and the decoder must read the condition.
-    rec_reduction: str = "mean"
-
-    @property
-    def bottleneck_hw(self) -> tuple[int, int]:
-        h, w = self.height, self.width
-        for _ in self.channels:
-            h, w = math.ceil(h / 2), math.ceil(w / 2)
-        return h, w
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["channels"] = list(self.channels)
-        return d
-
-    @staticmethod
-    def from_dict(d: dict) -> "ModelConfig":
-        d = dict(d)
-        d["channels"] = tuple(d["channels"])
-        return ModelConfig(**d)
 
 
 def encode_condition_image(condition) -> jax.Array:

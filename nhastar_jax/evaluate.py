@@ -1,4 +1,9 @@
-"""Evaluation: the paper's Table I, a held-out comparison with ablations, and the figures."""
+"""Evaluation: one planner run as a metrics row, the paper's Table I, a held-out comparison with
+ablations, the benchmark groups, the guidance-selection rule, and the figures.
+
+Neural times always include inference (the condition image, the decoder and the transfer);
+JIT compilation happens before any clock starts.
+"""
 from __future__ import annotations
 
 import dataclasses
@@ -7,181 +12,256 @@ import os
 
 import numpy as np
 
-from nhastar_jax import checker, dataset, search, world
-from nhastar_jax.guidance import Guide
-from nhastar_jax.progress import Progress
+from nhastar_jax import checker, dataset, files, problem, search, tpcap, world
+from nhastar_jax.config import Experiment, PlannerConfig
+from nhastar_jax.guidance import Guidance, Guide, pose_recall
 
-EVAL_STREAM = 424242   # scenario seeds for held-out evaluation: never used by make_dataset
+#: Held-out scenarios use the entropy words [EVAL_STREAM, i, EVAL_TAG]; every dataset stream
+#: ends in another tag word (dataset.SCENARIO_TAG / SPLIT_TAG), so no `make_dataset --seed`
+#: run can ever produce a held-out scenario.
+EVAL_STREAM = 424242
+EVAL_TAG = 0x4556414C                 # "EVAL"
+#: The hard subset: scenarios where conventional Hybrid A* expands at least this many nodes
+#: (a property of the search, fixed before any run; never a measured time).
+HARD_EXPANSIONS = 100
 
 
-def run_pair(problem: search.Problem, cfg: search.PlannerConfig, guide: Guide | None, seed: int,
-             guidance: search.Guidance | None = None, threshold=None, prob=None) -> dict:
-    """One planner run -> metrics row (neural when guide or guidance is given)."""
-    sc = problem.scenario
-    if guidance is None and guide is not None:
-        guidance = guide.guidance_for(sc, seed=seed, threshold=threshold, prob=prob)
-    r = search.plan(problem, cfg, guidance=guidance, seed=seed)
-    ok = bool(r.success and checker.check_path(sc, r.path).ok)
-    return {"success": bool(r.success), "valid": ok, "time_s": r.time_s,
-            "inference_time_s": r.inference_time_s, "expanded": r.expanded_nodes,
-            "open_list": r.open_list_nodes, "length_m": r.path_length_m if r.success else math.nan,
+def run(prob: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = None,
+        seed: int = 0) -> dict:
+    """One planner run -> metrics row; the path is verified by the independent checker."""
+    sc = prob.scenario
+    r = search.plan(prob, cfg, guidance=guidance, seed=seed)
+    valid = bool(r.success and checker.check_path(sc, r.path).ok)
+    return {"case": sc.name, "success": bool(r.success), "valid": valid, "reason": r.reason,
+            "time_s": r.time_s, "search_time_s": r.search_time_s,
+            "heuristic_time_s": r.heuristic_time_s, "inference_time_s": r.inference_time_s,
+            "expanded": r.expanded_nodes, "open_list": r.open_list_nodes,
+            "analytic_attempts": r.analytic_attempts,
+            "expansions_per_s": r.expanded_nodes / r.search_time_s if r.search_time_s > 0 else None,
+            "length_m": r.path_length_m if r.success else math.nan,
             "cost": r.cost if r.success else math.nan, "gear_switches": r.gear_switches,
-            "fallback": r.fallback, "result": r}
+            "fallback": r.fallback, "map_time_s": prob.map_time_s, "result": r}
 
 
 def strip(row: dict) -> dict:
     return {k: v for k, v in row.items() if k != "result"}
 
 
-def table1(guide: Guide, cfg: search.PlannerConfig, runs: int = 5) -> dict:
+def neural_run(prob: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int = 0, **kw) -> dict:
+    """A guided run whose time includes the inference (or an unguided one where the model
+    does not know the map, flagged `unsupported`)."""
+    g = guide.guidance_for(prob.scenario, seed=seed, **kw)
+    row = run(prob, cfg, g, seed)
+    row["unsupported"] = g is None
+    row["dmap"] = None if g is None else g.dmap
+    return row
+
+
+# ----------------------------------------------------------------------------- aggregates
+
+def _median(v):
+    v = [x for x in v if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    return float(np.median(v)) if v else math.nan
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """Success, validity, time, node counts and path quality of a group of runs."""
+    ok = [r for r in rows if r["success"]]
+    st = sum(r["search_time_s"] for r in rows)
+    t = [r["time_s"] for r in rows]
+    return {"n": len(rows), "solved": len(ok),
+            "success_rate": len(ok) / len(rows) if rows else math.nan,
+            "all_valid": all(r["valid"] for r in ok),
+            "median_time_s": _median(t), "median_time_solved_s": _median([r["time_s"] for r in ok]),
+            "mean_time_s": float(np.mean(t)) if t else math.nan,
+            "p90_time_s": float(np.percentile(t, 90)) if t else math.nan,
+            "median_expanded": _median([r["expanded"] for r in rows]),
+            "median_open_list": _median([r["open_list"] for r in rows]),
+            "expansions_per_s_loop": sum(r["expanded"] for r in rows) / st if st > 0 else math.nan,
+            "median_length_m": _median([r["length_m"] for r in ok]),
+            "median_gear_switches": _median([r["gear_switches"] for r in ok]),
+            "fallback_rate": float(np.mean([r["fallback"] for r in rows])) if rows else math.nan}
+
+
+def paired(rows: list[dict], a: str, b: str = "hybrid") -> dict:
+    """Per-scenario ratios a / b over the scenarios both solved, summarised by their medians."""
+    both = [r for r in rows if r[a]["success"] and r[b]["success"]]
+
+    def med(k):
+        v = [r[a][k] / r[b][k] for r in both if r[b][k] > 0]
+        return float(np.median(v)) if v else math.nan
+    t, o = med("time_s"), med("open_list")
+    return {"pairs": len(both), "median_time_ratio": t, "median_open_list_ratio": o,
+            "median_expanded_ratio": med("expanded"), "median_cost_ratio": med("cost"),
+            "median_time_reduction_pct": 100 * (1 - t), "median_open_list_reduction_pct": 100 * (1 - o)}
+
+
+# ----------------------------------------------------------------------------- Table I
+
+def table1(guide: Guide, cfg: PlannerConfig, runs: int = 5) -> dict:
     """The paper's Table I: mean time and open-list nodes over `runs` seeds, and reductions."""
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}")
     out = {}
     for n in (1, 2, 3, 4):
-        pr = search.prepare(world.load_fixed_scenario(n), cfg)
-        conv, neur = [], []
-        for seed in range(runs):
-            conv.append(strip(run_pair(pr, cfg, None, seed)))
-            neur.append(strip(run_pair(pr, cfg, guide, seed)))
+        pr = problem.prepare(world.load_fixed_scenario(n), cfg)
+        conv = [strip(run(pr, cfg, None, seed)) for seed in range(runs)]
+        neur = [strip(neural_run(pr, cfg, guide, seed)) for seed in range(runs)]
         m = lambda rows, k: float(np.mean([r[k] for r in rows]))  # noqa: E731
-        out[n] = {"hybrid_time_s": m(conv, "time_s"), "neural_time_s": m(neur, "time_s"),
-                  "neural_inference_s": m(neur, "inference_time_s"),
-                  "hybrid_open_list": m(conv, "open_list"), "neural_open_list": m(neur, "open_list"),
-                  "hybrid_expanded": m(conv, "expanded"), "neural_expanded": m(neur, "expanded"),
-                  "all_valid": all(r["valid"] for r in conv + neur)}
-        o = out[n]
+        o = {"runs": runs, "hybrid_time_s": m(conv, "time_s"), "neural_time_s": m(neur, "time_s"),
+             "neural_inference_s": m(neur, "inference_time_s"),
+             "hybrid_open_list": m(conv, "open_list"), "neural_open_list": m(neur, "open_list"),
+             "hybrid_expanded": m(conv, "expanded"), "neural_expanded": m(neur, "expanded"),
+             "all_valid": all(r["valid"] for r in conv + neur)}
         o["time_reduction_pct"] = 100 * (1 - o["neural_time_s"] / o["hybrid_time_s"])
         o["node_reduction_pct"] = 100 * (1 - o["neural_open_list"] / o["hybrid_open_list"])
+        out[n] = o
     return out
 
 
-def heldout_scenarios(n: int, cfg: search.PlannerConfig, random_heading_fraction: float = 0.5):
+# ----------------------------------------------------------------------------- held-out study
+
+def heldout_scenarios(n: int, exp: Experiment, random_heading_fraction: float = 0.5):
     """Held-out scenarios from a seed stream disjoint from every dataset run.
 
     A fraction gets a uniformly random start heading, outside the training distribution
     (which only has 0 and 180 degrees).
     """
-    check = search.make_pose_check(cfg)
+    check = problem.make_pose_check(exp.planner)
     out = []
     for i in range(n):
-        rng = np.random.default_rng([EVAL_STREAM, i])
+        rng = np.random.default_rng([EVAL_STREAM, i, EVAL_TAG])
         heading = float(rng.uniform(-math.pi, math.pi)) if rng.random() < random_heading_fraction else None
-        out.append(world.sample_scenario(rng, pose_ok=check, start_heading=heading, name=f"eval-{i}"))
+        out.append(world.sample_scenario(rng, exp.lot, vehicle=exp.vehicle, pose_ok=check,
+                                         start_heading=heading, name=f"eval-{i}"))
     return out
 
 
-def oracle_map(sc: world.Scenario, cfg: search.PlannerConfig, trajectories: int = 5, seed: int = 0):
+def oracle_map(prob: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarray:
     """The rasterised expert trajectories of this scenario (the dataset's recipe), as a map."""
-    problem = search.prepare(sc, cfg)
-    rng = np.random.default_rng([seed, 99])
-    paths = []
-    for k in range(trajectories):
-        pc = cfg if k == 0 else dataset._jittered(cfg, rng, dataset.DatasetConfig().cost_jitter)
-        order = None if k == 0 else rng.permutation(2 * cfg.motion.n_steer)
-        r = search.plan(problem, pc, action_order=order)
-        if r.success:
-            paths.append(r.path)
-    return dataset.rasterise_paths(paths, sc.shape_hw, sc.origin, sc.resolution_m, 1).astype(np.float32)
+    rng = np.random.default_rng([seed, 99, EVAL_TAG])
+    paths = dataset.expert_paths(prob, exp.planner, rng, exp.dataset.trajectories, exp.dataset.cost_jitter)
+    sc = prob.scenario
+    return dataset.rasterise_paths(paths, sc.shape_hw, sc.origin, sc.resolution_m,
+                                   exp.dataset.thickness_px).astype(np.float32)
 
 
-def cell_recall(path: np.ndarray, dmap: np.ndarray, threshold: float, res: float = 0.1) -> float:
-    """Fraction of a path's poses whose map value is at or above the threshold."""
-    if len(path) == 0:
-        return math.nan
-    c = np.clip((path[:, 0] / res).astype(int), 0, dmap.shape[1] - 1)
-    r = np.clip((path[:, 1] / res).astype(int), 0, dmap.shape[0] - 1)
-    return float(np.mean(dmap[r, c] >= threshold))
+ABLATIONS = ("oracle", "constant", "neural_p0.5", "neural_p1.0", "hybrid_weak", "neural_weak")
 
 
-def heldout(guide: Guide, cfg: search.PlannerConfig, n: int = 200, seed: int = 0,
-            ablations: bool = True, progress: bool = True) -> dict:
-    """Paired comparison on held-out scenarios, with the ablations of the issue."""
-    scen = heldout_scenarios(n, cfg)
+def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablations: bool = True,
+            progress: bool = True) -> dict:
+    """Paired comparison on held-out scenarios, with the ablations.
+
+    The oracle (the scenario's own expert paths as the map) and the constant map (pruning at
+    random) carry no inference: they bound what a map can do, they are not planners one could run.
+    """
+    from tqdm.auto import tqdm
+    cfg = exp.planner
     weak = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, use_holonomic=False))
+    tau, p = guide.cfg.threshold, guide.cfg.prob
     rows = []
-    bar = Progress(n, "held-out") if progress else None
-    tau = guide.cfg.threshold
-    for i, sc in enumerate(scen):
-        pr = search.prepare(sc, cfg)
-        row = {"i": i, "start_heading_deg": math.degrees(sc.start[2])}
-        conv = run_pair(pr, cfg, None, seed)
-        g = guide.guidance_for(sc, seed=seed)
-        neur = run_pair(pr, cfg, None, seed, guidance=g)
-        dmap = g.dmap
-        row["hybrid"], row["neural"] = strip(conv), strip(neur)
-        row["recall_of_hybrid_path"] = cell_recall(conv["result"].path, dmap, tau) if conv["success"] else math.nan
+    for i, sc in enumerate(tqdm(heldout_scenarios(n, exp), desc="held-out", disable=not progress)):
+        pr = problem.prepare(sc, cfg)
+        conv = run(pr, cfg, None, seed)
+        neur = neural_run(pr, cfg, guide, seed)
+        row = {"i": i, "start_heading_deg": math.degrees(sc.start[2]),
+               "hybrid": strip(conv), "neural": strip(neur)}
+        row["neural"].pop("dmap")
+        row["recall_of_hybrid_path"] = pose_recall(conv["result"].path, neur["dmap"], tau) \
+            if conv["success"] and neur["dmap"] is not None else math.nan
         if ablations:
-            omap = oracle_map(sc, cfg)
-            row["oracle"] = strip(run_pair(pr, cfg, None, seed, guidance=search.Guidance(
-                dmap=omap, threshold=0.5, prob=guide.cfg.prob)))
-            row["constant"] = strip(run_pair(pr, cfg, None, seed, guidance=search.Guidance(
-                dmap=np.zeros_like(dmap), threshold=tau, prob=guide.cfg.prob)))
-            for p in (0.5, 1.0):
-                row[f"neural_p{p}"] = strip(run_pair(pr, cfg, guide, seed, prob=p))
-            row["hybrid_weak"] = strip(run_pair(pr, weak, None, seed))
-            row["neural_weak"] = strip(run_pair(pr, weak, guide, seed))
+            row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p), seed))
+            row["constant"] = strip(run(pr, cfg, Guidance(np.zeros(sc.shape_hw, np.float32), tau, p), seed))
+            for q in (0.5, 1.0):
+                row[f"neural_p{q}"] = strip(neural_run(pr, cfg, guide, seed, prob=q))
+                row[f"neural_p{q}"].pop("dmap")
+            row["hybrid_weak"] = strip(run(pr, weak, None, seed))
+            row["neural_weak"] = strip(neural_run(pr, weak, guide, seed))
+            row["neural_weak"].pop("dmap")
         rows.append(row)
-        if bar:
-            bar.update(1)
     return {"rows": rows, "summary": summarise(rows, ablations)}
 
 
-def _stats(rows, key):
-    ok = [r[key] for r in rows]
-    succ = [x for x in ok if x["success"]]
-    t = np.array([x["time_s"] for x in ok])
-    return {"success_rate": float(np.mean([x["success"] for x in ok])),
-            "valid_rate_of_successes": float(np.mean([x["valid"] for x in succ])) if succ else math.nan,
-            "median_time_s": float(np.median(t)), "p90_time_s": float(np.percentile(t, 90)),
-            "median_expanded": float(np.median([x["expanded"] for x in ok])),
-            "median_open_list": float(np.median([x["open_list"] for x in ok])),
-            "median_length_m": float(np.median([x["length_m"] for x in succ])) if succ else math.nan,
-            "median_gear_switches": float(np.median([x["gear_switches"] for x in succ])) if succ else math.nan,
-            "fallback_rate": float(np.mean([x["fallback"] for x in ok]))}
-
-
-def _paired(rows, a, b="hybrid"):
-    both = [r for r in rows if r[a]["success"] and r[b]["success"]]
-    ratio = lambda k: [r[a][k] / r[b][k] for r in both if r[b][k] > 0]  # noqa: E731
-    t, o, c = ratio("time_s"), ratio("open_list"), ratio("cost")
-    return {"pairs": len(both),
-            "median_time_ratio": float(np.median(t)) if t else math.nan,
-            "median_open_list_ratio": float(np.median(o)) if o else math.nan,
-            "median_expanded_ratio": float(np.median(ratio("expanded"))) if both else math.nan,
-            "median_cost_ratio": float(np.median(c)) if c else math.nan,
-            "median_time_reduction_pct": 100 * (1 - float(np.median(t))) if t else math.nan,
-            "median_open_list_reduction_pct": 100 * (1 - float(np.median(o))) if o else math.nan}
-
-
-def summarise(rows, ablations: bool = True) -> dict:
-    keys = ["hybrid", "neural"] + (["oracle", "constant", "neural_p0.5", "neural_p1.0",
-                                     "hybrid_weak", "neural_weak"] if ablations else [])
-    s = {"n": len(rows), "planners": {k: _stats(rows, k) for k in keys},
-         "paired_vs_hybrid": {k: _paired(rows, k) for k in keys if k not in ("hybrid", "hybrid_weak")}}
+def summarise(rows: list[dict], ablations: bool = True) -> dict:
+    keys = ["hybrid", "neural"] + (list(ABLATIONS) if ablations else [])
+    s = {"n": len(rows), "planners": {k: aggregate([r[k] for r in rows]) for k in keys},
+         "paired_vs_hybrid": {k: paired(rows, k) for k in keys if k not in ("hybrid", "hybrid_weak")}}
     if ablations:
-        s["paired_vs_hybrid"]["neural_weak"] = _paired(rows, "neural_weak", "hybrid_weak")
-    rec = [r["recall_of_hybrid_path"] for r in rows if not math.isnan(r["recall_of_hybrid_path"])]
-    s["median_recall_of_hybrid_path"] = float(np.median(rec)) if rec else math.nan
-    hard = [r for r in rows if r["hybrid"]["time_s"] >= 0.1]
-    s["hard_subset"] = {"definition": "conventional plan time >= 100 ms", "n": len(hard),
-                        "paired": _paired(hard, "neural")}
-    s["ood_heading"] = {
-        "n": int(sum(1 for r in rows if r["start_heading_deg"] not in (0.0, 180.0))),
-        "paired": _paired([r for r in rows if r["start_heading_deg"] not in (0.0, 180.0)], "neural")}
+        s["paired_vs_hybrid"]["neural_weak"] = paired(rows, "neural_weak", "hybrid_weak")
+    s["median_recall_of_hybrid_path"] = _median([r["recall_of_hybrid_path"] for r in rows])
+    hard = [r for r in rows if r["hybrid"]["expanded"] >= HARD_EXPANSIONS]
+    s["hard_subset"] = {"definition": f"conventional Hybrid A* expands >= {HARD_EXPANSIONS} nodes",
+                        "n": len(hard), "paired": paired(hard, "neural")}
+    ood = [r for r in rows if r["start_heading_deg"] not in (0.0, 180.0)]
+    s["ood_heading"] = {"n": len(ood), "paired": paired(ood, "neural")}
     return s
+
+
+# ----------------------------------------------------------------------------- benchmark
+
+def benchmark_groups(exp: Experiment, tpcap_exp: Experiment, n_random: int, seed: int,
+                     tpcap_dir: str | None) -> dict:
+    """The benchmark's scenario groups: the fixed four, the TPCAP cases present, random lots."""
+    groups = {"fixed": [(world.load_fixed_scenario(n), exp.planner) for n in (1, 2, 3, 4)]}
+    found = tpcap.case_files(tpcap_dir) if tpcap_dir else []
+    groups["tpcap"] = [(tpcap.load_tpcap(f), tpcap_exp.planner) for f in found]
+    check = problem.make_pose_check(exp.planner)
+    groups["random"] = [(world.sample_scenario(np.random.default_rng([seed, 1000 + i]), exp.lot,
+                                               vehicle=exp.vehicle, pose_ok=check, name=f"random-{i}"),
+                         exp.planner) for i in range(n_random)]
+    return groups
+
+
+def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progress: bool = True) -> dict:
+    """Every case of every group, conventional (or neural with `guide`): rows and aggregates."""
+    from tqdm.auto import tqdm
+    out = {}
+    with tqdm(total=sum(len(v) for v in groups.values()), desc="benchmark", disable=not progress) as bar:
+        for name, cases in groups.items():
+            rows = []
+            for sc, cfg in cases:
+                pr = problem.prepare(sc, cfg)
+                row = neural_run(pr, cfg, guide, seed) if guide is not None else run(pr, cfg, None, seed)
+                row.pop("dmap", None)
+                rows.append(strip(row))
+                bar.update(1)
+            out[name] = {"rows": rows, "aggregate": aggregate(rows)}
+    return out
+
+
+# ----------------------------------------------------------------------------- tuning rule
+
+def choose_guidance(sweep: list[dict]) -> dict:
+    """The (K, tau) to ship from a validation sweep.
+
+    Algorithm 2 saves nodes; the decoder costs the same whatever tau. So: among settings that
+    keep the baseline's success and a median path-cost ratio <= 1.05, those within 0.02 of the
+    fewest median open-list nodes, and of those the fastest (inference included). Minimising
+    time alone would pick a tau that prunes nothing.
+    """
+    if not sweep:
+        raise ValueError("empty sweep")
+    ok = [s for s in sweep if s["success_rate"] >= s["baseline_success_rate"] and s["median_cost_ratio"] <= 1.05]
+    pool = ok or sweep
+    best_ol = min(s["median_open_list_ratio"] for s in pool)
+    return min((s for s in pool if s["median_open_list_ratio"] <= best_ol + 0.02),
+               key=lambda s: s["median_time_ratio"])
 
 
 # ----------------------------------------------------------------------------- figures
 
-def figures(guide: Guide, cfg: search.PlannerConfig, outdir: str, runs: int = 5) -> list[str]:
+def figures(guide: Guide, exp: Experiment, outdir: str, runs: int = 5) -> list[str]:
     """Figs. 4-8 of the paper for our scenarios; returns the written paths."""
     import matplotlib.pyplot as plt
 
     from nhastar_jax import plot
+    cfg = exp.planner
     os.makedirs(outdir, exist_ok=True)
     written = []
     for n in (1, 2, 3, 4):
         sc = world.load_fixed_scenario(n)
-        pr = search.prepare(sc, cfg)
+        pr = problem.prepare(sc, cfg)
         g = guide.guidance_for(sc, seed=0)
         neural = search.plan(pr, cfg, guidance=g, seed=0)
         conv = search.plan(pr, cfg, seed=0)
@@ -193,7 +273,7 @@ def figures(guide: Guide, cfg: search.PlannerConfig, outdir: str, runs: int = 5)
             ax.set_title(f"{name}: {r.expanded_nodes} expanded, {r.open_list_nodes} open-list nodes, "
                          f"{1e3 * r.time_s:.1f} ms")
         fig.suptitle(f"Scenario {n}: distribution map (blue), expanded nodes (yellow), path")
-        written.append(_save(fig, os.path.join(outdir, f"scenario{n}_nodes.png")))
+        written.append(files.save_figure(fig, os.path.join(outdir, f"scenario{n}_nodes.png")))
         fig, axes = plt.subplots(1, 2, figsize=(15, 4.9))
         colors = plt.get_cmap("tab10").colors
         for ax, neural_flag, name in ((axes[0], True, "Neural Hybrid A*"), (axes[1], False, "Hybrid A*")):
@@ -203,32 +283,87 @@ def figures(guide: Guide, cfg: search.PlannerConfig, outdir: str, runs: int = 5)
                 gg = guide.guidance_for(sc, seed=seed) if neural_flag else None
                 # the conventional planner is deterministic; shuffled action orders are the
                 # paper's way of drawing its five trajectories
-                order = None if neural_flag or seed == 0 else np.random.default_rng(seed).permutation(18)
+                order = None if neural_flag or seed == 0 else \
+                    np.random.default_rng(seed).permutation(2 * cfg.motion.n_steer)
                 r = search.plan(pr, cfg, guidance=gg, seed=seed, action_order=order)
                 if r.success:
-                    ax.plot(r.path[:, 0], r.path[:, 1], c=colors[seed], lw=1.3)
+                    ax.plot(r.path[:, 0], r.path[:, 1], c=colors[seed % 10], lw=1.3)
             ax.set_title(f"{name}: {runs} runs")
-        written.append(_save(fig, os.path.join(outdir, f"scenario{n}_trajectories.png")))
+        written.append(files.save_figure(fig, os.path.join(outdir, f"scenario{n}_trajectories.png")))
     # Fig. 4: same start and slot, goal heading +90 vs -90 degrees
     base = world.load_fixed_scenario(1)
     fig, axes = plt.subplots(1, 2, figsize=(15, 4.9))
+    lot = exp.lot
+    slot = int((base.goal[0] - lot.slot_x0) // lot.slot_width_m)
     for ax, head in zip(axes, (math.pi / 2, -math.pi / 2)):
-        v = base.vehicle_or_default
-        cx = base.goal[0]
-        lot = world.LotConfig()
-        goal = world.goal_pose(lot, int((cx - lot.slot_x0) // lot.slot_width_m), head, v)
-        sc = dataclasses.replace(base, goal=goal)
+        sc = dataclasses.replace(base, goal=world.goal_pose(lot, slot, head, base.vehicle_or_default))
         dmap, _ = guide.distribution_map(sc, 0)
         plot.draw_dmap(ax, sc, dmap)
         plot.draw_scenario(ax, sc)
         ax.set_title(f"goal heading {math.degrees(head):+.0f} deg")
-    written.append(_save(fig, os.path.join(outdir, "goal_heading_pm90.png")))
+    written.append(files.save_figure(fig, os.path.join(outdir, "goal_heading_pm90.png")))
     return written
 
 
-def _save(fig, path: str) -> str:
-    import matplotlib.pyplot as plt
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+# ----------------------------------------------------------------------------- guidance sweep
+
+THRESHOLDS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
+
+
+def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 4), thresholds=THRESHOLDS,
+                   n_plan: int = 60, prob: float = 0.8, progress: bool = True) -> dict:
+    """Map quality, decoder latency and a planner sweep over (K, tau) on the validation split.
+
+    Only validation scenarios are used. Returns the quality table, the latencies, the sweep
+    rows, the chosen GuidanceConfig (`choose_guidance`) and the decoded maps.
+    """
+    from tqdm.auto import tqdm
+
+    from nhastar_jax.benchmarking import median_of
+    from nhastar_jax.config import GuidanceConfig
+    from nhastar_jax.guidance import map_quality
+    val = np.flatnonzero(data["split"] == 1)
+    if len(val) == 0:
+        raise ValueError("the dataset has no validation scenarios")
+    cfg = exp.planner
+    quality, maps = {}, {}
+    for k in samples:
+        guide = Guide(model, GuidanceConfig(num_samples=k))
+        acc = {t: {"recall": [], "free_above": []} for t in thresholds}
+        for i in tqdm(val, desc=f"maps K={k}", disable=not progress):
+            dmap, _ = guide.distribution_map(dataset.scenario_at(data, i), seed=int(i))
+            maps[(k, int(i))] = dmap
+            q = map_quality(dmap, data["target"][i], data["condition"][i], thresholds)
+            for t in thresholds:
+                for m in ("recall", "free_above"):
+                    acc[t][m].append(q[t][m])
+        quality[k] = {t: {m: float(np.mean(v)) for m, v in acc[t].items()} for t in thresholds}
+    sc0 = dataset.scenario_at(data, int(val[0]))
+    latency = {}
+    for k in sorted(set(samples) | {1}):
+        g = Guide(model, GuidanceConfig(num_samples=k))
+        latency[k] = {"median_ms": 1e3 * median_of(lambda: g.distribution_map(sc0, 0), 20)}
+    problems = [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
+    base = [run(pr, cfg) for pr in problems]
+    sweep = []
+    with tqdm(total=len(samples) * len(thresholds) * len(problems), desc="tau sweep", disable=not progress) as bar:
+        for k in samples:
+            guide = Guide(model, GuidanceConfig(threshold=0.5, prob=prob, num_samples=k))
+            for t in thresholds:
+                rows = []
+                for pr, b in zip(problems, base):
+                    rows.append({"hybrid": b, "neural": neural_run(pr, cfg, guide, 0, threshold=t)})
+                    bar.update(1)
+                pair = paired(rows, "neural")
+                sweep.append({"K": k, "tau": t,
+                              "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
+                              "baseline_success_rate": float(np.mean([b["success"] for b in base])),
+                              "median_open_list_ratio": pair["median_open_list_ratio"],
+                              "median_time_ratio": pair["median_time_ratio"],
+                              "median_cost_ratio": pair["median_cost_ratio"],
+                              "fallback_rate": float(np.mean([r["neural"]["fallback"] for r in rows])),
+                              **quality[k][t]})
+    best = choose_guidance(sweep)
+    chosen = GuidanceConfig(threshold=best["tau"], prob=prob, num_samples=best["K"])
+    return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
+            "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}

@@ -156,3 +156,25 @@ def occupancy(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
 def wrap_angle(theta):
     """Wrap angles to [-pi, pi)."""
     return (np.asarray(theta) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def pixel_index(xy, origin_xy, resolution_m: float, shape_hw, xp=np):
+    """World points -> grid pixels: the one world-to-pixel mapping of the project.
+
+    Row i covers y in [oy + i*res, oy + (i+1)*res) and column j covers x likewise.
+
+    Args:
+      xy: (..., 2) points [m]; origin_xy: (2,) lower-left corner [m]; shape_hw: (H, W).
+      xp: numpy or jax.numpy.
+
+    Returns:
+      row, col: (...) int32 indices clipped into the grid; inside: (...) bool, False for
+      points off the grid or non-finite.
+    """
+    h, w = shape_hw
+    ij = xp.floor((xy - origin_xy) / resolution_m)
+    finite = xp.all(xp.isfinite(ij), axis=-1)
+    ij = xp.where(finite[..., None], ij, -1.0)
+    col, row = ij[..., 0], ij[..., 1]
+    inside = finite & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    return (xp.clip(row, 0, h - 1).astype(xp.int32), xp.clip(col, 0, w - 1).astype(xp.int32), inside)

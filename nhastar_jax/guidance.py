@@ -1,60 +1,98 @@
-"""Neural guidance: the jitted CVAE decoder turns a scenario into Algorithm 2's distribution map."""
+"""Neural guidance: the jitted CVAE decoder -> distribution map -> Algorithm 2's pruning rule.
+
+This module owns the test-time sampler, the pruning rule and `Guide`, which turns a scenario
+into a `Guidance` for the search. Importing it pulls in neither optax nor orbax: a checkpoint
+is only read (through `nhastar_jax.checkpoint`) when `load_guide` is called.
+"""
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import search, training, world
+from nhastar_jax import geometry, world
+from nhastar_jax.config import REPO, Experiment, GuidanceConfig, ModelConfig
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEFAULT_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae")
-DEFAULT_GUIDANCE_CONFIG = os.path.join(REPO, "configs", "guidance.json")
 
 
 @dataclasses.dataclass(frozen=True)
-class GuidanceConfig:
-    """Algorithm 2's knobs, chosen on the validation split (scripts/tune_guidance.py).
-
-    threshold: tau; a successor whose map value is below it may be skipped.
-    prob: p, the chance that a below-threshold successor is skipped (the paper's 0.8).
-    num_samples: K decoder samples averaged into the map.
-    """
-    threshold: float = 0.1
+class Guidance:
+    """Algorithm 2's pruning inputs: a distribution map on the scenario grid, tau and p."""
+    dmap: np.ndarray          # (H, W) float32 in [0, 1], same grid as the scenario
+    threshold: float = 0.5
     prob: float = 0.8
-    num_samples: int = 4
+    inference_time_s: float = 0.0
 
-    @staticmethod
-    def load(path: str | None = None) -> "GuidanceConfig":
-        from nhastar_jax.config import ConfigError, build, read_json
-        path = path or DEFAULT_GUIDANCE_CONFIG
-        if not os.path.exists(path):
-            return GuidanceConfig()
-        d = read_json(path)
-        d = {k: v for k, v in d.items() if k in {f.name for f in dataclasses.fields(GuidanceConfig)}}
-        cfg = build(GuidanceConfig, d, str(path))
-        if not (0 <= cfg.prob <= 1) or cfg.num_samples < 1:
-            raise ConfigError(f"{path}: prob must lie in [0, 1] and num_samples be >= 1")
-        return cfg
+
+def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array,
+               threshold, prob, uniform: jax.Array) -> jax.Array:
+    """Algorithm 2, lines 15-17, for all successors at once.
+
+    Args:
+      dmap: (H, W) distribution map; xy: (A, 2) successor positions [m];
+      uniform: (A,) samples of U(0, 1).
+
+    Returns:
+      (A,) bool, True for successors skipped: map value below `threshold` and uniform < prob.
+    """
+    row, col, _ = geometry.pixel_index(xy, origin_xy, resolution_m, dmap.shape, jnp)
+    return (dmap[row, col] < threshold) & (uniform < prob)
+
+
+def make_sampler(graphdef, cfg: ModelConfig, num_samples: int):
+    """Jitted test-time decoder: (params, stats, condition (H, W) uint8, key) -> (H, W) map.
+
+    The distribution map is the mean of `num_samples` decodings with z ~ N(0, I); only the
+    condition encoder and the decoder run.
+    """
+    from flax import nnx
+
+    from nhastar_jax import cvae
+
+    def gen(params, stats, c, z):
+        model = nnx.merge(graphdef, params, stats)
+        model.eval()
+        return model.generate(c, z)
+
+    @jax.jit
+    def sample(params, stats, condition, key):
+        c = cvae.encode_condition_image(condition)
+        z = jax.random.normal(key, (num_samples, cfg.latent_dim))
+        return jax.vmap(gen, in_axes=(None, None, None, 0))(params, stats, c, z).mean(axis=0)
+
+    return sample
 
 
 class Guide:
-    """A loaded model with its sampler; makes `search.Guidance` for scenarios."""
+    """A loaded model with its sampler; makes `Guidance` for the scenarios it was trained for."""
 
-    def __init__(self, model: training.LoadedModel, cfg: GuidanceConfig):
+    def __init__(self, model, cfg: GuidanceConfig):
         self.model, self.cfg = model, cfg
-        self._sample = model.sampler(cfg.num_samples)
+        self.experiment: Experiment | None = model.experiment
+        self._sample = make_sampler(model.graphdef, model.config, cfg.num_samples)
         self._warm = False
 
-    def supports(self, sc: world.Scenario) -> bool:
-        """Guidance needs the training map geometry: 25 x 15 m at 0.1 m with origin (0, 0)."""
+    def why_unsupported(self, sc: world.Scenario) -> str | None:
+        """None if the model was trained for this map geometry and vehicle, else the reason."""
         m = self.model.config
-        return sc.shape_hw == (m.height, m.width) and abs(sc.resolution_m - 0.1) < 1e-9 \
-            and tuple(sc.origin) == (0.0, 0.0)
+        if sc.shape_hw != (m.height, m.width):
+            return (f"the model knows {m.width} x {m.height} px maps, this one is "
+                    f"{sc.shape_hw[1]} x {sc.shape_hw[0]}")
+        exp = self.experiment
+        if exp is not None:
+            if abs(sc.resolution_m - exp.lot.resolution_m) > 1e-9 or tuple(sc.origin) != (0.0, 0.0):
+                return f"the model knows {exp.lot.resolution_m} m pixels from origin (0, 0)"
+            if sc.vehicle_or_default != exp.vehicle:
+                return "the model was trained for another vehicle"
+        return None
+
+    def supports(self, sc: world.Scenario) -> bool:
+        return self.why_unsupported(sc) is None
 
     def warmup(self) -> None:
         if not self._warm:
@@ -73,23 +111,27 @@ class Guide:
         return dmap, time.perf_counter() - t0
 
     def guidance_for(self, sc: world.Scenario, seed: int = 0, threshold: float | None = None,
-                     prob: float | None = None) -> search.Guidance | None:
+                     prob: float | None = None) -> Guidance | None:
         """Guidance for `sc`, or None where the map geometry is not the model's (run unguided)."""
         if not self.supports(sc):
             return None
         dmap, t = self.distribution_map(sc, seed)
-        return search.Guidance(dmap=dmap, threshold=self.cfg.threshold if threshold is None else threshold,
-                               prob=self.cfg.prob if prob is None else prob, inference_time_s=t)
+        return Guidance(dmap=dmap, threshold=self.cfg.threshold if threshold is None else threshold,
+                        prob=self.cfg.prob if prob is None else prob, inference_time_s=t)
 
 
-def load_guide(checkpoint: str | None = None, config: str | None = None) -> Guide:
-    """Load the shipped (or given) checkpoint and the guidance config.
+def load_guide(path: str | None = None, cfg: GuidanceConfig | None = None) -> Guide:
+    """Load the shipped (or given) checkpoint; guidance knobs from `cfg`, else the ones tuned
+    for the model on its validation split (stored with it).
 
     Raises:
-      training.CheckpointError: missing, corrupt or mismatched checkpoint.
+      checkpoint.CheckpointError: missing, corrupt or mismatched checkpoint.
     """
-    model = training.load_model(checkpoint or DEFAULT_CHECKPOINT, expect=None)
-    return Guide(model, GuidanceConfig.load(config))
+    from nhastar_jax import checkpoint
+    model = checkpoint.load_model(path or DEFAULT_CHECKPOINT)
+    if cfg is None:
+        cfg = model.guidance
+    return Guide(model, cfg)
 
 
 def map_quality(dmap: np.ndarray, target: np.ndarray, condition: np.ndarray, thresholds) -> dict:
@@ -100,11 +142,11 @@ def map_quality(dmap: np.ndarray, target: np.ndarray, condition: np.ndarray, thr
                        "free_above": float(np.mean(dmap[free] >= t))} for t in thresholds}
 
 
-def save_guidance_config(cfg: GuidanceConfig, path: str, sweep: dict | None = None) -> None:
-    d = {"description": "Chosen on the validation split by scripts/tune_guidance.py",
-         **dataclasses.asdict(cfg)}
-    if sweep is not None:
-        d["sweep"] = sweep
-    with open(path, "w") as f:
-        json.dump(d, f, indent=1)
-        f.write("\n")
+def pose_recall(path: np.ndarray, dmap: np.ndarray, threshold: float, origin_xy=(0.0, 0.0),
+                resolution_m: float = 0.1) -> float:
+    """Fraction of a path's poses whose map value is at or above the threshold."""
+    if len(path) == 0:
+        return float("nan")
+    row, col, _ = geometry.pixel_index(np.asarray(path)[:, :2], np.asarray(origin_xy, np.float64),
+                                       resolution_m, dmap.shape)
+    return float(np.mean(dmap[row, col] >= threshold))

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from nhastar_jax import reeds_shepp
+from nhastar_jax import geometry, reeds_shepp, schema
 
 _NEIGHBOURS = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0)]
 
@@ -63,9 +63,9 @@ def holonomic_map(blocked: np.ndarray | jax.Array, origin_xy, cell_m: float, goa
       cell_m: coarse cell size [m].
       goal_xy: (2,) goal rear-axle position [m].
     """
-    h, w = np.shape(blocked)
-    col = int(np.clip((goal_xy[0] - origin_xy[0]) // cell_m, 0, w - 1))
-    row = int(np.clip((goal_xy[1] - origin_xy[1]) // cell_m, 0, h - 1))
+    row, col, _ = geometry.pixel_index(np.asarray(goal_xy, np.float64)[:2], np.asarray(origin_xy, np.float64),
+                                       cell_m, np.shape(blocked))
+    row, col = int(row), int(col)
     blocked = jnp.asarray(blocked).at[row, col].set(False)
     cost = _relax(blocked, jnp.array([row, col]), jnp.float32(cell_m))
     return HoloMap(cost=cost, origin_xy=jnp.asarray(origin_xy, jnp.float32), cell_m=float(cell_m))
@@ -73,12 +73,8 @@ def holonomic_map(blocked: np.ndarray | jax.Array, origin_xy, cell_m: float, goa
 
 def holonomic_lookup(hmap: HoloMap, xy: jax.Array) -> jax.Array:
     """(..., 2) -> (...) cost-to-go lower bound: cell value minus one cell diagonal, inf off the map."""
-    h, w = hmap.cost.shape
-    ij = jnp.floor((xy - hmap.origin_xy) / hmap.cell_m)
-    ij = jnp.where(jnp.isfinite(ij), ij, -1.0)
-    col, row = ij[..., 0], ij[..., 1]
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    v = hmap.cost[jnp.clip(row, 0, h - 1).astype(jnp.int32), jnp.clip(col, 0, w - 1).astype(jnp.int32)]
+    row, col, inside = geometry.pixel_index(xy, hmap.origin_xy, hmap.cell_m, hmap.cost.shape, jnp)
+    v = hmap.cost[row, col]
     return jnp.where(inside, jnp.maximum(v - hmap.cell_m * math.sqrt(2.0), 0.0), jnp.inf)
 
 
@@ -96,9 +92,14 @@ class RSTable:
 
 @functools.lru_cache(maxsize=4)
 def _rs_table_np(extent: float, res: float, n_yaw: int) -> np.ndarray:
-    """The table, cached on disk (it takes seconds to compute and never changes)."""
+    """The table, cached on disk (it takes seconds to compute).
+
+    The cache file is named by a hash of the code that computes it (this module and
+    `reeds_shepp.py`) and of the arguments, so a change to either never reuses a stale table.
+    """
     cache_dir = os.environ.get("NHASTAR_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "nhastar_jax"))
-    path = os.path.join(cache_dir, f"rs_table_v1_{extent:g}_{res:g}_{n_yaw}.npy")
+    code = schema.file_digest(__file__, reeds_shepp.__file__)
+    path = os.path.join(cache_dir, f"rs_table_{code}_{extent:g}_{res:g}_{n_yaw}.npy")
     try:
         table = np.load(path)
         if table.shape == (int(round(extent / res)) + 1,) * 2 + (n_yaw,):

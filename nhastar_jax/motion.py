@@ -26,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from nhastar_jax import geometry
+
 
 @dataclasses.dataclass(frozen=True)
 class Vehicle:
@@ -42,6 +44,25 @@ class Vehicle:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(field, message) for every dimension the vehicle model cannot represent."""
+        out = [(k, "must be positive") for k in ("wheelbase_m", "length_m", "width_m", "max_steer_rad")
+               if not getattr(self, k) > 0]
+        if not 0 <= self.rear_overhang_m < self.length_m:
+            out.append(("rear_overhang_m", "must lie in [0, length_m)"))
+        if not self.max_steer_rad < math.radians(80):
+            out.append(("max_steer_rad", f"must be below 80 deg (1.396 rad), got {self.max_steer_rad:g}: "
+                                         "the bicycle model of eq. (1) needs a finite turning radius"))
+        if not self.wheelbase_m < self.length_m - self.rear_overhang_m:
+            out.append(("wheelbase_m", "must be less than length_m - rear_overhang_m (the front axle "
+                                       "lies inside the body)"))
+        return out
+
+
+#: Upper bound on the disc cover's size (rows x cols): beyond it a single expansion costs more
+#: than an exact footprint test and memory grows with no gain in accuracy.
+MAX_DISCS = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +84,22 @@ class MotionConfig:
     disc_cols: int = 4
     margin_m: float = 0.02
 
+    def problems(self) -> list[tuple[str, str]]:
+        out = []
+        if not self.step_m > 0:
+            out.append(("step_m", "must be positive"))
+        if not 0 < self.substep_m <= self.step_m:
+            out.append(("substep_m", "must lie in (0, step_m]"))
+        elif self.step_m / self.substep_m > 1000:
+            out.append(("substep_m", "gives more than 1000 checked poses per primitive"))
+        if self.n_steer < 1:
+            out.append(("n_steer", "must be at least 1"))
+        if self.disc_rows < 1 or self.disc_cols < 1 or self.disc_rows * self.disc_cols > MAX_DISCS:
+            out.append(("disc_rows", f"disc_rows and disc_cols must be >= 1 with at most {MAX_DISCS} discs"))
+        if not self.margin_m >= 0:
+            out.append(("margin_m", "must be >= 0"))
+        return out
+
     @property
     def n_discs(self) -> int:
         return self.disc_rows * self.disc_cols
@@ -83,6 +120,25 @@ class Costs:
     switch_m: float = 3.0
     steer_w: float = 0.1
     steer_change_w: float = 0.5
+
+    def problems(self) -> list[tuple[str, str]]:
+        # Negative weights would make some moves cheaper than their length: paths with
+        # needless switches, and a heuristic that is no longer a lower bound.
+        return [(f.name, "must be >= 0") for f in dataclasses.fields(self) if not getattr(self, f.name) >= 0]
+
+
+def segment_cost(costs: Costs, length_m, direction, steer, prev_dir, prev_steer, max_steer_rad,
+                 xp=jnp):
+    """The step-cost formula (the one place it is written), for NumPy, JAX or floats.
+
+    prev_dir = 0 marks the start node (no switch or steering-change cost). Broadcasts.
+    """
+    base = length_m * (1.0 + costs.reverse_factor * (direction < 0))
+    steering = costs.steer_w * xp.abs(steer) / max_steer_rad * length_m
+    started = prev_dir != 0
+    change = costs.steer_change_w * xp.abs(steer - prev_steer) / max_steer_rad * started
+    switch = costs.switch_m * (started & (direction != prev_dir))
+    return base + steering + change + switch
 
 
 class Discs(NamedTuple):
@@ -147,9 +203,16 @@ def arc_poses(steer: np.ndarray, direction: np.ndarray, s: np.ndarray,
     return np.stack([x, y, th], axis=-1)
 
 
+def steering_angles(vehicle: Vehicle, motion: MotionConfig) -> np.ndarray:
+    """(n_steer,) angles evenly spaced over [-max, max]; a single angle is straight ahead."""
+    if motion.n_steer == 1:
+        return np.zeros(1)
+    return np.linspace(-vehicle.max_steer_rad, vehicle.max_steer_rad, motion.n_steer)
+
+
 def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionConfig()) -> Primitives:
     """Tabulate the action set: n_steer steering angles x {forward, reverse}."""
-    steer = np.linspace(-vehicle.max_steer_rad, vehicle.max_steer_rad, motion.n_steer)
+    steer = steering_angles(vehicle, motion)
     steer = np.concatenate([steer, steer])
     direction = np.concatenate([np.ones(motion.n_steer), -np.ones(motion.n_steer)])
     k = motion.n_substeps
@@ -201,13 +264,8 @@ def make_grid(distance_m: np.ndarray, origin_xy, resolution_m: float,
 def points_free(grid: Grid, xy: jax.Array) -> jax.Array:
     """(..., 2) disc centres -> (...,) bool: inside the map, finite and clear."""
     h, w = grid.free.shape
-    ij = jnp.floor((xy - grid.origin_xy) / grid.resolution_m)
-    finite = jnp.all(jnp.isfinite(xy), axis=-1)
-    ij = jnp.where(finite[..., None], ij, -1.0)
-    col, row = ij[..., 0], ij[..., 1]
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = jnp.clip(row, 0, h - 1).astype(jnp.int32) * w + jnp.clip(col, 0, w - 1).astype(jnp.int32)
-    return inside & grid.free.reshape(-1)[flat]
+    row, col, inside = geometry.pixel_index(xy, grid.origin_xy, grid.resolution_m, (h, w), jnp)
+    return inside & grid.free.reshape(-1)[row * w + col]
 
 
 def _cos_sin(theta: jax.Array):
@@ -246,14 +304,8 @@ def step_costs(prims: Primitives, costs: Costs, prev_dir: jax.Array,
 
     prev_dir = 0 marks the start node (no switch or steering-change cost).
     """
-    length = prims.step_m
-    norm = prims.max_steer_rad
-    base = length * (1.0 + costs.reverse_factor * (prims.direction < 0))
-    steer = costs.steer_w * jnp.abs(prims.steer) / norm * length
-    started = prev_dir != 0
-    change = costs.steer_change_w * jnp.abs(prims.steer - prev_steer) / norm * started
-    switch = costs.switch_m * (started & (prims.direction != prev_dir))
-    return base + steer + change + switch
+    return segment_cost(costs, prims.step_m, prims.direction, prims.steer, prev_dir, prev_steer,
+                        prims.max_steer_rad)
 
 
 def expand(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: jax.Array,

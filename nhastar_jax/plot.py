@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon as MplPolygon  # noqa: E402
 
-from nhastar_jax import geometry  # noqa: E402
+from nhastar_jax import files, geometry  # noqa: E402
 from nhastar_jax.world import Scenario  # noqa: E402
 
 
@@ -41,8 +41,7 @@ def draw_scenario(ax, s: Scenario, show_grid: bool = False):
 
 def draw_dmap(ax, s: Scenario, dmap: np.ndarray, threshold: float | None = None):
     """Distribution map in blue (transparent where zero), optional threshold contour."""
-    cmap = plt.get_cmap("Blues").copy()
-    cmap.set_under(alpha=0.0)
+    cmap = plt.get_cmap("Blues").with_extremes(under=(0.0, 0.0, 0.0, 0.0))
     ax.imshow(np.asarray(dmap), origin="lower", extent=_extent(s), cmap=cmap, vmin=1e-3,
               vmax=1.0, alpha=0.8, interpolation="nearest")
     if threshold is not None:
@@ -75,8 +74,7 @@ def result_figure(s: Scenario, result, path: str, title: str = "", dmap=None, th
     draw_result(ax, s, result)
     ax.set_title(title or s.name)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    files.save_figure(fig, path, dpi=130)
 
 
 def scenario_figure(s: Scenario, condition: np.ndarray, path: str):
@@ -90,5 +88,21 @@ def scenario_figure(s: Scenario, condition: np.ndarray, path: str):
     axes[1].set_aspect("equal")
     fig.colorbar(im, ax=axes[1], ticks=[0, 1, 2, 3], fraction=0.03)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    files.save_figure(fig, path, dpi=120)
+
+
+def map_quality_figure(data: dict, maps: dict, k: int, tau: float, path: str, n: int = 4):
+    """Condition, target and predicted map for the first `n` validation scenarios of a dataset."""
+    val = [int(i) for i in np.flatnonzero(data["split"] == 1)[:n]]
+    fig, axes = plt.subplots(len(val), 3, figsize=(14, 2.9 * len(val)), squeeze=False)
+    for row, i in zip(axes, val):
+        for ax, img, title, cmap in ((row[0], data["condition"][i], "condition", "viridis"),
+                                     (row[1], data["target"][i], "target (expert paths)", "Blues"),
+                                     (row[2], maps[(k, i)], f"prediction (K={k}), tau={tau}", "Blues")):
+            ax.imshow(img, origin="lower", cmap=cmap, interpolation="nearest")
+            if title.startswith("prediction"):
+                ax.contour(maps[(k, i)], levels=[tau], colors="red", linewidths=0.6)
+            ax.set_title(f"val {int(data['index'][i])}: {title}")
+            ax.set_xticks([])
+            ax.set_yticks([])
+    files.save_figure(fig, path, dpi=100)

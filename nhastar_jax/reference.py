@@ -1,64 +1,69 @@
-"""Plain NumPy reference of `motion.expand`, written independently for parity tests and benchmarks.
+"""Vectorised NumPy reference of `motion.expand`, for parity tests and a fair benchmark.
 
-It rotates each pose about the instantaneous centre of rotation instead of using the tabulated
-closed-form arcs, and looks discs up one node at a time.
+Its kinematics are written independently of `motion.make_primitives`: every sub-pose is the
+node pose rotated about the instantaneous centre of rotation (no tabulated local arcs), and
+the disc centres are placed from the body geometry. Arrays run over (nodes, actions, substeps,
+discs) with no per-element Python loop, so `expand_np` on B nodes is what a careful NumPy
+implementation would do.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from nhastar_jax.motion import Costs, MotionConfig, Vehicle, disc_cover
+from nhastar_jax import geometry
+from nhastar_jax.motion import (
+    Costs,
+    MotionConfig,
+    Vehicle,
+    disc_cover,
+    segment_cost,
+    steering_angles,
+)
 
 
-def expand_np(pose, prev_dir: float, prev_steer: float, free: np.ndarray, origin_xy,
-              resolution_m: float, vehicle: Vehicle = Vehicle(),
-              motion: MotionConfig = MotionConfig(), costs: Costs = Costs()):
-    """Same contract as `motion.expand`, in float64 NumPy.
+def expand_np(poses, prev_dir, prev_steer, free: np.ndarray, origin_xy, resolution_m: float,
+              vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionConfig(),
+              costs: Costs = Costs()):
+    """Same contract as `motion.expand` / `expand_batch`, in float64 NumPy.
+
+    Args:
+      poses: (3,) or (B, 3) node poses; prev_dir, prev_steer: scalars or (B,).
+      free: (H, W) bool collision grid (`motion.Grid.free`).
 
     Returns:
-      (pose (A, 3), path (A, K, 3), cost (A,), valid (A,)).
+      pose (..., A, 3), path (..., A, K, 3), cost (..., A), valid (..., A); the leading axis
+      is present when `poses` is (B, 3).
     """
-    x0, y0, th0 = (float(v) for v in pose)
-    steers = np.linspace(-vehicle.max_steer_rad, vehicle.max_steer_rad, motion.n_steer)
+    poses = np.asarray(poses, np.float64)
+    single = poses.ndim == 1
+    p = poses.reshape(-1, 3)
+    b = len(p)
+    prev_dir = np.broadcast_to(np.asarray(prev_dir, np.float64), (b,))
+    prev_steer = np.broadcast_to(np.asarray(prev_steer, np.float64), (b,))
+    steer1 = steering_angles(vehicle, motion)
+    steer = np.concatenate([steer1, steer1])                                  # (A,)
+    direction = np.repeat([1.0, -1.0], len(steer1))                           # (A,)
     k = motion.n_substeps
-    s = motion.step_m * np.arange(1, k + 1) / k
-    discs = disc_cover(vehicle, motion)
-    disc_x, disc_y = discs.centers_m[:, 0], discs.centers_m[:, 1]
-    h, w = free.shape
-    paths, costs_out, valid = [], [], []
-    for direction in (1.0, -1.0):
-        for delta in steers:
-            if abs(math.tan(delta)) < 1e-9:
-                xs = x0 + direction * s * math.cos(th0)
-                ys = y0 + direction * s * math.sin(th0)
-                ths = np.full_like(s, th0)
-            else:
-                radius = vehicle.wheelbase_m / math.tan(delta)     # signed, left positive
-                cx, cy = x0 - radius * math.sin(th0), y0 + radius * math.cos(th0)
-                ang = direction * s / radius
-                ths = th0 + ang
-                xs = cx + radius * np.sin(ths)
-                ys = cy - radius * np.cos(ths)
-            ths_w = (ths + math.pi) % (2 * math.pi) - math.pi
-            paths.append(np.stack([xs, ys, ths_w], axis=-1))
-            ok = np.isfinite([x0, y0, th0]).all()
-            if ok:
-                c, sn = np.cos(ths)[:, None], np.sin(ths)[:, None]
-                px = xs[:, None] + c * disc_x[None, :] - sn * disc_y[None, :]
-                py = ys[:, None] + sn * disc_x[None, :] + c * disc_y[None, :]
-                col = np.floor((px - origin_xy[0]) / resolution_m)
-                row = np.floor((py - origin_xy[1]) / resolution_m)
-                inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-                ok = bool(inside.all()) and bool(free[row.astype(int), col.astype(int)].all())
-            valid.append(ok)
-            norm = vehicle.max_steer_rad
-            c = motion.step_m * (1.0 + costs.reverse_factor * (direction < 0))
-            c += costs.steer_w * abs(delta) / norm * motion.step_m
-            if prev_dir != 0:
-                c += costs.steer_change_w * abs(delta - prev_steer) / norm
-                c += costs.switch_m * (direction != prev_dir)
-            costs_out.append(c)
-    path = np.stack(paths)
-    return path[:, -1], path, np.asarray(costs_out), np.asarray(valid)
+    s = motion.step_m * np.arange(1, k + 1) / k                               # (K,)
+    x0, y0, th0 = (p[:, i, None, None] for i in range(3))                     # (B, 1, 1)
+    kappa = (np.tan(steer) / vehicle.wheelbase_m)[None, :, None]              # (1, A, 1)
+    ds = (direction[:, None] * s[None, :])[None]                              # (1, A, K)
+    straight = np.abs(kappa) < 1e-9
+    radius = 1.0 / np.where(straight, 1.0, kappa)                             # signed, left +
+    ths = th0 + np.where(straight, 0.0, ds * kappa)
+    # rotation about the centre (x0 - R sin th0, y0 + R cos th0)
+    xs = np.where(straight, x0 + ds * np.cos(th0), x0 - radius * np.sin(th0) + radius * np.sin(ths))
+    ys = np.where(straight, y0 + ds * np.sin(th0), y0 + radius * np.cos(th0) - radius * np.cos(ths))
+    path = np.stack([xs, ys, geometry.wrap_angle(ths)], axis=-1)              # (B, A, K, 3)
+    discs = disc_cover(vehicle, motion).centers_m                             # (D, 2)
+    c, sn = np.cos(ths)[..., None], np.sin(ths)[..., None]
+    px = xs[..., None] + c * discs[:, 0] - sn * discs[:, 1]
+    py = ys[..., None] + sn * discs[:, 0] + c * discs[:, 1]
+    row, col, inside = geometry.pixel_index(np.stack([px, py], -1), np.asarray(origin_xy, np.float64),
+                                            resolution_m, free.shape)
+    ok = (inside & free[row, col]).reshape(b, len(steer), -1).all(-1)
+    ok &= np.isfinite(p).all(-1)[:, None]
+    cost = segment_cost(costs, motion.step_m, direction[None], steer[None], prev_dir[:, None],
+                        prev_steer[:, None], vehicle.max_steer_rad, xp=np)
+    out = (path[:, :, -1], path, np.broadcast_to(cost, ok.shape), ok)
+    return tuple(o[0] for o in out) if single else out

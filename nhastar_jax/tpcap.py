@@ -1,22 +1,19 @@
 """Import of TPCAP benchmark cases (Trajectory Planning Competition for Automated Parking)."""
 from __future__ import annotations
 
+import glob
 import math
 import os
 
 import numpy as np
 
-from nhastar_jax.motion import MotionConfig, Vehicle
+from nhastar_jax.motion import Vehicle
 from nhastar_jax.world import Scenario, ScenarioError
 
 #: The benchmark's vehicle (wheelbase 2.8, overhangs 0.96 / 0.929, width 1.942, steer 0.75 rad).
 TPCAP_VEHICLE = Vehicle(wheelbase_m=2.8, length_m=0.96 + 2.8 + 0.929, width_m=1.942,
                         rear_overhang_m=0.929, max_steer_rad=0.75)
 
-
-#: Motion settings for TPCAP's tight slots: a fine disc cover on a 0.05 m grid keeps the
-#: collision model's conservatism near 0.12 m sideways and 0.17 m at the bumpers.
-TPCAP_MOTION = MotionConfig(disc_rows=4, disc_cols=12)
 
 
 def load_tpcap(path: str | os.PathLike, margin_m: float = 3.0, resolution_m: float = 0.05,
@@ -32,15 +29,19 @@ def load_tpcap(path: str | os.PathLike, margin_m: float = 3.0, resolution_m: flo
       ScenarioError: unreadable file or a malformed record, naming the file.
     """
     try:
-        with open(path) as f:
-            text = f.read()
+        with open(path, "rb") as f:
+            text = f.read().decode("utf-8")
     except OSError as e:
         raise ScenarioError(f"{path}: cannot read TPCAP case ({e.strerror})") from e
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not a text TPCAP case (byte {e.start} is not UTF-8)") from e
     try:
         vals = np.array([float(v) for v in text.replace("\r", "").replace("\n", ",").split(",")
                          if v.strip()], dtype=np.float64)
     except ValueError as e:
         raise ScenarioError(f"{path}: not a comma-separated list of numbers ({e})") from e
+    if not np.all(np.isfinite(vals)):
+        raise ScenarioError(f"{path}: value {int(np.argmin(np.isfinite(vals))) + 1} is not a finite number")
     if len(vals) < 7:
         raise ScenarioError(f"{path}: too short for a TPCAP case ({len(vals)} numbers)")
     start, goal, n_obs = vals[0:3], vals[3:6], int(vals[6])
@@ -64,3 +65,9 @@ def load_tpcap(path: str | os.PathLike, margin_m: float = 3.0, resolution_m: flo
     return Scenario(width_m=float(size[0]), height_m=float(size[1]), resolution_m=resolution_m,
                     obstacles=tuple(polys), start=s, goal=g, vehicle=TPCAP_VEHICLE,
                     origin=(float(lo[0]), float(lo[1])), name=f"tpcap-{name}")
+
+
+def case_files(folder: str) -> list[str]:
+    """The `CaseN.csv` files in a folder, by case number."""
+    found = glob.glob(os.path.join(folder, "Case*.csv"))
+    return sorted(found, key=lambda f: int("".join(c for c in os.path.basename(f) if c.isdigit()) or 0))

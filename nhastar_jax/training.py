@@ -1,78 +1,50 @@
-"""CVAE training: vmap-batched jitted train step, Orbax checkpoints, resume, model loading."""
+"""CVAE training: vmap-batched jitted train step, Orbax checkpoints, resume and export.
+
+`train_and_evaluate` trains on a dataset's train split and validates on its val split;
+`workdir/latest` holds the full state after every epoch and `workdir/best` the epoch with the
+lowest validation error of maps decoded from the prior (the test-time use). Data order and noise
+are functions of (seed, epoch, step), so a resumed run reaches the same parameters as an
+uninterrupted one, and `--epochs` may grow on resume.
+"""
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
-import shutil
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import orbax.checkpoint as ocp
 from flax import nnx
 
-from nhastar_jax import cvae
-from nhastar_jax.cvae import ModelConfig
+from nhastar_jax import checkpoint, cvae, files, schema
+from nhastar_jax import config as config_lib
+from nhastar_jax.checkpoint import CheckpointError, split_model
+from nhastar_jax.config import Experiment
 
-FORMAT_VERSION = 1
+#: Sections of the experiment a resumed run may change: more epochs, another description, and
+#: the guidance knobs (which play no part in training).
+RESUMABLE_CHANGES = ("description", "train.epochs", "guidance.threshold", "guidance.prob",
+                     "guidance.num_samples")
 
 
 class TrainingError(RuntimeError):
     """Training cannot go on (non-finite loss, bad data)."""
 
 
-class CheckpointError(ValueError):
-    """A checkpoint is missing, corrupt or does not match the expected architecture."""
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    model: ModelConfig = ModelConfig()
-    learning_rate: float = 1e-3
-    batch_size: int = 32
-    epochs: int = 20
-    seed: int = 0
-    flip_augment: bool = True
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["model"] = self.model.to_dict()
-        return d
-
-    @staticmethod
-    def from_dict(d: dict, where: str = "config") -> "TrainConfig":
-        d = dict(d)
-        d.pop("description", None)
-        d.pop("log_every", None)     # written by the first release (training logs every epoch)
-        known = {f.name for f in dataclasses.fields(TrainConfig)}
-        if set(d) - known:
-            raise ValueError(f"{where}: unknown keys {sorted(set(d) - known)}; known: {sorted(known)}")
-        model = ModelConfig.from_dict({**ModelConfig().to_dict(), **d.pop("model", {})})
-        cfg = TrainConfig(model=model, **d)
-        if cfg.learning_rate <= 0 or cfg.batch_size < 1 or cfg.epochs < 1:
-            raise ValueError(f"{where}: learning_rate, batch_size and epochs must be positive")
-        return cfg
-
-
 # ----------------------------------------------------------------------------- pure functions
 
-def split_model(model: cvae.CVAE):
-    return nnx.split(model, nnx.Param, nnx.BatchStat)
-
-
-def make_train_step(graphdef, cfg: TrainConfig, tx: optax.GradientTransformation):
+def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation):
     """A jitted step over one batch; the loss is written per example and vmapped."""
-    beta = cfg.model.beta
+    m = exp.model
 
     def one(params, stats, c, xi, eps):
         model = nnx.merge(graphdef, params, stats)
         model.train()
         recon, mu, logvar = model(c, xi, eps)
-        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, beta, cfg.model.rec_reduction)
+        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, m.beta, m.rec_reduction)
         return (loss, rec, kl), nnx.state(model, nnx.BatchStat)
 
     batched = jax.vmap(one, in_axes=(None, None, 0, 0, 0), out_axes=(0, None),
@@ -85,10 +57,10 @@ def make_train_step(graphdef, cfg: TrainConfig, tx: optax.GradientTransformation
     @jax.jit
     def train_step(state, cond, target, key):
         k_eps, k_flip = jax.random.split(key)
-        eps = jax.random.normal(k_eps, (cond.shape[0], cfg.model.latent_dim))
+        eps = jax.random.normal(k_eps, (cond.shape[0], m.latent_dim))
         c = jax.vmap(cvae.encode_condition_image)(cond)
         xi = jnp.asarray(target, jnp.float32)
-        if cfg.flip_augment:
+        if exp.train.flip_augment:
             # The lot is mirror-symmetric across x = W/2: a mirrored scenario (headings
             # pi - theta, arrows mirrored with it) is another valid scenario with mirrored paths.
             flip = jax.random.bernoulli(k_flip, 0.5, (cond.shape[0],))
@@ -104,27 +76,27 @@ def make_train_step(graphdef, cfg: TrainConfig, tx: optax.GradientTransformation
     return train_step
 
 
-def make_eval_step(graphdef, cfg: TrainConfig):
+def make_eval_step(graphdef, exp: Experiment):
     """Validation metrics with running batch statistics (eval mode), per example, vmapped.
 
     Returns sums over the batch of: the training loss and its two terms (z from the
     posterior), and the test-time error: L2 of the map decoded from z ~ N(0, I), which is what
     the planner uses and what selects the best checkpoint.
     """
-    beta = cfg.model.beta
+    m = exp.model
 
     def one(params, stats, cond, xi, eps):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         c = cvae.encode_condition_image(cond)
         recon, mu, logvar = model(c, xi, eps)
-        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, beta, cfg.model.rec_reduction)
+        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, m.beta, m.rec_reduction)
         prior = model.generate(c, eps)
         return loss, rec, kl, jnp.mean((prior - xi) ** 2)
 
     @jax.jit
     def eval_step(params, stats, cond, target, key):
-        eps = jax.random.normal(key, (cond.shape[0], cfg.model.latent_dim))
+        eps = jax.random.normal(key, (cond.shape[0], m.latent_dim))
         loss, rec, kl, prior = jax.vmap(one, in_axes=(None, None, 0, 0, 0))(
             params, stats, cond, jnp.asarray(target, jnp.float32), eps)
         return loss.sum(), rec.sum(), kl.sum(), prior.sum()
@@ -132,242 +104,22 @@ def make_eval_step(graphdef, cfg: TrainConfig):
     return eval_step
 
 
-def make_sampler(graphdef, cfg: ModelConfig, num_samples: int):
-    """Jitted test-time decoder: (params, stats, condition (H, W) uint8, key) -> (H, W) map.
-
-    The distribution map is the mean of `num_samples` decodings with z ~ N(0, I); only the
-    condition encoder and the decoder run.
-    """
-    def gen(params, stats, c, z):
-        model = nnx.merge(graphdef, params, stats)
-        model.eval()
-        return model.generate(c, z)
-
-    @jax.jit
-    def sample(params, stats, condition, key):
-        c = cvae.encode_condition_image(condition)
-        z = jax.random.normal(key, (num_samples, cfg.latent_dim))
-        return jax.vmap(gen, in_axes=(None, None, None, 0))(params, stats, c, z).mean(axis=0)
-
-    return sample
+def evaluate_split(graphdef, params, stats, exp: Experiment, cond, target, idx, key) -> dict:
+    """Mean validation metrics over examples `idx` (batched like training)."""
+    eval_step = make_eval_step(graphdef, exp)
+    tot = np.zeros(4)
+    bs = exp.train.batch_size
+    for j in range(0, len(idx), bs):
+        sel = idx[j:j + bs]
+        tot += np.array([float(v) for v in eval_step(params, stats, cond[sel], target[sel], key)])
+    tot /= max(1, len(idx))
+    return dict(zip(("val_loss", "val_rec", "val_kl", "val_prior_l2"), tot.tolist()))
 
 
-# ----------------------------------------------------------------------------- checkpoints
+# ----------------------------------------------------------------------------- state on disk
 
-def _abstract(tree):
-    return jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, tree)
-
-
-def save_checkpoint(path: str, state: dict, meta: dict) -> None:
-    """Write an Orbax checkpoint of `state` plus a JSON sidecar (config, metrics) atomically."""
-    path = os.path.abspath(path)
-    tmp = path + ".tmp"
-    if os.path.exists(tmp):
-        shutil.rmtree(tmp)
-    os.makedirs(tmp)
-    ckptr = ocp.StandardCheckpointer()
-    ckptr.save(os.path.join(tmp, "state"), jax.device_get(state))
-    ckptr.wait_until_finished()
-    with open(os.path.join(tmp, "meta.json"), "w") as f:
-        json.dump({"format_version": FORMAT_VERSION, **meta}, f, indent=1)
-    if os.path.exists(path):
-        shutil.rmtree(path)
-    os.replace(tmp, path)
-
-
-def read_meta(path: str) -> dict:
-    meta_path = os.path.join(path, "meta.json")
-    if not os.path.isdir(path):
-        raise CheckpointError(f"{path}: no checkpoint there (missing directory)")
-    if not os.path.exists(meta_path) or not os.path.isdir(os.path.join(path, "state")):
-        raise CheckpointError(f"{path}: not an nhastar_jax checkpoint (meta.json or state/ missing)")
-    try:
-        with open(meta_path) as f:
-            meta = json.load(f)
-    except (OSError, json.JSONDecodeError) as e:
-        raise CheckpointError(f"{path}: corrupt checkpoint metadata ({e})") from e
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint format {meta.get('format_version')}, expected {FORMAT_VERSION}")
-    return meta
-
-
-def restore_checkpoint(path: str, target: dict) -> dict:
-    """Restore a state pytree shaped like `target`; mismatches raise CheckpointError."""
-    try:
-        ckptr = ocp.StandardCheckpointer()
-        restored = ckptr.restore(os.path.join(os.path.abspath(path), "state"), _abstract(target))
-    except Exception as e:  # orbax raises many kinds (ValueError, KeyError, FileNotFoundError...)
-        raise CheckpointError(f"{path}: cannot restore checkpoint into this architecture "
-                              f"({type(e).__name__}: {str(e)[:300]})") from e
-    got = jax.tree_util.tree_map(lambda a: (tuple(a.shape), str(a.dtype)), restored)
-    want = jax.tree_util.tree_map(lambda a: (tuple(a.shape), str(a.dtype)), target)
-    if got != want:
-        raise CheckpointError(f"{path}: checkpoint arrays do not match the model's shapes")
-    return restored
-
-
-@dataclasses.dataclass
-class LoadedModel:
-    """An inference model: graph, parameters, batch statistics, its config and metadata."""
-    graphdef: object
-    params: object
-    stats: object
-    config: ModelConfig
-    meta: dict
-
-    def sampler(self, num_samples: int):
-        return make_sampler(self.graphdef, self.config, num_samples)
-
-
-def save_inference_model(path: str, params, stats, cfg: ModelConfig, meta: dict,
-                         dtype=jnp.float16) -> None:
-    """A small checkpoint for shipping: parameters and batch statistics only, cast to `dtype`."""
-    cast = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), t)  # noqa: E731
-    state = {"params": cast(nnx.to_pure_dict(params)), "stats": cast(nnx.to_pure_dict(stats))}
-    save_checkpoint(path, state, {**meta, "kind": "inference", "dtype": jnp.dtype(dtype).name,
-                                  "model": cfg.to_dict()})
-
-
-def load_model(path: str, expect: ModelConfig | None = None) -> LoadedModel:
-    """Restore an inference model (or the params of a training checkpoint) from `path`.
-
-    Raises:
-      CheckpointError: missing path, corrupt files, or an architecture that differs from
-        `expect` (or from the arrays on disk).
-    """
-    meta = read_meta(path)
-    try:
-        cfg = ModelConfig.from_dict(meta["model"])
-    except (KeyError, TypeError) as e:
-        raise CheckpointError(f"{path}: metadata has no valid model config ({e})") from e
-    if expect is not None and cfg != expect:
-        raise CheckpointError(f"{path}: checkpoint architecture {cfg} does not match the "
-                              f"expected {expect}")
-    graphdef, params, stats = split_model(cvae.make_model(cfg))
-    dtype = jnp.dtype(meta.get("dtype", "float32"))
-    cast = lambda t: jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, dtype), t)  # noqa: E731
-    if meta.get("kind") == "inference":
-        target = {"params": cast(nnx.to_pure_dict(params)), "stats": cast(nnx.to_pure_dict(stats))}
-        got = restore_checkpoint(path, target)
-        p, s = got["params"], got["stats"]
-    else:
-        tx = optax.adam(1e-3)
-        target = _to_disk({"params": params, "stats": stats, "opt": tx.init(params),
-                           "step": jnp.zeros((), jnp.int32)}, jax.random.key(0))
-        got = restore_checkpoint(path, target)
-        p, s = got["params"], got["stats"]
-    f32 = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), t)  # noqa: E731
-    nnx.replace_by_pure_dict(params, f32(p))
-    nnx.replace_by_pure_dict(stats, f32(s))
-    return LoadedModel(graphdef, params, stats, cfg, meta)
-
-
-# ----------------------------------------------------------------------------- the loop
-
-def _epoch_order(seed: int, epoch: int, n: int) -> np.ndarray:
-    return np.random.default_rng([seed, epoch]).permutation(n)
-
-
-def train_and_evaluate(cfg: TrainConfig, data: dict, workdir: str, resume: bool = False,
-                       progress_factory=None, log=print) -> dict:
-    """Train on the dataset's train split, validate on its val split, checkpoint into workdir.
-
-    `workdir/latest` holds the full training state after every epoch, `workdir/best` the one
-    with the lowest validation error of maps decoded from the prior (the test-time use); `workdir/history.json` and `workdir/loss.png` the curves.
-    With `resume`, training continues from `workdir/latest` and reaches the same result as an
-    uninterrupted run (data order and noise are functions of (seed, epoch, step)).
-
-    Raises:
-      TrainingError: a non-finite loss (the last good checkpoint is kept).
-    """
-    os.makedirs(workdir, exist_ok=True)
-    split = data["split"]
-    tr = np.flatnonzero(split == 0)
-    va = np.flatnonzero(split == 1)
-    if len(tr) == 0:
-        raise TrainingError("the dataset has no training examples (split == 0)")
-    cond, targ = data["condition"], data["target"]
-    if cond.shape[1:] != (cfg.model.height, cfg.model.width):
-        raise TrainingError(f"dataset images are {cond.shape[1:]}, the model expects "
-                            f"{(cfg.model.height, cfg.model.width)}")
-    model = cvae.make_model(cfg.model, cfg.seed)
-    graphdef, params, stats = split_model(model)
-    tx = optax.adam(cfg.learning_rate)
-    opt_tree = jax.tree_util.tree_structure(tx.init(params))
-    jstate = {"params": params, "stats": stats, "opt": tx.init(params),
-              "step": jnp.zeros((), jnp.int32)}
-    base_key = jax.random.key(cfg.seed)
-    history, start_epoch, best = [], 0, math.inf
-    latest, best_dir = os.path.join(workdir, "latest"), os.path.join(workdir, "best")
-    if resume:
-        meta = read_meta(latest)
-        if meta.get("train_config") != cfg.to_dict():
-            raise CheckpointError(f"{latest}: was trained with a different config; resume "
-                                  f"needs the same --config/--seed")
-        got = restore_checkpoint(latest, _to_disk(jstate, base_key))
-        jstate = _from_disk(got, params, stats, opt_tree)
-        base_key = jax.random.wrap_key_data(jnp.asarray(got["key"]))
-        history, start_epoch, best = meta["history"], meta["epoch"] + 1, meta["best_val_prior_l2"]
-        log(f"resumed from {latest} at epoch {start_epoch}")
-    train_step = make_train_step(graphdef, cfg, tx)
-    eval_step = make_eval_step(graphdef, cfg)
-    bs = cfg.batch_size
-    steps_per_epoch = max(1, len(tr) // bs)
-    result = {}
-    for epoch in range(start_epoch, cfg.epochs):
-        t0 = time.perf_counter()
-        order = tr[_epoch_order(cfg.seed, epoch, len(tr))]
-        bar = progress_factory(steps_per_epoch, f"epoch {epoch + 1}/{cfg.epochs}") if progress_factory else None
-        sums = np.zeros(3)
-        for i in range(steps_per_epoch):
-            idx = np.sort(order[i * bs:(i + 1) * bs])
-            key = jax.random.fold_in(jax.random.fold_in(base_key, epoch), i)
-            new_state, m = train_step(jstate, cond[idx], targ[idx], key)
-            m = {k: float(v) for k, v in m.items()}
-            if not all(math.isfinite(v) for v in m.values()):
-                raise TrainingError(f"non-finite loss at epoch {epoch + 1}, step {i + 1} ({m}); "
-                                    f"stopped, last good checkpoint kept in {latest}")
-            jstate = new_state
-            sums += [m["loss"], m["rec"], m["kl"]]
-            if bar:
-                bar.update(1, loss=m["loss"])
-        train_m = sums / steps_per_epoch
-        val_m = np.zeros(4)
-        if len(va):
-            vkey = jax.random.fold_in(base_key, 10 ** 6)
-            for j in range(0, len(va), bs):
-                idx = va[j:j + bs]
-                val_m += np.array([float(v) for v in eval_step(jstate["params"], jstate["stats"],
-                                                                cond[idx], targ[idx], vkey)])
-            val_m /= len(va)
-        else:
-            val_m = np.r_[train_m, train_m[1]]
-        ep_time = time.perf_counter() - t0
-        row = {"epoch": epoch + 1, "train_loss": train_m[0], "train_rec": train_m[1],
-               "train_kl": train_m[2], "val_loss": val_m[0], "val_rec": val_m[1],
-               "val_kl": val_m[2], "val_prior_l2": val_m[3], "epoch_time_s": ep_time}
-        history.append(row)
-        log(f"epoch {epoch + 1}: train {train_m[0]:.5g} (rec {train_m[1]:.5g}, kl {train_m[2]:.4g}) "
-            f"val {val_m[0]:.5g} (rec {val_m[1]:.5g}, kl {val_m[2]:.4g}; prior-sample L2 "
-            f"{val_m[3]:.5g})  {ep_time:.1f}s")
-        full = _to_disk(jstate, base_key)
-        # Select on the test-time error: the recognition encoder's KL in eval mode is unstable
-        # (its batch statistics lag) and it plays no part at test time.
-        is_best = val_m[3] < best
-        best = min(best, val_m[3])
-        meta = {"kind": "train", "train_config": cfg.to_dict(), "model": cfg.model.to_dict(),
-                "epoch": epoch, "history": history, "best_val_prior_l2": best,
-                "dataset": data.get("metadata", {}).get("config_key")}
-        save_checkpoint(latest, full, meta)
-        if is_best:
-            save_checkpoint(best_dir, full, meta)
-        _write_history(workdir, history)
-        result = {"params": jstate["params"], "stats": jstate["stats"], "history": history,
-                  "graphdef": graphdef}
-    if not result:
-        result = {"params": jstate["params"], "stats": jstate["stats"], "history": history,
-                  "graphdef": graphdef}
-    return result
+def _optimizer(exp: Experiment):
+    return optax.adam(exp.train.learning_rate)
 
 
 def _to_disk(jstate: dict, key) -> dict:
@@ -385,23 +137,208 @@ def _from_disk(d: dict, params, stats, opt_tree) -> dict:
             "step": jnp.asarray(d["step"])}
 
 
-def _write_history(workdir: str, history: list) -> None:
-    with open(os.path.join(workdir, "history.json"), "w") as f:
-        json.dump(history, f, indent=1)
+def _initial_state(params, stats, exp: Experiment) -> dict:
+    return {"params": params, "stats": stats, "opt": _optimizer(exp).init(params),
+            "step": jnp.zeros((), jnp.int32)}
+
+
+def disk_template(graphdef, params, stats, exp: Experiment) -> dict:
+    """The on-disk pytree of a training checkpoint, for restoring."""
+    return _to_disk(_initial_state(params, stats, exp), jax.random.key(0))
+
+
+# ----------------------------------------------------------------------------- configs
+
+def experiment_for_data(exp: Experiment, data_meta: dict, where: str = "dataset") -> Experiment:
+    """The experiment a model trained on this dataset carries: the dataset's own generating
+    sections (vehicle, lot, planner, dataset) with the model, training and guidance of `exp`."""
     try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        ep = [h["epoch"] for h in history]
-        fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-        for k, ax in zip(("rec", "kl"), axes):
-            ax.plot(ep, [h[f"train_{k}"] for h in history], "o-", label="train")
-            ax.plot(ep, [h[f"val_{k}"] for h in history], "s-", label="validation")
-            ax.set_xlabel("epoch")
-            ax.set_title({"rec": "L2 reconstruction", "kl": "KL divergence"}[k])
-            ax.legend()
-        fig.tight_layout()
-        fig.savefig(os.path.join(workdir, "loss.png"), dpi=110)
-        plt.close(fig)
-    except Exception:  # plotting is a convenience; the JSON history is the record
-        pass
+        gen = config_lib.from_dict(data_meta["experiment"], f"{where}: metadata experiment")
+    except KeyError as e:
+        raise TrainingError(f"{where}: no generating experiment in its metadata (made by an "
+                            f"older version; regenerate it with scripts/make_dataset.py)") from e
+    return dataclasses.replace(gen, description=exp.description, model=exp.model, train=exp.train,
+                               guidance=exp.guidance)
+
+
+def check_resumable(saved: dict, exp: Experiment, saved_data_key, data_key, where: str) -> None:
+    """Refuse a resume that would change what was already trained, naming the fields."""
+    changed = [f for f in schema.diff(saved, exp.to_dict()) if f not in RESUMABLE_CHANGES]
+    if changed:
+        raise CheckpointError(f"{where}: cannot resume: {', '.join(changed)} differ from the run "
+                              f"being resumed (only train.epochs may change); use another --workdir")
+    if saved_data_key != data_key:
+        raise CheckpointError(f"{where}: cannot resume: it was trained on dataset {saved_data_key}, "
+                              f"--data is {data_key}")
+
+
+# ----------------------------------------------------------------------------- the loop
+
+def _epoch_order(seed: int, epoch: int, n: int) -> np.ndarray:
+    return np.random.default_rng([seed, epoch]).permutation(n)
+
+
+def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool = False,
+                       progress: bool = True, log=print) -> dict:
+    """Train `exp.model` on the dataset's train split, validate on its val split.
+
+    Returns a dict with the final params, stats, graphdef and the history.
+
+    Raises:
+      TrainingError: no training examples, wrong image size or a non-finite loss (the last
+        good checkpoint is kept).
+      CheckpointError: a resume that would change what was trained.
+    """
+    from tqdm.auto import tqdm
+    split = data["split"]
+    tr, va = np.flatnonzero(split == 0), np.flatnonzero(split == 1)
+    if len(tr) == 0:
+        raise TrainingError("the dataset has no training examples (split == 0)")
+    cond, targ = data["condition"], data["target"]
+    m, t = exp.model, exp.train
+    if cond.shape[1:] != (m.height, m.width):
+        raise TrainingError(f"dataset images are {cond.shape[1:]}, the model expects {(m.height, m.width)}")
+    data_key = data["metadata"].get("config_key")
+    graphdef, params, stats = split_model(cvae.make_model(m, t.seed))
+    tx = _optimizer(exp)
+    jstate = _initial_state(params, stats, exp)
+    opt_tree = jax.tree_util.tree_structure(jstate["opt"])
+    base_key = jax.random.key(t.seed)
+    history, start_epoch, best = [], 0, math.inf
+    latest, best_dir = os.path.join(workdir, "latest"), os.path.join(workdir, "best")
+    if resume:
+        meta = checkpoint.read_meta(latest)
+        check_resumable(meta.get("experiment", {}), exp, meta.get("dataset"), data_key, latest)
+        got = checkpoint.restore_state(latest, _to_disk(jstate, base_key))
+        jstate = _from_disk(got, params, stats, opt_tree)
+        base_key = jax.random.wrap_key_data(jnp.asarray(got["key"]))
+        history, start_epoch, best = meta["history"], meta["epoch"] + 1, meta["best_val_prior_l2"]
+        log(f"resumed from {latest} after epoch {start_epoch}")
+    os.makedirs(workdir, exist_ok=True)
+    train_step = make_train_step(graphdef, exp, tx)
+    bs = t.batch_size
+    steps_per_epoch = max(1, len(tr) // bs)
+    for epoch in range(start_epoch, t.epochs):
+        t0 = time.perf_counter()
+        order = tr[_epoch_order(t.seed, epoch, len(tr))]
+        sums = np.zeros(3)
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{t.epochs}", disable=not progress,
+                   leave=False)
+        for i in bar:
+            idx = np.sort(order[i * bs:(i + 1) * bs])
+            key = jax.random.fold_in(jax.random.fold_in(base_key, epoch), i)
+            new_state, mt = train_step(jstate, cond[idx], targ[idx], key)
+            mt = {k: float(v) for k, v in mt.items()}
+            if not all(math.isfinite(v) for v in mt.values()):
+                raise TrainingError(f"non-finite loss at epoch {epoch + 1}, step {i + 1} ({mt}); "
+                                    f"stopped, last good checkpoint kept in {latest}")
+            jstate = new_state
+            sums += [mt["loss"], mt["rec"], mt["kl"]]
+            bar.set_postfix(loss=f"{mt['loss']:.4g}")
+        train_m = sums / steps_per_epoch
+        if len(va):
+            val = evaluate_split(graphdef, jstate["params"], jstate["stats"], exp, cond, targ, va,
+                                 jax.random.fold_in(base_key, 10 ** 6))
+        else:
+            val = {"val_loss": train_m[0], "val_rec": train_m[1], "val_kl": train_m[2],
+                   "val_prior_l2": train_m[1]}
+        row = {"epoch": epoch + 1, "train_loss": train_m[0], "train_rec": train_m[1],
+               "train_kl": train_m[2], **val, "epoch_time_s": time.perf_counter() - t0}
+        history.append(row)
+        log(f"epoch {epoch + 1}: train {train_m[0]:.5g} (rec {train_m[1]:.5g}, kl {train_m[2]:.4g}) "
+            f"val {val['val_loss']:.5g} (rec {val['val_rec']:.5g}, kl {val['val_kl']:.4g}; prior-sample "
+            f"L2 {val['val_prior_l2']:.5g})  {row['epoch_time_s']:.1f}s")
+        # Select on the test-time error (maps decoded from the prior): that is what guides.
+        is_best = val["val_prior_l2"] < best
+        best = min(best, val["val_prior_l2"])
+        meta = {"kind": "train", "experiment": exp.to_dict(), "epoch": epoch, "history": history,
+                "best_val_prior_l2": best, "dataset": data_key}
+        full = _to_disk(jstate, base_key)
+        checkpoint.save_checkpoint(latest, full, meta)
+        if is_best:
+            checkpoint.save_checkpoint(best_dir, full, {**meta, "selected_epoch": epoch + 1})
+        write_history(workdir, history)
+    return {"params": jstate["params"], "stats": jstate["stats"], "history": history,
+            "graphdef": graphdef}
+
+
+def write_history(workdir: str, history: list) -> None:
+    """history.json and loss.png (train and validation curves) in `workdir`."""
+    files.write_json(os.path.join(workdir, "history.json"), history)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ep = [h["epoch"] for h in history]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.5))
+    for k, ax in zip(("rec", "kl"), axes):
+        ax.plot(ep, [h[f"train_{k}"] for h in history], "o-", label="train")
+        ax.plot(ep, [h[f"val_{k}"] for h in history], "s-", label="validation (eval mode)")
+        ax.set_yscale("log")
+        ax.set_title({"rec": "reconstruction", "kl": "KL divergence"}[k])
+    axes[2].plot(ep, [h["val_prior_l2"] for h in history], "s-", c="tab:green")
+    axes[2].set_title("validation L2 of maps decoded from the prior")
+    for ax in axes:
+        ax.set_xlabel("epoch")
+    axes[0].legend()
+    files.save_figure(fig, os.path.join(workdir, "loss.png"))
+
+
+# ----------------------------------------------------------------------------- export
+
+def export_model(src: str, dst: str, data: dict, data_path: str) -> dict:
+    """Export a training checkpoint as a small float16 inference model with a card.
+
+    The validation error of the exported weights is measured again (with their batch
+    statistics) and written to the card, beside the history it was trained with.
+    """
+    meta = checkpoint.read_meta(src)
+    if meta.get("kind") != "train":
+        raise CheckpointError(f"{src}: --export-from needs a training checkpoint (WORKDIR/latest "
+                              f"or WORKDIR/best), this one is kind {meta.get('kind')!r}")
+    model = checkpoint.load_model(src)
+    exp = model.experiment
+    if meta.get("dataset") != data["metadata"].get("config_key"):
+        raise CheckpointError(f"{src}: trained on dataset {meta.get('dataset')}, {data_path} is "
+                              f"{data['metadata'].get('config_key')}")
+    va = np.flatnonzero(data["split"] == 1)
+    val = evaluate_split(model.graphdef, model.params, model.stats, exp, data["condition"],
+                         data["target"], va, jax.random.key(10 ** 6))
+    hist = meta["history"]
+    epoch = meta["epoch"] + 1
+    out = {"dataset": meta["dataset"], "dataset_counts": data["metadata"]["counts"],
+           "history": hist, "selected_epoch": epoch, "export_val": val,
+           "exported_from": os.path.abspath(src)}
+    checkpoint.save_inference_model(dst, model.params, model.stats, exp, out)
+    write_card(dst, data_path, data["metadata"], exp, hist, epoch, val)
+    return out
+
+
+def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: list, epoch: int,
+               val: dict) -> None:
+    """A model card beside an exported checkpoint: what it was trained on and how it was picked."""
+    t, m = exp.train, exp.model
+    wall = sum(h["epoch_time_s"] for h in hist)
+    best_epoch = min(hist, key=lambda h: h["val_prior_l2"])["epoch"] if hist else None
+    rule = ("the epoch with the lowest validation L2 of maps decoded from z ~ N(0, I)"
+            if epoch == best_epoch else "the last epoch (not the lowest validation prior-sample L2)")
+    lines = [
+        "# CVAE checkpoint card", "",
+        f"* Dataset: `{os.path.basename(data_path)}`, {dmeta['num_scenarios']} scenarios (train "
+        f"{dmeta['counts']['train']}, val {dmeta['counts']['val']}, test {dmeta['counts']['test']}), "
+        f"generator v{dmeta['generator_version']}, dataset key `{dmeta['config_key']}` (a hash of "
+        f"the whole generating config: vehicle, lot, planner, dataset; stored in `meta.json`).",
+        f"* Model: channels {list(m.channels)}, code {m.code_dim}, latent {m.latent_dim}, beta "
+        f"{m.beta}, reconstruction {m.rec_reduction}.",
+        f"* Training: seed {t.seed}, {len(hist)} epochs of batch {t.batch_size}, Adam lr "
+        f"{t.learning_rate}, mirror augmentation {t.flip_augment}; {wall / 60:.1f} min on this "
+        f"machine ({wall / max(1, len(hist)):.0f} s per epoch).",
+        f"* Selected: epoch {epoch}, {rule}. Measured again at export: validation prior-sample L2 "
+        f"{val['val_prior_l2']:.5f}, loss {val['val_loss']:.5g} (L2 {val['val_rec']:.5f}, KL "
+        f"{val['val_kl']:.4g}). Stored as float16, restored to float32.",
+        "", "| epoch | train loss | train L2 | train KL | val loss | val L2 | val KL | val prior-sample L2 |",
+        "|---|---|---|---|---|---|---|---|"]
+    for h in hist:
+        lines.append(f"| {h['epoch']} | {h['train_loss']:.5f} | {h['train_rec']:.5f} | {h['train_kl']:.4f} | "
+                     f"{h['val_loss']:.5g} | {h['val_rec']:.5f} | {h['val_kl']:.4g} | "
+                     f"{h.get('val_prior_l2', float('nan')):.5f} |")
+    files.write_text(os.path.join(path, "CARD.md"), "\n".join(lines) + "\n")

@@ -13,11 +13,18 @@ from typing import Any
 
 import numpy as np
 
-from nhastar_jax import geometry
+from nhastar_jax import files, geometry, schema
 from nhastar_jax.motion import Vehicle
 
+#: Largest map grid accepted (pixels): 16 M is 400 m x 400 m at 0.1 m. Every derived grid
+#: (distance field, collision grid, condition image) has this size, so a finer or larger map
+#: is refused up front instead of running out of memory.
+MAX_CELLS = 16_000_000
+#: Coarsest pixel accepted: the collision model keeps res/sqrt(2) of clearance per pixel.
+MAX_RESOLUTION_M = 0.5
 
-class ScenarioError(ValueError):
+
+class ScenarioError(schema.ConfigError):
     """A scenario file or scenario object is malformed or infeasible."""
 
 
@@ -54,6 +61,10 @@ class Scenario:
         return self.vehicle if self.vehicle is not None else Vehicle()
 
 
+def with_vehicle(s: Scenario, vehicle: Vehicle) -> Scenario:
+    return dataclasses.replace(s, vehicle=vehicle)
+
+
 @dataclasses.dataclass(frozen=True)
 class LotConfig:
     """The paper-like lot: one row of perpendicular slots above an aisle and a kerb strip."""
@@ -70,6 +81,19 @@ class LotConfig:
     occupied_prob: float = 0.8          # chance that a non-target slot holds a car
     goal_back_gap_m: float = 0.8        # target car's far end to the back wall
     start_margin_m: float = 0.5         # start sampled at least this far inside the aisle box
+
+    def problems(self) -> list[tuple[str, str]]:
+        out = [(f.name, "must be positive") for f in dataclasses.fields(self)
+               if f.name not in ("occupied_prob", "n_slots") and not getattr(self, f.name) > 0]
+        if self.n_slots < 1:
+            out.append(("n_slots", "must be at least 1"))
+        if not 0 <= self.occupied_prob <= 1:
+            out.append(("occupied_prob", "must lie in [0, 1]"))
+        if self.n_slots * self.slot_width_m > self.width_m:
+            out.append(("n_slots", "slots do not fit across width_m"))
+        if self.kerb_m + self.slot_depth_m >= self.height_m:
+            out.append(("slot_depth_m", "kerb and slots leave no aisle"))
+        return out
 
     @property
     def slot_y0(self) -> float:
@@ -236,9 +260,17 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
     m = _field(d, "map", where)
     w = _field(m, "width_m", f"{where}: map", float)
     h = _field(m, "height_m", f"{where}: map", float)
-    res = float(m.get("resolution_m", 0.1))
-    if w <= 0 or h <= 0 or not (0 < res <= min(w, h)):
-        raise ScenarioError(f"{where}: map: width_m, height_m and resolution_m must be positive")
+    res = _field({"resolution_m": 0.1, **m}, "resolution_m", f"{where}: map", float)
+    for key, v in (("width_m", w), ("height_m", h), ("resolution_m", res)):
+        if v <= 0:
+            raise ScenarioError(f"{where}: map: field '{key}' must be positive, got {v!r}")
+    if res > min(MAX_RESOLUTION_M, w, h):
+        raise ScenarioError(f"{where}: map: field 'resolution_m' must be at most {MAX_RESOLUTION_M} m "
+                            f"(and the map's size), got {res!r}")
+    cells = round(w / res) * round(h / res)
+    if cells > MAX_CELLS:
+        raise ScenarioError(f"{where}: map: {round(w / res)} x {round(h / res)} pixels exceed the "
+                            f"limit of {MAX_CELLS:,}; use a coarser resolution_m or a smaller map")
     origin = m.get("origin", [0.0, 0.0])
     if (not isinstance(origin, list) or len(origin) != 2
             or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in origin)):
@@ -259,38 +291,21 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
 
     def pose(key):
         p = _field(d, key, where)
+        # wrap in degrees, in float64, before converting: 1e17 deg is a valid (if odd) heading
+        heading = math.remainder(_field(p, "heading_deg", f"{where}: {key}", float), 360.0)
         return np.array([_field(p, "x", f"{where}: {key}", float),
-                         _field(p, "y", f"{where}: {key}", float),
-                         math.radians(_field(p, "heading_deg", f"{where}: {key}", float))])
+                         _field(p, "y", f"{where}: {key}", float), math.radians(heading)])
     vehicle = None
     if "vehicle" in d:
-        vd = d["vehicle"]
-        names = {f.name for f in dataclasses.fields(Vehicle)}
-        if not isinstance(vd, dict) or set(vd) - names:
-            raise ScenarioError(f"{where}: vehicle: unknown fields {sorted(set(vd) - names) if isinstance(vd, dict) else vd!r}")
-        vals = {k: _field(vd, k, f"{where}: vehicle", float) for k in vd}
-        if any(v <= 0 for v in vals.values()):
-            raise ScenarioError(f"{where}: vehicle: dimensions must be positive")
-        vehicle = Vehicle(**vals)
+        vehicle = schema.build(Vehicle, d["vehicle"], f"{where}: vehicle", ScenarioError)
     return Scenario(width_m=w, height_m=h, resolution_m=res, obstacles=tuple(polys),
                     start=pose("start"), goal=pose("goal"), vehicle=vehicle,
                     origin=(float(origin[0]), float(origin[1])), name=str(d.get("name", "")))
 
 
-def read_json_file(path: str | os.PathLike, error=ValueError, what: str = "file"):
-    """json.load with errors that name the file: `error(f"{path}: ...")` on any failure."""
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except OSError as e:
-        raise error(f"{path}: cannot read {what} ({e.strerror})") from e
-    except json.JSONDecodeError as e:
-        raise error(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from e
-
-
 def load_scenario(path: str | os.PathLike) -> Scenario:
     """Read a scenario JSON file; a malformed file raises ScenarioError naming file and field."""
-    return scenario_from_dict(read_json_file(path, ScenarioError, "scenario file"), where=str(path))
+    return scenario_from_dict(schema.read_json(path, ScenarioError, "scenario file"), where=str(path))
 
 
 def save_scenario(s: Scenario, path: str | os.PathLike) -> None:
@@ -307,8 +322,7 @@ def save_scenario(s: Scenario, path: str | os.PathLike) -> None:
         else:
             lines.append(f"  {json.dumps(key)}: {json.dumps(val)}{comma}")
     lines.append("}")
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + "\n")
+    files.write_text(str(path), "\n".join(lines) + "\n", "scenario file")
 
 
 def fixed_scenario_path(n: int) -> str:

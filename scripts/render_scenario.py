@@ -1,28 +1,21 @@
 #!/usr/bin/env python
-"""Render a scenario (polygons, start and goal) beside its condition image to PNG.
+"""Render a scenario (polygons, start and goal) beside its condition image.
 
 Example: python scripts/render_scenario.py --scenario 2 --out s2.png
 """
-import argparse
-import os
-import sys
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-
-from nhastar_jax import cli, plot, world  # noqa: E402
-from nhastar_jax.config import ConfigError  # noqa: E402
+from nhastar_jax import cli, files, plot, world
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.parser(__doc__)
     cli.add_scenario_args(p)
-    p.add_argument("--out", required=True, help="output PNG")
+    p.add_argument("--out", required=True, help="output figure (.png, .pdf or .svg)")
     p.add_argument("--save-json", help="also write the scenario in the JSON format")
     a = p.parse_args(argv)
-    try:
-        sc, _, _ = cli.scenario_from_args(a)
-    except (world.ScenarioError, ConfigError) as e:
-        cli.fail(str(e))
+    files.check_output(a.out, "--out", files.FIGURE_FORMATS)
+    if a.save_json:
+        files.check_output(a.save_json, "--save-json")
+    sc, _, _ = cli.scenario_from_args(a)
     plot.scenario_figure(sc, world.condition_image(sc), a.out)
     print(f"wrote {a.out}")
     if a.save_json:
@@ -31,4 +24,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    cli.run_main(main)

@@ -1,6 +1,5 @@
 """CVAE: shapes, the crop, the vmapped loss, training, checkpoints and their errors."""
 import json
-import shutil
 
 import chex
 import jax
@@ -10,10 +9,15 @@ import optax
 import pytest
 from flax import nnx
 
-from nhastar_jax import cvae, training
+from nhastar_jax import checkpoint, cvae, guidance, training
+from nhastar_jax.config import Experiment, ModelConfig, TrainConfig
 
-FULL = cvae.ModelConfig()
-SMALL = cvae.ModelConfig(height=30, width=50)
+FULL = ModelConfig()
+SMALL = ModelConfig(height=30, width=50)
+
+
+def small_exp(**train):
+    return Experiment(model=SMALL, train=TrainConfig(**{"batch_size": 8, **train}))
 
 
 def test_full_size_shapes_single_and_batch():
@@ -24,8 +28,8 @@ def test_full_size_shapes_single_and_batch():
     out = model.generate(c, jnp.zeros(32))
     chex.assert_shape(out, (150, 250))
     assert FULL.bottleneck_hw == (19, 32)
-    gd, params, stats = training.split_model(model)
-    sample = training.make_sampler(gd, FULL, num_samples=3)
+    gd, params, stats = checkpoint.split_model(model)
+    sample = guidance.make_sampler(gd, FULL, num_samples=3)
     m = sample(params, stats, np.zeros((150, 250), np.uint8), jax.random.key(0))
     chex.assert_shape(m, (150, 250))
     assert float(m.min()) >= 0.0 and float(m.max()) <= 1.0
@@ -52,11 +56,11 @@ def _tiny_data(n=8, seed=0):
 
 
 def _step_and_state(batch_size):
-    cfg = training.TrainConfig(model=SMALL, batch_size=batch_size)
-    gd, params, stats = training.split_model(cvae.make_model(SMALL))
+    exp = small_exp(batch_size=batch_size)
+    gd, params, stats = checkpoint.split_model(cvae.make_model(SMALL))
     tx = optax.adam(1e-3)
     state = {"params": params, "stats": stats, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
-    return training.make_train_step(gd, cfg, tx), state
+    return training.make_train_step(gd, exp, tx), state
 
 
 def test_loss_is_finite_and_decreases_when_overfitting():
@@ -71,72 +75,123 @@ def test_loss_is_finite_and_decreases_when_overfitting():
     assert int(state["step"]) == 40
 
 
-def test_train_step_compiles_once():
+def test_train_step_compiles_once(caplog):
+    import logging
     step, state = _step_and_state(4)
     cond, targ = _tiny_data(4)
-    for i in range(3):
-        state, _ = step(state, cond, targ, jax.random.key(i))
-    assert step._cache_size() == 1
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+        for i in range(3):
+            state, _ = step(state, cond, targ, jax.random.key(i))
+    compiled = [r.getMessage() for r in caplog.records
+                if "Compiling" in r.getMessage() and "train_step" in r.getMessage()]
+    assert len(compiled) == 1, compiled
 
 
-def _data_dict(n=24):
+def _data_dict(n=24, key="test"):
     cond, targ = _tiny_data(n)
     split = np.array([0] * (n - 8) + [1] * 8, np.int8)
-    return {"condition": cond, "target": targ, "split": split, "metadata": {"config_key": "test"}}
+    return {"condition": cond, "target": targ, "split": split, "metadata": {"config_key": key}}
 
 
-def test_checkpoint_roundtrip_and_resume_equivalence(tmp_path):
+QUIET = dict(log=lambda *_: None, progress=False)
+
+
+def _sample(m, cond, k=2):
+    return np.asarray(guidance.make_sampler(m.graphdef, m.config, k)(m.params, m.stats, cond, jax.random.key(5)))
+
+
+def test_resume_extends_a_finished_run_and_equals_a_straight_run(tmp_path):
     data = _data_dict()
-    cfg2 = training.TrainConfig(model=SMALL, batch_size=8, epochs=2, seed=1)
-    straight = training.train_and_evaluate(cfg2, data, str(tmp_path / "a"), log=lambda *_: None)
-    cfg1 = training.TrainConfig(model=SMALL, batch_size=8, epochs=1, seed=1)
-    training.train_and_evaluate(cfg1, data, str(tmp_path / "b"), log=lambda *_: None)
-    # pretend the 2-epoch run was interrupted after epoch 1: same config, resume
-    meta_path = tmp_path / "b" / "latest" / "meta.json"
-    meta = json.loads(meta_path.read_text())
-    meta["train_config"] = cfg2.to_dict()
-    meta_path.write_text(json.dumps(meta))
-    resumed = training.train_and_evaluate(cfg2, data, str(tmp_path / "b"), resume=True, log=lambda *_: None)
+    straight = training.train_and_evaluate(small_exp(epochs=2, seed=1), data, str(tmp_path / "a"), **QUIET)
+    training.train_and_evaluate(small_exp(epochs=1, seed=1), data, str(tmp_path / "b"), **QUIET)
+    # a finished 1-epoch run continues to 2 epochs: the most common reason to resume
+    resumed = training.train_and_evaluate(small_exp(epochs=2, seed=1), data, str(tmp_path / "b"),
+                                          resume=True, **QUIET)
     chex.assert_trees_all_close(nnx.to_pure_dict(resumed["params"]), nnx.to_pure_dict(straight["params"]),
                                 atol=1e-6)
     assert [h["val_loss"] for h in resumed["history"]] == pytest.approx([h["val_loss"] for h in straight["history"]])
     # save -> restore gives identical outputs
-    loaded = training.load_model(str(tmp_path / "a" / "latest"))
+    loaded = checkpoint.load_model(str(tmp_path / "a" / "latest"))
     cond = data["condition"][0]
-    s1 = training.make_sampler(straight["graphdef"], SMALL, 2)(straight["params"], straight["stats"], cond, jax.random.key(5))
-    s2 = loaded.sampler(2)(loaded.params, loaded.stats, cond, jax.random.key(5))
-    np.testing.assert_array_equal(np.asarray(s1), np.asarray(s2))
+    s1 = np.asarray(guidance.make_sampler(straight["graphdef"], SMALL, 2)(
+        straight["params"], straight["stats"], cond, jax.random.key(5)))
+    np.testing.assert_array_equal(s1, _sample(loaded, cond))
     # the float16 inference export stays close
-    training.save_inference_model(str(tmp_path / "inf"), loaded.params, loaded.stats, SMALL, {})
-    small = training.load_model(str(tmp_path / "inf"))
-    s3 = small.sampler(2)(small.params, small.stats, cond, jax.random.key(5))
-    np.testing.assert_allclose(np.asarray(s3), np.asarray(s2), atol=2e-2)
+    checkpoint.save_inference_model(str(tmp_path / "inf"), loaded.params, loaded.stats, loaded.experiment, {})
+    np.testing.assert_allclose(_sample(checkpoint.load_model(str(tmp_path / "inf")), cond), s1, atol=2e-2)
+
+
+@pytest.mark.parametrize("change,field", [
+    (dict(seed=2), "train.seed"), (dict(batch_size=4), "train.batch_size"),
+    (dict(learning_rate=1e-2), "train.learning_rate")])
+def test_resume_refuses_changes_to_what_was_trained(tmp_path, change, field):
+    data = _data_dict()
+    training.train_and_evaluate(small_exp(epochs=1), data, str(tmp_path / "r"), **QUIET)
+    with pytest.raises(checkpoint.CheckpointError, match=f"cannot resume: {field} differ"):
+        training.train_and_evaluate(small_exp(epochs=2, **change), data, str(tmp_path / "r"), resume=True, **QUIET)
+    with pytest.raises(checkpoint.CheckpointError, match="trained on dataset test, --data is other"):
+        training.train_and_evaluate(small_exp(epochs=2), _data_dict(key="other"), str(tmp_path / "r"),
+                                    resume=True, **QUIET)
+    best = tmp_path / "r" / "best" / "meta.json"
+    assert json.loads(best.read_text())["dataset"] == "test"      # nothing was overwritten
+
+
+def _saved(tmp_path, name="m"):
+    gd, params, stats = checkpoint.split_model(cvae.make_model(SMALL))
+    checkpoint.save_inference_model(str(tmp_path / name), params, stats, Experiment(model=SMALL), {})
+    return tmp_path / name
 
 
 def test_checkpoint_errors(tmp_path):
-    with pytest.raises(training.CheckpointError, match="no checkpoint there"):
-        training.load_model(str(tmp_path / "missing"))
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint there"):
+        checkpoint.load_model(str(tmp_path / "missing"))
     (tmp_path / "junk").mkdir()
-    with pytest.raises(training.CheckpointError, match="not an nhastar_jax checkpoint"):
-        training.load_model(str(tmp_path / "junk"))
-    gd, params, stats = training.split_model(cvae.make_model(SMALL))
-    training.save_inference_model(str(tmp_path / "m"), params, stats, SMALL, {})
-    with pytest.raises(training.CheckpointError, match="does not match the expected"):
-        training.load_model(str(tmp_path / "m"), expect=FULL)
+    with pytest.raises(checkpoint.CheckpointError, match="not an nhastar_jax checkpoint"):
+        checkpoint.load_model(str(tmp_path / "junk"))
+    m = _saved(tmp_path)
+    with pytest.raises(checkpoint.CheckpointError, match="differs from the expected one in"):
+        checkpoint.load_model(str(m), expect=FULL)
     # metadata claims another architecture than the arrays hold
-    meta = json.loads((tmp_path / "m" / "meta.json").read_text())
-    meta["model"]["code_dim"] = 16
-    (tmp_path / "m" / "meta.json").write_text(json.dumps(meta))
-    with pytest.raises(training.CheckpointError, match="cannot restore|do not match"):
-        training.load_model(str(tmp_path / "m"))
-    (tmp_path / "m" / "meta.json").write_text("{broken")
-    with pytest.raises(training.CheckpointError, match="corrupt checkpoint metadata"):
-        training.load_model(str(tmp_path / "m"))
-    training.save_inference_model(str(tmp_path / "n"), params, stats, SMALL, {})
-    shutil.rmtree(tmp_path / "n" / "state")
-    (tmp_path / "n" / "state").mkdir()
-    with pytest.raises(training.CheckpointError, match="cannot restore"):
-        training.load_model(str(tmp_path / "n"))
+    meta = json.loads((m / "meta.json").read_text())
+    meta["experiment"]["model"]["code_dim"] = 16
+    (m / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="do not fit this architecture|do not match"):
+        checkpoint.load_model(str(m))
+    (m / "meta.json").write_text("{broken")
+    with pytest.raises(checkpoint.CheckpointError, match="not valid JSON"):
+        checkpoint.load_model(str(m))
+
+
+def _largest_data_file(ckpt):
+    files = [p for p in (ckpt / "state").rglob("*") if p.is_file()]
+    return max(files, key=lambda p: p.stat().st_size)
+
+
+@pytest.mark.parametrize("damage", ["overwrite", "truncate", "delete"])
+def test_damaged_checkpoints_are_refused_by_checksum(tmp_path, damage):
+    m = _saved(tmp_path)
+    f = _largest_data_file(m)
+    raw = f.read_bytes()
+    if damage == "overwrite":
+        f.write_bytes(raw[:100] + bytes(len(raw) - 100))      # same size, data bytes zeroed
+    elif damage == "truncate":
+        f.write_bytes(raw[: len(raw) // 2])
+    else:
+        f.unlink()
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt checkpoint: state/") as e:
+        checkpoint.load_model(str(m))
+    assert "\n" not in str(e.value) and len(str(e.value)) < 300      # one line, no TensorStore dump
+
+
+def test_non_finite_weights_are_refused(tmp_path):
+    gd, params, stats = checkpoint.split_model(cvae.make_model(SMALL))
+    pure = nnx.to_pure_dict(params)
+    leaf = jax.tree_util.tree_leaves(pure)[0]
+    bad = jax.tree_util.tree_map(lambda a: a.at[(0,) * a.ndim].set(jnp.inf) if a is leaf else a, pure)
+    nnx.replace_by_pure_dict(params, bad)
+    checkpoint.save_inference_model(str(tmp_path / "inf"), params, stats, Experiment(model=SMALL), {})
+    with pytest.raises(checkpoint.CheckpointError, match="non-finite values"):
+        checkpoint.load_model(str(tmp_path / "inf"))
 
 
 def test_non_finite_loss_stops_with_clear_message(tmp_path):
@@ -144,6 +199,5 @@ def test_non_finite_loss_stops_with_clear_message(tmp_path):
     data["target"] = data["target"].astype(np.float32)
     data["target"][0, 0, 0] = np.nan
     data["split"][:] = 0
-    cfg = training.TrainConfig(model=SMALL, batch_size=24, epochs=1)
     with pytest.raises(training.TrainingError, match="non-finite loss"):
-        training.train_and_evaluate(cfg, data, str(tmp_path / "nan"), log=lambda *_: None)
+        training.train_and_evaluate(small_exp(batch_size=24, epochs=1), data, str(tmp_path / "nan"), **QUIET)

@@ -1,18 +1,25 @@
 """Expert dataset: tiny runs check images, splits, determinism across workers and resume."""
+import dataclasses
 import os
 
 import numpy as np
 import pytest
 
-from nhastar_jax import checker, dataset, world
+from nhastar_jax import checker, dataset, evaluate, world
+from nhastar_jax.config import DatasetConfig, Experiment
 
-CFG = dataset.DatasetConfig(num_scenarios=4, trajectories=2, seed=3, chunk_size=2)
+CFG = DatasetConfig(num_scenarios=4, trajectories=2, seed=3, chunk_size=2)
+EXP = Experiment(dataset=CFG)
+
+
+def with_dataset(**kw):
+    return dataclasses.replace(EXP, dataset=dataclasses.replace(CFG, **kw))
 
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("ds") / "tiny.npz"
-    meta = dataset.generate(CFG, str(out), workers=1)
+    meta = dataset.generate(EXP, str(out), workers=1)
     return str(out), meta
 
 
@@ -53,18 +60,31 @@ def test_target_pixels_lie_on_stored_paths(tiny):
         np.testing.assert_array_equal(again, d["target"][i])
 
 
-def test_splits_are_disjoint_by_construction():
-    cfg = dataset.DatasetConfig()
-    s = np.array([dataset.split_of(0, i, cfg) for i in range(2000)])
-    assert set(np.unique(s)) == {0, 1, 2}
-    assert 0.06 < np.mean(s == 2) < 0.14 and 0.06 < np.mean(s == 1) < 0.14
-    # the split of an index never depends on anything but (seed, index)
-    assert all(dataset.split_of(0, i, cfg) == s[i] for i in range(0, 2000, 97))
+def test_splits_of_a_generated_set_are_disjoint_scenarios(tmp_path):
+    exp = with_dataset(num_scenarios=30, trajectories=1, chunk_size=10, val_fraction=0.3, test_fraction=0.3)
+    d = dataset.load(dataset.generate(exp, str(tmp_path / "s.npz"), workers=1) and str(tmp_path / "s.npz"))
+    idx, split = d["index"], d["split"]
+    groups = [set(idx[split == k].tolist()) for k in (0, 1, 2)]
+    assert all(groups) and sum(map(len, groups)) == len(set(idx.tolist())) == 30     # a partition
+    # and the scenarios behind the indices differ across splits (no repeated lot in two splits)
+    keys = [tuple(np.round(np.r_[d["start"][i], d["goal"][i]], 4)) for i in range(30)]
+    by_split = [{keys[i] for i in range(30) if split[i] == k} for k in (0, 1, 2)]
+    assert not (by_split[0] & by_split[1]) and not (by_split[0] & by_split[2]) and not (by_split[1] & by_split[2])
+
+
+def test_heldout_stream_never_equals_a_dataset_stream():
+    # numpy drops trailing zeros of a seed list: a dataset run with --seed EVAL_STREAM would hit
+    # [EVAL_STREAM, i, 0] == [EVAL_STREAM, i] without the tag words
+    ev = np.random.default_rng([evaluate.EVAL_STREAM, 3, evaluate.EVAL_TAG]).random(4)
+    ds = np.random.default_rng([evaluate.EVAL_STREAM, 3, 0, dataset.SCENARIO_TAG]).random(4)
+    assert not np.allclose(ev, ds)
+    assert len({evaluate.EVAL_TAG, dataset.SCENARIO_TAG, dataset.SPLIT_TAG}) == 3 and 0 not in (
+        evaluate.EVAL_TAG, dataset.SCENARIO_TAG, dataset.SPLIT_TAG)
 
 
 def test_same_bytes_with_one_and_two_workers(tiny, tmp_path):
     out2 = tmp_path / "two.npz"
-    dataset.generate(CFG, str(out2), workers=2)
+    dataset.generate(EXP, str(out2), workers=2)
     assert open(tiny[0], "rb").read() == open(out2, "rb").read()
 
 
@@ -73,37 +93,54 @@ def test_resume_after_interruption_completes_the_set(tiny, tmp_path):
     work = tmp_path / "r.chunks"
     # simulate an interrupted run: only chunk 0 was finished
     os.makedirs(work)
-    dataset.save_npz(dataset.chunk_path(str(work), 0), dataset.build_chunk(CFG.seed, 0, CFG, CFG.num_scenarios))
-    meta = dataset.generate(CFG, str(out), workers=1, workdir=str(work))
+    dataset.save_npz(dataset.chunk_path(str(work), 0), dataset.build_chunk(CFG.seed, 0, EXP, CFG.num_scenarios))
+    meta = dataset.generate(EXP, str(out), workers=1, workdir=str(work))
     assert meta["chunks_generated_this_run"] == 1
     assert open(out, "rb").read() == open(tiny[0], "rb").read()
 
 
 def test_bad_input_errors(tmp_path):
-    with pytest.raises(dataset.DatasetError, match="num_scenarios must be >= 1"):
-        dataset.generate(dataset.DatasetConfig(num_scenarios=0), str(tmp_path / "a.npz"))
+    with pytest.raises(dataset.DatasetError, match="field 'num_scenarios' must be at least 1"):
+        dataset.generate(with_dataset(num_scenarios=0), str(tmp_path / "a.npz"))
     with pytest.raises(dataset.DatasetError, match="workers must be >= 1"):
-        dataset.generate(CFG, str(tmp_path / "a.npz"), workers=-1)
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    if not os.access(ro, os.W_OK):       # root ignores permissions; then this case cannot be made
-        with pytest.raises(dataset.DatasetError, match="not writable"):
-            dataset.generate(CFG, str(ro / "a.npz"))
-    with pytest.raises(dataset.DatasetError, match="cannot create output directory"):
+        dataset.generate(EXP, str(tmp_path / "a.npz"), workers=-1)
+    with pytest.raises(dataset.DatasetError, match="is a file, not a directory"):
         (tmp_path / "file").write_text("x")
-        dataset.generate(CFG, str(tmp_path / "file" / "a.npz"))
+        dataset.generate(EXP, str(tmp_path / "file" / "a.npz"))
+    (tmp_path / "outdir").mkdir()
+    with pytest.raises(dataset.DatasetError, match="dataset path is a directory"):
+        dataset.generate(EXP, str(tmp_path / "outdir"))
+    assert not list(tmp_path.glob("outdir*.chunks")) and not list(tmp_path.glob("*.tmp*"))   # before any work
     work = tmp_path / "w"
     work.mkdir()
     (work / "chunk_00000.npz").write_bytes(b"garbage")
     with pytest.raises(dataset.DatasetError, match="corrupt chunk"):
-        dataset.generate(CFG, str(tmp_path / "b.npz"), workdir=str(work))
-    other = dataset.DatasetConfig(num_scenarios=4, trajectories=2, seed=4, chunk_size=2)
+        dataset.generate(EXP, str(tmp_path / "b.npz"), workdir=str(work))
+    other = with_dataset(seed=4)
     work2 = tmp_path / "w2"
     work2.mkdir()
-    dataset.save_npz(dataset.chunk_path(str(work2), 0), {"chunk_key": np.array(other.key()), "index": np.arange(2)})
+    dataset.save_npz(dataset.chunk_path(str(work2), 0), {"chunk_key": np.array(dataset.dataset_key(other)),
+                                                          "index": np.arange(2)})
     with pytest.raises(dataset.DatasetError, match="different run"):
-        dataset.generate(CFG, str(tmp_path / "c.npz"), workdir=str(work2))
+        dataset.generate(EXP, str(tmp_path / "c.npz"), workdir=str(work2))
+    (tmp_path / "rand.npz").write_bytes(np.random.default_rng(0).bytes(5000))
+    with pytest.raises(dataset.DatasetError, match="not a readable .npz dataset") as e:
+        dataset.load(str(tmp_path / "rand.npz"))
+    assert "allow_pickle" not in str(e.value)
+
+
+def test_the_key_hashes_everything_that_generated_the_data():
+    from nhastar_jax.config import SearchConfig
+    from nhastar_jax.motion import Costs, Vehicle
+    from nhastar_jax.world import LotConfig
+    base = dataset.dataset_key(EXP)
+    for changed in (dataclasses.replace(EXP, lot=LotConfig(occupied_prob=0.5)),
+                    dataclasses.replace(EXP, vehicle=Vehicle(width_m=1.8)),
+                    dataclasses.replace(EXP, search=SearchConfig(analytic_every_m=4.0)),
+                    dataclasses.replace(EXP, costs=Costs(switch_m=2.0)),
+                    with_dataset(thickness_px=2)):
+        assert dataset.dataset_key(changed) != base
+    assert dataset.dataset_key(with_dataset(num_scenarios=99)) == base       # size is not part of it
 
 
 def test_pairwise_overlap_measures_diversity():

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nhastar_jax import checker, guidance, search, training, world
+from nhastar_jax import checker, checkpoint, guidance, search, world
+from nhastar_jax import config as config_lib
 
 SHIPPED = guidance.DEFAULT_CHECKPOINT
 
@@ -16,31 +17,51 @@ def test_prune_mask_in_isolation():
     dmap[:, 125:] = 0.9                                  # right half of the lot is "on the map"
     xy = jnp.array([[5.0, 5.0], [20.0, 5.0], [12.45, 7.0], [12.55, 7.0]])
     u = jnp.array([0.1, 0.1, 0.99, 0.5])
-    p1 = search.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 1.0, u)
+    p1 = guidance.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 1.0, u)
     np.testing.assert_array_equal(np.asarray(p1), [True, False, True, False])
-    p0 = search.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 0.0, u)
+    p0 = guidance.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 0.0, u)
     assert not np.asarray(p0).any()
     # p = 0.8: only draws below p prune, as in Algorithm 2's Rand() > 0.2
-    p8 = search.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 0.8, u)
+    p8 = guidance.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 0.8, u)
     np.testing.assert_array_equal(np.asarray(p8), [True, False, False, False])
 
 
-def test_guided_search_prunes_exactly_the_low_successors(fixed_problems, config):
-    pr = fixed_problems[4]
-    ones = search.Guidance(dmap=np.ones((150, 250), np.float32), threshold=0.5, prob=1.0)
-    r_ones = search.plan(pr, config, guidance=ones)
-    base = search.plan(pr, config)
-    assert r_ones.pruned_successors == 0
-    np.testing.assert_array_equal(r_ones.path, base.path)   # a map above tau everywhere changes nothing
-    assert r_ones.open_list_nodes == base.open_list_nodes
-    zeros = search.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=0.0)
-    r0 = search.plan(pr, config, guidance=zeros)
-    assert r0.pruned_successors == 0 and r0.open_list_nodes == base.open_list_nodes
+def _half_map(x_m=12.5):
+    dmap = np.zeros((150, 250), np.float32)
+    dmap[:, int(round(x_m / 0.1)):] = 1.0                # high for x >= x_m, low below
+    return dmap
+
+
+def test_step_prunes_exactly_the_low_successors(fixed_problems, config):
+    pr = fixed_problems[1]
+    hmap = search.holonomic_map(pr, config)
+    step = search._step_for(pr, config, guided=True)
+    node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.full(18, 0.5, np.float32))
+    for prob, expect_pruning in ((1.0, True), (0.4, False)):   # a draw of 0.5 prunes iff 0.5 < p
+        g = guidance.Guidance(dmap=_half_map(), threshold=0.5, prob=prob)
+        e = search._unpack_expansion(np.asarray(step(search._consts(pr, config, hmap, g), search._pack_node(node))))
+        low = e.pose[:, 0] < 12.5
+        valid = e.keep | e.pruned
+        assert (valid & low).any() and (valid & ~low).any()        # free successors on both sides
+        np.testing.assert_array_equal(e.pruned, valid & low if expect_pruning else np.zeros(18, bool))
+        np.testing.assert_array_equal(e.keep, valid & ~low if expect_pruning else valid)
+
+
+def test_guided_search_expands_only_high_cells_at_p1(fixed_problems, config):
+    pr = fixed_problems[2]                               # starts at x = 20 m heading 170 deg
+    g = guidance.Guidance(dmap=_half_map(18.5), threshold=0.5, prob=1.0)
+    r = search.plan(pr, config, guidance=g, fallback=False)
+    assert r.pruned_successors > 0 and r.expanded_nodes > 1
+    assert np.all(r.expanded_xy[1:, 0] >= 18.5)       # every node after the start is on the high side
+    ones = guidance.Guidance(dmap=np.ones((150, 250), np.float32), threshold=0.5, prob=1.0)
+    r1, base = search.plan(pr, config, guidance=ones), search.plan(pr, config)
+    assert r1.pruned_successors == 0 and r1.open_list_nodes == base.open_list_nodes
+    np.testing.assert_array_equal(r1.path, base.path)
 
 
 def test_fallback_when_guidance_blocks_everything(fixed_problems, config):
     pr = fixed_problems[4]
-    block = search.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
+    block = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
                             inference_time_s=0.01)
     no_fb = search.plan(pr, config, guidance=block, fallback=False)
     assert not no_fb.success and no_fb.reason == "open list exhausted"
@@ -56,7 +77,7 @@ def test_fallback_when_guidance_blocks_everything(fixed_problems, config):
 def test_random_pruning_is_deterministic_per_seed(fixed_problems, config):
     pr = fixed_problems[2]
     half = np.zeros((150, 250), np.float32)
-    g = search.Guidance(dmap=half, threshold=0.5, prob=0.5)
+    g = guidance.Guidance(dmap=half, threshold=0.5, prob=0.5)
     a = search.plan(pr, config, guidance=g, seed=3)
     b = search.plan(pr, config, guidance=g, seed=3)
     np.testing.assert_array_equal(a.path, b.path)
@@ -89,26 +110,39 @@ def test_guidance_unavailable_for_other_map_sizes():
 
 
 def test_missing_and_mismatched_checkpoint(tmp_path):
-    with pytest.raises(training.CheckpointError, match="no checkpoint there"):
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint there"):
         guidance.load_guide(str(tmp_path / "nope"))
     from nhastar_jax import cvae
-    small = cvae.ModelConfig(height=30, width=50)
-    gd, p, s = training.split_model(cvae.make_model(small))
-    training.save_inference_model(str(tmp_path / "small"), p, s, small, {})
+    small = config_lib.Experiment(model=config_lib.ModelConfig(height=30, width=50))
+    gd, p, s = checkpoint.split_model(cvae.make_model(small.model))
+    checkpoint.save_inference_model(str(tmp_path / "small"), p, s, small, {})
     guide = guidance.load_guide(str(tmp_path / "small"))
     # a model for another image size cannot guide the 150 x 250 lot: it says so by returning None
     assert guide.guidance_for(world.load_fixed_scenario(1)) is None
 
 
 @needs_model
-def test_table1_and_figures_run(tmp_path, config):
+def test_table1_aggregates_real_runs_and_figures_run(tmp_path, config):
     from nhastar_jax import evaluate
     guide = guidance.load_guide()
-    t1 = evaluate.table1(guide, config, runs=1)
+    t1 = evaluate.table1(guide, config, runs=2)
     assert set(t1) == {1, 2, 3, 4}
-    for row in t1.values():
-        assert row["all_valid"]
+    for n, row in t1.items():
+        assert row["all_valid"] and row["runs"] == 2
         assert row["neural_time_s"] >= row["neural_inference_s"] > 0
-        assert row["node_reduction_pct"] == pytest.approx(100 * (1 - row["neural_open_list"] / row["hybrid_open_list"]))
-    paths = evaluate.figures(guide, config, str(tmp_path), runs=2)
+        # the conventional planner is deterministic: the table's mean is one direct plan's count
+        direct = search.plan(search.prepare(world.load_fixed_scenario(n), config), config)
+        assert row["hybrid_open_list"] == direct.open_list_nodes
+        assert row["hybrid_expanded"] == direct.expanded_nodes
+    paths = evaluate.figures(guide, config_lib.load(), str(tmp_path), runs=2)
     assert len(paths) == 9 and all(os.path.getsize(p) > 10_000 for p in paths)
+
+
+def test_guidance_imports_no_training_code():
+    import subprocess
+    import sys
+    code = ("import sys, nhastar_jax.guidance, nhastar_jax.search; "
+            "bad = [m for m in ('optax', 'orbax', 'orbax.checkpoint', 'nhastar_jax.training', "
+            "'nhastar_jax.checkpoint') if m in sys.modules]; print(bad); assert not bad")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr

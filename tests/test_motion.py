@@ -43,10 +43,21 @@ def test_shapes_and_dtypes_single_and_batch():
     chex.assert_shape(out.valid, (A,))
     chex.assert_type([out.pose, out.path, out.cost], jnp.float32)
     assert out.valid.dtype == jnp.bool_
-    poses = jnp.tile(pose, (5, 1))
-    b = motion.expand_batch(PRIMS, LOT_GRID, poses, jnp.ones(5), jnp.zeros(5), motion.Costs())
-    chex.assert_shape([b.pose, b.path, b.cost, b.valid], [(5, A, 3), (5, A, K, 3), (5, A), (5, A)])
-    chex.assert_trees_all_close(b.pose[3], out.pose)
+
+
+
+def test_batch_rows_equal_single_calls_for_distinct_nodes():
+    rng = np.random.default_rng(5)
+    poses = np.c_[rng.uniform(3, 22, 6), rng.uniform(3, 12, 6), rng.uniform(-3, 3, 6)].astype(np.float32)
+    dirs = np.array([1, -1, 0, 1, -1, 1], np.float32)
+    steers = rng.uniform(-0.6, 0.6, 6).astype(np.float32)
+    b = motion.expand_batch(PRIMS, LOT_GRID, poses, dirs, steers, motion.Costs())
+    chex.assert_shape([b.pose, b.path, b.cost, b.valid], [(6, A, 3), (6, A, K, 3), (6, A), (6, A)])
+    assert len({tuple(np.asarray(b.pose[i, 0]).round(3)) for i in range(6)}) == 6      # rows differ
+    assert len({tuple(np.asarray(b.cost[i]).round(4)) for i in range(6)}) > 1
+    for i in range(6):
+        one = motion.expand_jit(PRIMS, LOT_GRID, poses[i], dirs[i], steers[i])
+        chex.assert_trees_all_close(jax.tree_util.tree_map(lambda x: x[i], b), one, atol=1e-6)
 
 
 def test_jit_equals_plain():
@@ -74,12 +85,46 @@ def test_parity_with_numpy_reference():
     assert agree >= 38
 
 
-def test_compiles_once_per_configuration():
-    fn = jax.jit(chex.assert_max_traces(motion.expand, n=1))
-    for i in range(4):
-        pose = jnp.array([5.0 + i, 6.0, 0.1 * i])
-        fn(PRIMS, LOT_GRID if i % 2 else EMPTY_GRID, pose, jnp.float32(1), jnp.float32(0.1), motion.Costs())
-    chex.clear_trace_counter()
+def test_batched_reference_matches_batched_jax():
+    rng = np.random.default_rng(9)
+    poses = np.c_[rng.uniform(2, 23, 64), rng.uniform(2, 13, 64), rng.uniform(-math.pi, math.pi, 64)]
+    dirs, steers = rng.choice([-1.0, 0.0, 1.0], 64), rng.uniform(-0.7, 0.7, 64)
+    b = motion.expand_batch(PRIMS, LOT_GRID, jnp.asarray(poses, jnp.float32), jnp.asarray(dirs, jnp.float32),
+                            jnp.asarray(steers, jnp.float32), motion.Costs())
+    p_ref, path_ref, c_ref, v_ref = reference.expand_np(poses, dirs, steers, np.asarray(LOT_GRID.free), (0, 0), 0.1)
+    chex.assert_shape([p_ref, path_ref, c_ref, v_ref], [(64, A, 3), (64, A, K, 3), (64, A), (64, A)])
+    np.testing.assert_allclose(np.asarray(b.path)[..., :2], path_ref[..., :2], atol=2e-5)
+    np.testing.assert_allclose(np.asarray(b.cost), c_ref, atol=1e-5)
+    assert np.mean(np.asarray(b.valid) == v_ref) > 0.99
+
+
+def test_successor_validity_against_exact_shapely_sweep():
+    """The collision model of `expand`, checked without discs or grids: every sub-pose of an
+    accepted action clears every polygon by the margin (exact footprints, shapely), and every
+    rejected action has a sub-pose within the cover's conservative band of an obstacle."""
+    rng = np.random.default_rng(11)
+    polys = [sg.Polygon(p) for p in LOT.obstacles]
+    bounds = sg.box(0, 0, LOT.width_m, LOT.height_m).exterior
+    discs = motion.disc_cover(VEH, MOT)
+    band = max(discs.lateral_overhang_m, discs.end_overhang_m) + 0.1 * math.sqrt(2) + MOT.margin_m
+    # checking at substeps: a disc centre moves at most this far between two checked poses
+    travel = MOT.substep_m * 1.6
+    seen = {True: 0, False: 0}
+    for _ in range(25):
+        pose = np.array([rng.uniform(2, 23), rng.uniform(2.5, 12), rng.uniform(-math.pi, math.pi)])
+        out = motion.expand_jit(PRIMS, LOT_GRID, jnp.asarray(pose, jnp.float32), 1.0, 0.0)
+        for a in range(A):
+            sub = np.asarray(out.path[a], np.float64)
+            rects = [sg.Polygon(r) for r in geometry.footprint_corners(sub, VEH.length_m, VEH.width_m, VEH.rear_overhang_m)]
+            clear = min(min(r.distance(p) for p in polys) for r in rects)
+            inside = all(sg.box(0, 0, LOT.width_m, LOT.height_m).contains(r) for r in rects)
+            if bool(out.valid[a]):
+                assert inside and clear >= MOT.margin_m - 1e-6, (pose, a, clear)
+            else:
+                wall = min(r.distance(bounds) for r in rects)
+                assert not inside or min(clear, wall) < band + travel, (pose, a, clear)
+            seen[bool(out.valid[a])] += 1
+    assert seen[True] > 50 and seen[False] > 50
 
 
 def test_straight_action_moves_arc_length_along_heading():

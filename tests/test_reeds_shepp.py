@@ -5,7 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import heuristics, reeds_shepp as rs
+from nhastar_jax import heuristics
+from nhastar_jax import reeds_shepp as rs
 
 
 def test_every_valid_word_ends_at_the_goal():
@@ -59,12 +60,21 @@ def test_table_lookup_is_close_to_exact():
     assert np.abs(err).mean() < 0.02 and np.percentile(np.abs(err), 99) < 0.1
 
 
-def test_table_matches_direct_computation_and_cache(tmp_path, monkeypatch):
+def test_table_matches_direct_computation_and_cache_keyed_by_code(tmp_path, monkeypatch):
+    from nhastar_jax import schema
     monkeypatch.setenv("NHASTAR_CACHE", str(tmp_path))
     heuristics._rs_table_np.cache_clear()
     small = heuristics._rs_table_np(2.0, 0.5, 8)
     np.testing.assert_allclose(small, heuristics._compute_rs_table(2.0, 0.5, 8))
-    assert (tmp_path / "rs_table_v1_2_0.5_8.npy").exists()
+    code = schema.file_digest(heuristics.__file__, rs.__file__)
+    cached = tmp_path / f"rs_table_{code}_2_0.5_8.npy"
+    assert cached.exists()
+    np.save(cached, np.full_like(small, 7.0))          # a planted table is read back from disk...
     heuristics._rs_table_np.cache_clear()
-    np.testing.assert_array_equal(heuristics._rs_table_np(2.0, 0.5, 8), small)   # from disk
+    np.testing.assert_array_equal(heuristics._rs_table_np(2.0, 0.5, 8), 7.0)
+    # ...but once the code changes (another digest), the stale file is never used
+    monkeypatch.setattr(schema, "file_digest", lambda *paths: "changedcode00000")
+    heuristics._rs_table_np.cache_clear()
+    np.testing.assert_allclose(heuristics._rs_table_np(2.0, 0.5, 8), small)
+    assert (tmp_path / "rs_table_changedcode00000_2_0.5_8.npy").exists()
     heuristics._rs_table_np.cache_clear()

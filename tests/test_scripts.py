@@ -1,10 +1,19 @@
-"""The scripts: --help everywhere, plan.py's JSON contract, errors for people."""
+"""The scripts: --help everywhere, plan.py's JSON contract and exit codes, errors for people.
+
+Bad input is tried as a new user would: each case must end with exit code 2 and one line
+`error: ...` naming the file or flag and the field, with no traceback and nothing written.
+"""
 import json
+import math
 import os
+import runpy
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+
+from nhastar_jax import files, world
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = ["plan.py", "train.py", "make_dataset.py", "evaluate.py", "benchmark.py", "bench_expand.py",
@@ -20,9 +29,24 @@ def run(*args, check=True):
     return p
 
 
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_help(script):
-    p = run(os.path.join("scripts", script), "--help")
+def script(name, *args, capsys):
+    """Run scripts/NAME in this process (fast); returns (exit code, stdout, stderr)."""
+    old = sys.argv
+    sys.argv = [name, *map(str, args)]
+    try:
+        runpy.run_path(os.path.join(REPO, "scripts", name), run_name="__main__")
+        code = 0
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    finally:
+        sys.argv = old
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_help(name):
+    p = run(os.path.join("scripts", name), "--help")
     assert "usage" in p.stdout.lower() and len(p.stdout) > 100
 
 
@@ -39,20 +63,6 @@ def test_plan_json_contract_and_plot(tmp_path):
     assert png.stat().st_size > 10_000
 
 
-def test_plan_errors_name_the_problem(tmp_path):
-    bad = tmp_path / "bad.json"
-    bad.write_text('{"map": {"width_m": 25, "height_m": 15}, "obstacles": []}')
-    p = run("scripts/plan.py", "--scenario-file", str(bad), check=False)
-    assert p.returncode == 2 and "missing field 'start'" in p.stderr and "Traceback" not in p.stderr
-    p = run("scripts/plan.py", "--scenario", "1", "--planner", "neural", "--checkpoint",
-            str(tmp_path / "none"), check=False)
-    assert p.returncode == 2 and "no checkpoint there" in p.stderr
-    cfg = tmp_path / "cfg.json"
-    cfg.write_text('{"search": {"xy_cell": 2}}')
-    p = run("scripts/plan.py", "--scenario", "1", "--config", str(cfg), check=False)
-    assert p.returncode == 2 and "unknown keys ['xy_cell']" in p.stderr
-
-
 def test_readme_api_example_runs():
     text = open(os.path.join(REPO, "README.md")).read()
     block = text.split("```python\n", 1)[1].split("```", 1)[0]
@@ -61,9 +71,129 @@ def test_readme_api_example_runs():
     assert "(18, 3) (18, 25, 3) (18,) (18,)" in p.stdout and "(2, 18)" in p.stdout
 
 
+def _scenario_file(tmp_path, name=None, **changes):
+    name = name or f"s{len(list(tmp_path.glob('*.json')))}.json"
+    d = world.scenario_to_dict(world.load_fixed_scenario(1))
+    for path, value in changes.items():
+        node = d
+        keys = path.split("__")
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+        node[keys[-1]] = value
+    p = tmp_path / name
+    p.write_text(json.dumps(d))
+    return p
+
+
+def _config_file(tmp_path, text, name=None):
+    p = tmp_path / (name or f"cfg{len(list(tmp_path.glob('*.json')))}.json")
+    p.write_text(text)
+    return p
+
+
+def bad_cases(tmp_path):
+    """(args of plan.py, text the error line must contain) for the new-user cases of issue 9."""
+    ok = world.load_fixed_scenario(1)
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "bin.json").write_bytes(bytes(range(256)))
+    tp = tmp_path / "nan.csv"
+    tp.write_text("1,2,nan,4,5,6,0")
+    return [
+        (["--scenario-file", _scenario_file(tmp_path, map__resolution_m=0.001)], "exceed the limit of 16,000,000"),
+        (["--scenario-file", _scenario_file(tmp_path, map__width_m=10000.0, map__height_m=10000.0)], "exceed the limit"),
+        (["--scenario-file", _scenario_file(tmp_path, map__resolution_m=5.0)], "resolution_m' must be at most 0.5"),
+        (["--scenario-file", _scenario_file(tmp_path, map__resolution_m="0.1")], "resolution_m' must be a finite number"),
+        (["--scenario-file", _scenario_file(tmp_path, map__resolution_m="abc")], "resolution_m' must be a finite number"),
+        (["--scenario-file", _scenario_file(tmp_path, map__resolution_m=None)], "resolution_m' must be a finite number"),
+        (["--scenario-file", _scenario_file(tmp_path, vehicle={**world.scenario_to_dict(ok).get("vehicle", {}),
+                                                              "max_steer_rad": 3.5})], "max_steer_rad' must be below 80 deg"),
+        (["--scenario-file", _scenario_file(tmp_path, vehicle={"length_m": 1.0})], "wheelbase_m' must be less than length_m"),
+        (["--scenario-file", tmp_path / "bin.json"], "not a text scenario file"),
+        (["--tpcap", tp], "nan.csv: value 3 is not a finite number"),
+        (["--scenario", 1, "--config", _config_file(tmp_path, '{"motion": {"substep_m": 5}}')], "substep_m' must lie in (0, step_m]"),
+        (["--scenario", 1, "--config", _config_file(tmp_path, '{"costs": {"reverse_factor": -5}}')], "reverse_factor' must be >= 0"),
+        (["--scenario", 1, "--config", _config_file(tmp_path, '{"search": {"heuristic_weight": NaN}}')], "heuristic_weight' must be a finite number"),
+        (["--scenario", 1, "--config", _config_file(tmp_path, '{"motion": {"disc_rows": 1000, "disc_cols": 1000}}')], "at most 256 discs"),
+        (["--scenario", 1, "--config", _config_file(tmp_path, '{"search": {"xy_cell": 2}}')], "unknown keys ['xy_cell']"),
+        (["--scenario", 1, "--config", tmp_path / "bin.json"], "not a text config file"),
+        (["--scenario", 1, "--plot", tmp_path / "noext"], "needs one of the extensions .png, .pdf, .svg"),
+        (["--scenario", 1, "--plot", tmp_path / "p.xyz"], "not .xyz"),
+        (["--scenario", 1, "--json", tmp_path / "adir"], "path is a directory"),
+        (["--scenario", 1, "--json", tmp_path / "afile" / "p.json"], "is a file, not a directory"),
+        (["--scenario", 1, "--planner", "neural", "--checkpoint", tmp_path / "none"], "no checkpoint there"),
+        (["--scenario-file", _scenario_file(tmp_path, start={"x": 1.5, "y": 12.0, "heading_deg": 0.0})], "is in collision"),
+    ]
+
+
+def test_bad_input_gives_one_line_and_exit_2(tmp_path, capsys):
+    for args, needle in bad_cases(tmp_path):
+        code, out, err = script("plan.py", *args, capsys=capsys)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2, (args, code, err)
+        assert lines and lines[-1].startswith("error: ") and needle in lines[-1], (args, err)
+        assert "Traceback" not in err, (args, err)
+    assert not list(tmp_path.rglob("*.tmp*")) and not (tmp_path / "noext").exists()
+
+
+def test_odd_but_valid_input_plans(tmp_path, capsys):
+    # a heading of 1e17 deg is a valid angle (280 deg): wrapped in float64 it plans like 280
+    same = _scenario_file(tmp_path, "a.json", start={"x": 6.0, "y": 6.5, "heading_deg": 1e17})
+    ref = _scenario_file(tmp_path, "b.json", start={"x": 6.0, "y": 6.5, "heading_deg": 280.0})
+    assert math.remainder(1e17, 360) == pytest.approx(-80.0)
+    ja, jb = tmp_path / "a.out.json", tmp_path / "b.out.json"
+    assert script("plan.py", "--scenario-file", same, "--json", ja, capsys=capsys)[0] == 0
+    assert script("plan.py", "--scenario-file", ref, "--json", jb, capsys=capsys)[0] == 0
+    assert json.loads(ja.read_text())["path"] == json.loads(jb.read_text())["path"]
+    # start == goal is a trivial query with a valid path
+    g = world.scenario_to_dict(world.load_fixed_scenario(1))["goal"]
+    code, out, _ = script("plan.py", "--scenario-file", _scenario_file(tmp_path, "c.json", start=g), capsys=capsys)
+    assert code == 0 and "independent check: valid" in out
+    cfg = _config_file(tmp_path, '{"motion": {"n_steer": 1}}')
+    assert script("plan.py", "--scenario", 2, "--config", cfg, capsys=capsys)[0] in (0, 1)   # accepted
+
+
+def test_exit_code_follows_the_search(tmp_path, capsys):
+    cfg = _config_file(tmp_path, '{"search": {"max_expansions": 1, "analytic_every_m": 1000.0}}')
+    code, out, _ = script("plan.py", "--scenario", 4, "--config", cfg, capsys=capsys)
+    assert code == 1 and "expansion budget reached (1)" in out
+
+
+def test_other_scripts_refuse_bad_input(tmp_path, capsys):
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04" + bytes(200))
+    cases = [
+        ("render_scenario.py", ["--scenario", 1, "--out", tmp_path / "adir"], "path is a directory"),
+        ("render_scenario.py", ["--scenario", 1, "--out", tmp_path / "r.png", "--save-json", tmp_path / "adir"], "path is a directory"),
+        ("make_dataset.py", ["--num-scenarios", 2, "--out", tmp_path / "adir"], "dataset path is a directory"),
+        ("train.py", ["--data", tmp_path / "bad.npz"], "not a readable .npz dataset"),
+        ("train.py", ["--data", tmp_path / "none.npz"], "no dataset there"),
+        ("evaluate.py", ["--json", tmp_path / "adir"], "path is a directory"),
+    ]
+    for name, args, needle in cases:
+        code, _, err = script(name, *args, capsys=capsys)
+        assert code == 2 and needle in err and "Traceback" not in err, (name, args, err)
+    assert not list((tmp_path / "adir").iterdir()) and not list(tmp_path.glob("adir*chunks"))
+    for name, args in (("plan.py", ["--random", -1]), ("evaluate.py", ["--num", -1]), ("evaluate.py", ["--runs", 0]),
+                       ("make_dataset.py", ["--seed", -5])):
+        code, _, err = script(name, *args, capsys=capsys)
+        assert code == 2 and "must be >=" in err and "Traceback" not in err, (name, args, err)
+
+
+def test_failed_write_keeps_the_previous_file(tmp_path, monkeypatch):
+    p = tmp_path / "p.json"
+    files.write_json(str(p), {"good": 1})
+
+    def full_disk(fd):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(files.OutputError, match="p.json: cannot write JSON output .No space left on device"):
+        files.write_json(str(p), {"new": list(range(1000))})
+    assert json.loads(p.read_text()) == {"good": 1}
+    assert [f.name for f in tmp_path.iterdir()] == ["p.json"]
+
+
 def test_json_output_turns_nan_into_null(tmp_path):
-    import numpy as np
-    from nhastar_jax import cli
     p = tmp_path / "x.json"
-    cli.write_json(str(p), {"a": float("nan"), "b": [np.float32(1.5), np.inf], "c": np.int64(3)})
+    files.write_json(str(p), {"a": float("nan"), "b": [np.float32(1.5), np.inf], "c": np.int64(3)})
     assert json.loads(p.read_text()) == {"a": None, "b": [1.5, None], "c": 3}

@@ -1,16 +1,16 @@
 """Hybrid A*: solves the shipped scenarios with paths the independent checker accepts."""
 import dataclasses
-import glob
 import math
 import os
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
-
-from nhastar_jax import checker, search, tpcap, world
-
 from conftest import SHARED_TPCAP
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from nhastar_jax import checker, problem, search, tpcap, world
+from nhastar_jax import config as config_lib
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
@@ -40,7 +40,8 @@ def _with(sc, **kw):
 @pytest.mark.parametrize("field,pose,needle", [
     ("start", [40.0, 5.0, 0.0], "start (40.00, 5.00) is off the map"),
     ("goal", [12.0, -3.0, 0.0], "goal (12.00, -3.00) is off the map"),
-    ("start", [1.5, 12.0, 0.0], "start (1.50, 12.00, 0.0 deg) is in collision"),
+    ("start", [1.5, 12.0, 0.0], "start (1.50, 12.00, 0.0 deg) is in collision: the car's body overlaps"),
+    ("start", [6.0, 6.2, math.pi / 2], "is clear of obstacles but closer to one than the collision model allows"),
     ("goal", [float("nan"), 5.0, 0.0], "goal pose must be 3 finite numbers"),
 ])
 def test_bad_queries_raise_clear_errors(field, pose, needle, config):
@@ -93,7 +94,7 @@ def test_heuristic_switches_still_plan(fixed_problems, config):
           suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10 ** 6), heading=st.sampled_from([None, None, 0.5, 2.6, -1.2]))
 def test_random_scenarios_give_valid_paths(seed, heading, config):
-    sc = world.sample_scenario(np.random.default_rng(seed), pose_ok=search.make_pose_check(config),
+    sc = world.sample_scenario(np.random.default_rng(seed), pose_ok=problem.make_pose_check(config),
                                start_heading=heading)
     r = search.plan(search.prepare(sc, config), config)
     assert r.success, r.reason
@@ -101,13 +102,14 @@ def test_random_scenarios_give_valid_paths(seed, heading, config):
     assert rep.ok, rep.problems
 
 
-TPCAP_FILES = sorted(glob.glob(os.path.join(SHARED_TPCAP, "Case*.csv")))
+TPCAP_FILES = tpcap.case_files(SHARED_TPCAP) if os.path.isdir(SHARED_TPCAP) else []
+TPCAP_CFG = config_lib.load(config_lib.TPCAP_CONFIG).planner
 
 
 @pytest.mark.skipif(not TPCAP_FILES, reason="../shared/tpcap not present")
 @pytest.mark.parametrize("path", TPCAP_FILES[:6], ids=os.path.basename)
 def test_tpcap_paths_are_valid_when_found(path):
-    cfg = search.PlannerConfig(motion=tpcap.TPCAP_MOTION)
+    cfg = TPCAP_CFG
     sc = tpcap.load_tpcap(path)
     r = search.plan(search.prepare(sc, cfg), cfg)
     assert r.success, r.reason
@@ -127,7 +129,7 @@ def test_own_small_tpcap_style_case(tmp_path, config):
     p.write_text(",".join(repr(float(v)) for v in vals) + "\r\n")
     sc = tpcap.load_tpcap(p)
     assert abs(sc.start[0]) < 50 and -math.pi <= sc.goal[2] < math.pi
-    cfg = search.PlannerConfig(motion=tpcap.TPCAP_MOTION)
+    cfg = TPCAP_CFG
     r = search.plan(search.prepare(sc, cfg), cfg)
     assert r.success and checker.check_path(sc, r.path).ok
 
@@ -139,12 +141,32 @@ def test_malformed_tpcap_file(tmp_path):
         tpcap.load_tpcap(p)
 
 
-def test_per_node_step_compiles_once_across_plans(fixed_problems, config):
-    for n in (1, 2, 3, 4):
-        search.plan(fixed_problems[n], config)
-    s = config.search
-    step = search._make_step(fixed_problems[1].vehicle.min_turn_radius_m, s.xy_cell_m,
-                             int(round(360.0 / s.yaw_cell_deg)), math.ceil(25.0 / s.xy_cell_m) + 1,
-                             s.use_rs, s.use_holonomic, False)
-    # four scenarios, hundreds of calls, one map shape: one compilation
-    assert step._cache_size() == 1
+def test_per_node_step_compiles_once_across_plans(fixed_problems, config, caplog):
+    import logging
+
+    import jax
+    search.make_step.cache_clear()
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING):
+        for n in (1, 2, 3, 4):
+            r = search.plan(fixed_problems[n], config)
+            assert r.expanded_nodes > 1
+    compiled = [rec.getMessage() for rec in caplog.records if "hybrid_astar_step" in rec.getMessage()
+                and "Compiling" in rec.getMessage()]
+    # four scenarios, over a hundred calls, one map shape: exactly one compilation of the hot step
+    assert len(compiled) == 1, compiled
+
+
+def test_start_equal_to_goal_is_a_trivial_valid_plan(config):
+    sc = world.load_fixed_scenario(1)
+    same = _with(sc, start=sc.goal.copy())
+    r = search.plan(search.prepare(same, config), config)
+    assert r.success and len(r.path) == 2 and r.path_length_m == pytest.approx(0.0, abs=1e-9)
+    assert checker.check_path(same, r.path).ok
+
+
+def test_fallback_has_only_the_remaining_budget(fixed_problems, config):
+    from nhastar_jax.guidance import Guidance
+    tight = dataclasses.replace(config, search=dataclasses.replace(config.search, max_expansions=30))
+    block = Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0)
+    r = search.plan(fixed_problems[4], tight, guidance=block)
+    assert r.fallback and r.expanded_nodes <= 30

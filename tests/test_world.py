@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from nhastar_jax import search, world
+from nhastar_jax import problem, world
 
 
 def test_condition_image_values_and_arrows():
@@ -42,7 +42,7 @@ def test_scenario_json_roundtrip(tmp_path):
     (lambda d: d["map"].pop("width_m"), "map: missing field 'width_m'"),
     (lambda d: d["obstacles"].append([[0, 0], [1, 1]]), "obstacles[3]"),
     (lambda d: d["start"].update(x=float("nan")), "start: field 'x'"),
-    (lambda d: d.update(vehicle={"wheelbase": 2.0}), "vehicle: unknown fields"),
+    (lambda d: d.update(vehicle={"wheelbase": 2.0}), "vehicle: unknown keys"),
 ])
 def test_malformed_scenario_file_names_file_and_field(tmp_path, mutate, needle):
     d = world.scenario_to_dict(world.load_fixed_scenario(1))
@@ -65,7 +65,7 @@ def test_unparseable_and_missing_files(tmp_path):
 
 
 def test_generator_is_reproducible_and_follows_the_paper():
-    check = search.make_pose_check()
+    check = problem.make_pose_check()
     a = world.sample_scenario(np.random.default_rng(7), pose_ok=check)
     b = world.sample_scenario(np.random.default_rng(7), pose_ok=check)
     np.testing.assert_array_equal(a.start, b.start)

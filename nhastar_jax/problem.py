@@ -1,0 +1,171 @@
+"""A planning problem: a scenario with the grids derived from it, and query validation.
+
+`prepare` is map building (the collision grid from the exact distance field, the coarse grid
+of the holonomic heuristic, the closed-list layout); it is shared by every planner and not part
+of plan time. `validate_query` refuses unusable starts and goals with a message that says why.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import numpy as np
+
+from nhastar_jax import geometry, heuristics
+from nhastar_jax.config import PlannerConfig
+from nhastar_jax.motion import (
+    Grid,
+    MotionConfig,
+    Primitives,
+    Vehicle,
+    disc_cover,
+    make_grid,
+    make_primitives,
+    poses_free,
+)
+from nhastar_jax.world import Scenario, footprint_clear
+
+#: Closed-list cell ids travel through the jitted step as float32, exact below 2**24.
+MAX_CLOSED_CELLS = 2 ** 24
+
+
+class PlanningError(ValueError):
+    """The query cannot be planned as given (start or goal invalid)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CellLayout:
+    """Closed-list cells of xy_cell_m x xy_cell_m x (360 / n_yaw) deg over the map."""
+    xy_cell_m: float
+    nx: int
+    ny: int
+    n_yaw: int
+
+    @property
+    def n_cells(self) -> int:
+        return self.nx * self.ny * self.n_yaw
+
+    def cell_of(self, pose, origin_xy, xp=np):
+        """(..., 3) poses -> (...) cell ids; the jitted step and the start node both use this."""
+        ix = xp.floor((pose[..., 0] - origin_xy[0]) / self.xy_cell_m)
+        iy = xp.floor((pose[..., 1] - origin_xy[1]) / self.xy_cell_m)
+        ix, iy = xp.clip(ix, 0, self.nx - 1), xp.clip(iy, 0, self.ny - 1)
+        yaw = xp.floor(xp.mod(pose[..., 2], 2 * math.pi) / (2 * math.pi / self.n_yaw))
+        yaw = xp.clip(yaw, 0, self.n_yaw - 1)
+        return (iy * self.nx + ix) * self.n_yaw + yaw
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Problem:
+    """A scenario with its derived collision grid, coarse holonomic grid and cell layout."""
+    scenario: Scenario
+    vehicle: Vehicle
+    motion: MotionConfig
+    prims: Primitives
+    grid: Grid
+    holo_blocked: np.ndarray
+    cells: CellLayout
+    map_time_s: float
+    # which jitted variants have been compiled for this map (the search compiles before timing)
+    warmed: set = dataclasses.field(default_factory=set, repr=False)
+
+
+def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Problem:
+    """Derive the grids of a scenario (map building; not part of plan time)."""
+    t0 = time.perf_counter()
+    vehicle = scenario.vehicle_or_default
+    prims = primitives(vehicle, config.motion)
+    grid = collision_grid(scenario, prims, config.motion)
+    cell = config.search.holo_cell_m
+    coarse_hw = (math.ceil(scenario.height_m / cell), math.ceil(scenario.width_m / cell))
+    cdist = geometry.distance_field(coarse_hw, scenario.origin, cell, list(scenario.obstacles))
+    clearance = min(0.5 * vehicle.width_m, vehicle.rear_overhang_m)
+    blocked = heuristics.blocked_cells(cdist, cell, clearance)
+    s = config.search
+    layout = CellLayout(s.xy_cell_m,
+                        math.ceil(scenario.width_m / s.xy_cell_m) + 1,
+                        math.ceil(scenario.height_m / s.xy_cell_m) + 1, s.n_yaw)
+    if layout.n_cells > MAX_CLOSED_CELLS:
+        raise PlanningError(f"{layout.n_cells:,} closed-list cells exceed {MAX_CLOSED_CELLS:,}: "
+                            f"use larger search.xy_cell_m or yaw_cell_deg")
+    return Problem(scenario, vehicle, config.motion, prims, grid, blocked, layout, time.perf_counter() - t0)
+
+
+def collision_grid(scenario: Scenario, prims: Primitives, motion: MotionConfig) -> Grid:
+    """The scenario's collision grid, from the exact distance field of its polygons."""
+    dist = geometry.distance_field(scenario.shape_hw, scenario.origin, scenario.resolution_m,
+                                   list(scenario.obstacles))
+    return make_grid(dist, scenario.origin, scenario.resolution_m, prims, motion)
+
+
+@functools.lru_cache(maxsize=16)
+def primitives(vehicle: Vehicle, motion: MotionConfig) -> Primitives:
+    """`make_primitives`, memoised on its (frozen, hashable) arguments."""
+    return make_primitives(vehicle, motion)
+
+
+def make_pose_check(config: PlannerConfig = PlannerConfig()):
+    """`pose_ok(scenario, pose)` for world.sample_scenario: the planner's own collision model.
+
+    The grid of the last scenario's obstacles is kept in the closure, since the sampler asks
+    many times about one map.
+    """
+    last: dict = {}
+
+    def pose_ok(scenario: Scenario, pose) -> bool:
+        key = id(scenario.obstacles)
+        if last.get("key") != key:
+            prims = primitives(scenario.vehicle_or_default, config.motion)
+            last.update(key=key, prims=prims, grid=collision_grid(scenario, prims, config.motion),
+                        obstacles=scenario.obstacles)     # keeps id(obstacles) alive and unique
+        pose = np.asarray(pose, np.float64)
+        return bool(np.all(np.isfinite(pose)) and check_poses(last["prims"], last["grid"], pose[None])[0])
+    return pose_ok
+
+
+_CHUNK = 512
+
+
+def check_poses(prims: Primitives, grid: Grid, poses: np.ndarray) -> np.ndarray:
+    """(N, 3) poses -> (N,) bool free, through the jitted checker in fixed-size chunks."""
+    n = len(poses)
+    out = np.empty(n, dtype=bool)
+    for i in range(0, n, _CHUNK):
+        chunk = np.zeros((_CHUNK, 3), np.float32)
+        part = poses[i:i + _CHUNK]
+        chunk[:len(part)] = part
+        out[i:i + len(part)] = np.asarray(poses_free(prims, grid, chunk))[:len(part)]
+    return out
+
+
+def validate_query(problem: Problem) -> None:
+    """Raise PlanningError naming the problem if start or goal is unusable."""
+    sc = problem.scenario
+    for name, pose in (("start", sc.start), ("goal", sc.goal)):
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise PlanningError(f"{name} pose must be 3 finite numbers, got {pose.tolist()}")
+        ox, oy = sc.origin
+        if not (ox <= pose[0] <= ox + sc.width_m and oy <= pose[1] <= oy + sc.height_m):
+            raise PlanningError(
+                f"{name} ({pose[0]:.2f}, {pose[1]:.2f}) is off the map "
+                f"[{ox:.2f}, {ox + sc.width_m:.2f}] x [{oy:.2f}, {oy + sc.height_m:.2f}]")
+        if not check_poses(problem.prims, problem.grid, pose[None])[0]:
+            where = (f"{name} ({pose[0]:.2f}, {pose[1]:.2f}, "
+                     f"{math.degrees(float(geometry.wrap_angle(pose[2]))):.1f} deg)")
+            if not footprint_clear(sc, pose):
+                raise PlanningError(f"{where} is in collision: the car's body overlaps an obstacle "
+                                    f"or leaves the map")
+            band = conservative_band_m(problem)
+            raise PlanningError(f"{where} is clear of obstacles but closer to one than the collision "
+                                f"model allows (up to {band:.2f} m): use a finer map resolution_m or "
+                                f"more discs (motion.disc_rows / disc_cols)")
+
+
+def conservative_band_m(problem: Problem) -> float:
+    """Largest clearance the disc cover may demand beyond the exact footprint [m]."""
+    d = disc_cover(problem.vehicle, problem.motion)
+    res = problem.grid.resolution_m
+    return max(d.lateral_overhang_m, d.end_overhang_m) + res * math.sqrt(2.0) + problem.motion.margin_m
