@@ -137,12 +137,3 @@ def test_table1_aggregates_real_runs_and_figures_run(tmp_path, config):
     paths = evaluate.figures(guide, config_lib.load(), str(tmp_path), runs=2)
     assert len(paths) == 9 and all(os.path.getsize(p) > 10_000 for p in paths)
 
-
-def test_guidance_imports_no_training_code():
-    import subprocess
-    import sys
-    code = ("import sys, nhastar_jax.guidance, nhastar_jax.search; "
-            "bad = [m for m in ('optax', 'orbax', 'orbax.checkpoint', 'nhastar_jax.training', "
-            "'nhastar_jax.checkpoint') if m in sys.modules]; print(bad); assert not bad")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stdout + p.stderr

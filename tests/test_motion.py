@@ -244,11 +244,13 @@ def test_edge_of_map_is_a_wall():
     assert np.asarray(out.valid).all()
 
 
-def test_core_imports_without_training_code():
+@pytest.mark.parametrize("modules", ["nhastar_jax.motion, nhastar_jax.reference",
+                                     "nhastar_jax.guidance, nhastar_jax.search"])
+def test_core_and_guidance_import_no_training_code(modules):
     import subprocess
     import sys
-    code = ("import sys, nhastar_jax.motion, nhastar_jax.reference; "
-            "bad = [m for m in ('optax', 'orbax', 'orbax.checkpoint', 'nhastar_jax.training', 'nhastar_jax.cvae') "
-            "if m in sys.modules]; print(bad); assert not bad")
+    code = (f"import sys, {modules}; "
+            "bad = [m for m in ('optax', 'orbax', 'orbax.checkpoint', 'nhastar_jax.training', "
+            "'nhastar_jax.checkpoint', 'nhastar_jax.cvae') if m in sys.modules]; print(bad); assert not bad")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stdout + p.stderr
