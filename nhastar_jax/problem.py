@@ -37,7 +37,8 @@ class PlanningError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class CellLayout:
-    """Closed-list cells of xy_cell_m x xy_cell_m x (360 / n_yaw) deg over the map."""
+    """Closed-list cells of xy_cell_m x xy_cell_m x (360 / n_yaw) deg over the map (the
+    paper's 2 m x 2 m x 15 deg); heading bins centred on multiples of 360 / n_yaw deg."""
     xy_cell_m: float
     nx: int
     ny: int
@@ -52,7 +53,11 @@ class CellLayout:
         ix = xp.floor((pose[..., 0] - origin_xy[0]) / self.xy_cell_m)
         iy = xp.floor((pose[..., 1] - origin_xy[1]) / self.xy_cell_m)
         ix, iy = xp.clip(ix, 0, self.nx - 1), xp.clip(iy, 0, self.ny - 1)
-        yaw = xp.floor(xp.mod(pose[..., 2], 2 * math.pi) / (2 * math.pi / self.n_yaw))
+        # Heading bins are centred on multiples of 360/n_yaw degrees: the most common headings
+        # (0, 90, 180 deg: starts, goals, straight runs) sit mid-bin, never on a boundary where
+        # a rounding error would flip the cell.
+        width = 2 * math.pi / self.n_yaw
+        yaw = xp.floor(xp.mod(pose[..., 2] + 0.5 * width, 2 * math.pi) / width)
         yaw = xp.clip(yaw, 0, self.n_yaw - 1)
         return (iy * self.nx + ix) * self.n_yaw + yaw
 

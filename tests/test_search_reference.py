@@ -152,7 +152,7 @@ def scalar_hybrid_astar(prob: problem.Problem, cfg) -> float:
 def test_search_finds_the_scalar_reference_cost(fixed_problems, config):
     lots = [fixed_problems[n] for n in (1, 2, 3, 4)]
     check = problem.make_pose_check(config)
-    for seed in (5,):
+    for seed in (5, 17):
         sc = world.sample_scenario(np.random.default_rng(seed), pose_ok=check)
         lots.append(problem.prepare(sc, config))
     for pr in lots:
