@@ -6,13 +6,23 @@ whose every pose is free. `reconstruct` turns the node chain and the shot into t
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from nhastar_jax import geometry, reeds_shepp
-from nhastar_jax.motion import Costs, arc_poses, segment_cost
+from nhastar_jax.motion import (
+    Costs,
+    Grid,
+    Primitives,
+    arc_poses,
+    many_poses_free,
+    segment_cost,
+)
 from nhastar_jax.problem import Problem, check_poses
 
 
@@ -24,12 +34,17 @@ class Shot(NamedTuple):
     length_m: float
 
 
+#: Segments shorter than this [m] are numerical noise of the word formulas, not manoeuvres: they
+#: are neither priced (a 1e-8 m reverse segment would add a whole direction switch) nor sampled.
+MIN_SEGMENT_M = 1e-4
+
+
 def word_cost(costs: Costs, segments_m, kinds, prev_dir: float, prev_steer: float,
               max_steer_rad: float) -> float:
     """Cost of a Reeds-Shepp word after an action (prev_dir, prev_steer), segment by segment."""
     c, pd, ps = 0.0, prev_dir, prev_steer
     for length, kind in zip(segments_m, kinds):
-        if abs(length) < 1e-9:
+        if abs(length) < MIN_SEGMENT_M:
             continue
         d = 1.0 if length > 0 else -1.0
         steer = float(kind) * max_steer_rad
@@ -83,3 +98,115 @@ def reconstruct(problem: Problem, chain_poses: np.ndarray, chain_dir: np.ndarray
     path[-1, :3] = problem.scenario.goal
     path[:, 2] = geometry.wrap_angle(path[:, 2])
     return path
+
+
+# ----------------------------------------------------------------------------- jitted shot
+
+class ShotConsts(NamedTuple):
+    """Inputs of the jitted shot fixed for one query."""
+    prims: Primitives
+    grid: Grid
+    goal: jax.Array           # (3,)
+    costs: Costs
+
+
+class ShotOut(NamedTuple):
+    """The jitted shot's verdict; the word is re-sampled in float64 on the host when found."""
+    found: jax.Array          # () bool
+    cost: jax.Array           # () cost of the chosen word (inf if none)
+    segments: jax.Array       # (5,) its signed segment lengths [m]
+    kinds: jax.Array          # (5,) its segment kinds (+1 left, 0 straight, -1 right)
+
+
+def _word_poses(start, seg_m, kinds, s, rho):
+    """Poses at arc lengths `s` (N,) along one word from `start`, exact arcs (JAX)."""
+    kap = kinds.astype(jnp.float32) / rho                            # (5,) signed curvature per unit of s
+    x, y, th = start[0], start[1], start[2]
+    starts, ends = [], []
+    acc = jnp.float32(0.0)
+    for i in range(5):
+        starts.append((x, y, th, acc))
+        l = seg_m[i]
+        k = kap[i]
+        th2 = th + l * k
+        safe = jnp.where(k != 0, k, 1.0)
+        x2 = jnp.where(k != 0, x + (jnp.sin(th2) - jnp.sin(th)) / safe, x + l * jnp.cos(th))
+        y2 = jnp.where(k != 0, y - (jnp.cos(th2) - jnp.cos(th)) / safe, y + l * jnp.sin(th))
+        x, y, th = x2, y2, th2
+        acc = acc + jnp.abs(l)
+        ends.append(acc)
+    bounds = jnp.stack(ends)                                         # (5,) cumulative |length|
+    which = jnp.sum(s[:, None] > bounds[None, :4], axis=-1)           # segment of each sample
+    sx, sy, sth, s0 = (jnp.stack([st[j] for st in starts])[which] for j in range(4))
+    sign = jnp.sign(seg_m)[which]
+    u = (s - s0) * sign                                              # signed arc within segment
+    k = kap[which]
+    safe = jnp.where(k != 0, k, 1.0)
+    ths = sth + u * k
+    xs = jnp.where(k != 0, sx + (jnp.sin(ths) - jnp.sin(sth)) / safe, sx + u * jnp.cos(sth))
+    ys = jnp.where(k != 0, sy - (jnp.cos(ths) - jnp.cos(sth)) / safe, sy + u * jnp.sin(sth))
+    return jnp.stack([xs, ys, ths], axis=-1), (x, y, th)
+
+
+@functools.lru_cache(maxsize=32)
+def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_words: int,
+              max_length_m: float):
+    """The analytic expansion as one jitted call: `(ShotConsts, pose (3,), prev_dir, prev_steer)
+    -> ShotOut`.
+
+    All 44 Reeds-Shepp words from the pose to the goal are solved at once; the `n_words`
+    shortest distinct ones are priced with the search's costs, sampled every `substep_m` along
+    their length (up to `max_length_m`; a longer word is not tried) and collision-checked
+    with the planner's model; the cheapest free one is chosen. A word whose float32 end pose
+    misses the goal by more than 1 cm / 0.6 deg is refused, never patched. Shapes are fixed, so
+    it compiles once per map shape.
+    """
+    n_samples = max(1, math.ceil(max_length_m / substep_m))
+    words = jnp.asarray(reeds_shepp.WORDS)
+
+    def reeds_shepp_shot(k: ShotConsts, pose, prev_dir, prev_steer) -> ShotOut:
+        x, y, phi = reeds_shepp.relative(pose, k.goal, jnp)
+        valid, seg = reeds_shepp.candidates(x / turn_radius_m, y / turn_radius_m, phi, jnp, eps=1e-4)
+        seg = seg * turn_radius_m                                     # (44, 5) [m]
+        length = jnp.where(valid, jnp.abs(seg).sum(-1), jnp.inf)
+        # the same path found by two formulas counts once (as in reeds_shepp.best_words)
+        same = jnp.all(words[:, None] == words[None], -1) & jnp.all(
+            jnp.abs(seg[:, None] - seg[None]) < 1e-4, -1)
+        earlier = jnp.tril(jnp.ones((44, 44), bool), -1)
+        dup = jnp.any(same & earlier & valid[None, :], axis=1)
+        length = jnp.where(dup, jnp.inf, length)
+        neg, idx = jax.lax.top_k(-length, n_words)                     # shortest first
+        seg_k, kinds_k, len_k = seg[idx], words[idx], -neg
+        cost = jnp.zeros(n_words)
+        pd = jnp.broadcast_to(prev_dir, (n_words,))
+        ps = jnp.broadcast_to(prev_steer, (n_words,))
+        for i in range(5):
+            l = seg_k[:, i]
+            used = jnp.abs(l) >= MIN_SEGMENT_M
+            d = jnp.where(l > 0, 1.0, -1.0)
+            st = kinds_k[:, i].astype(jnp.float32) * max_steer_rad
+            c = segment_cost(k.costs, jnp.abs(l), d, st, pd, ps, max_steer_rad)
+            cost = cost + jnp.where(used, c, 0.0)
+            pd, ps = jnp.where(used, d, pd), jnp.where(used, st, ps)
+        s = jnp.minimum(jnp.arange(1, n_samples + 1) * substep_m, len_k[:, None])   # (n, N)
+        poses, ends = jax.vmap(_word_poses, in_axes=(None, 0, 0, 0, None))(pose, seg_k, kinds_k, s, turn_radius_m)
+        free = many_poses_free(k.prims, k.grid, poses).all(-1)
+        end_err = jnp.hypot(ends[0] - k.goal[0], ends[1] - k.goal[1])
+        end_yaw = jnp.abs(jnp.mod(ends[2] - k.goal[2] + jnp.pi, 2 * jnp.pi) - jnp.pi)
+        ok = jnp.isfinite(len_k) & (len_k <= max_length_m) & free & (end_err < 1e-2) & (end_yaw < 1e-2)
+        cost = jnp.where(ok, cost, jnp.inf)
+        best = jnp.argmin(cost)
+        return ShotOut(ok[best], cost[best], seg_k[best], kinds_k[best])
+
+    return jax.jit(reeds_shepp_shot)
+
+
+def shot_jax(shot_fn, consts: ShotConsts, rho: float, substep_m: float, pose, prev_dir: float,
+             prev_steer: float) -> Shot | None:
+    """Run the jitted shot; a found word is sampled again in float64 for the returned path."""
+    out = shot_fn(consts, np.asarray(pose, np.float32), np.float32(prev_dir), np.float32(prev_steer))
+    if not bool(out.found):
+        return None
+    seg, kinds = np.asarray(out.segments, np.float64), np.asarray(out.kinds)
+    poses, dirs, _ = reeds_shepp.sample_path(pose, seg, kinds, rho, substep_m)
+    return Shot(float(out.cost), poses, dirs, float(np.abs(seg).sum()))

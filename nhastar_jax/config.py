@@ -39,6 +39,9 @@ class SearchConfig:
       analytic_every_m: a Reeds-Shepp shot is tried when at least max(1, floor(h_rs / this))
         expansions have passed since the last one (so every expansion once h_rs < this).
       analytic_paths: how many of the shortest words each shot collision-checks.
+      analytic_max_m: longest word a shot samples (fixed shapes in the jitted shot).
+      refine_cells: when the open list runs dry, search once more with closed-list cells of
+        half the size (what is left of the budget): the 2 m cells are only resolution-complete.
       max_expansions, time_limit_s: search budget.
     """
     xy_cell_m: float = 2.0
@@ -49,12 +52,14 @@ class SearchConfig:
     holo_cell_m: float = 0.5
     analytic_every_m: float = 2.0
     analytic_paths: int = 3
+    analytic_max_m: float = 20.0
+    refine_cells: bool = True
     max_expansions: int = 20000
     time_limit_s: float = 20.0
 
     def problems(self):
         out = [(k, "must be positive") for k in ("xy_cell_m", "holo_cell_m", "analytic_every_m",
-                                                 "time_limit_s") if not getattr(self, k) > 0]
+                                                 "analytic_max_m", "time_limit_s") if not getattr(self, k) > 0]
         if not 0 < self.yaw_cell_deg <= 180:
             out.append(("yaw_cell_deg", "must lie in (0, 180]"))
         if not self.heuristic_weight >= 0:

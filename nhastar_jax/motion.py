@@ -286,8 +286,17 @@ def pose_free(prims: Primitives, grid: Grid, pose: jax.Array) -> jax.Array:
     return jnp.all(points_free(grid, _to_world(pose, prims.body_discs)))
 
 
-poses_free = jax.jit(jax.vmap(pose_free, in_axes=(None, None, 0)))
-"""(N, 3) poses -> (N,) bool; jitted, vmapped form of `pose_free`."""
+def many_poses_free(prims: Primitives, grid: Grid, poses: jax.Array) -> jax.Array:
+    """(..., 3) poses -> (...) bool: `pose_free` for many poses at once, written with
+    broadcasting (no per-pose barrier: here every cos/sin is needed once anyway)."""
+    c, s = jnp.cos(poses[..., 2])[..., None], jnp.sin(poses[..., 2])[..., None]
+    bx, by = prims.body_discs[:, 0], prims.body_discs[:, 1]
+    xy = jnp.stack([poses[..., 0, None] + c * bx - s * by, poses[..., 1, None] + s * bx + c * by], -1)
+    return jnp.all(points_free(grid, xy), axis=-1)
+
+
+poses_free = jax.jit(many_poses_free)
+"""(N, 3) poses -> (N,) bool; jitted `many_poses_free` (same result as `pose_free` per pose)."""
 
 
 class Successors(NamedTuple):

@@ -156,6 +156,11 @@ WORDS = np.array([[k * refl for k in word]
 N_WORDS = len(WORDS)
 
 
+# (x, y, phi, segment sign) of the four symmetries of each family: identity, time-flip,
+# reflection and both; every family is evaluated on all four at once (arrays over the last axis).
+_SYMMETRIES = np.array([(1, 1, 1, 1), (-1, 1, -1, -1), (1, -1, -1, 1), (-1, -1, 1, -1)], np.float64)
+
+
 def candidates(x, y, phi, xp=np, eps: float = 1e-6):
     """All 44 Reeds-Shepp words from the origin (heading 0) to (x, y, phi), unit turning radius.
 
@@ -168,6 +173,8 @@ def candidates(x, y, phi, xp=np, eps: float = 1e-6):
       valid (..., 44) bool and segments (..., 44, 5): signed segment lengths (negative =
       reverse), in units of the turning radius; segment kinds are `WORDS`.
     """
+    x, y, phi = (xp.asarray(v)[..., None] for v in (x, y, phi))
+    sx, sy, sphi, sign = (_SYMMETRIES[:, i] for i in range(4))
     valids, segs = [], []
     for fn, _, pattern, backwards in _FAMILIES:
         if backwards:
@@ -175,13 +182,11 @@ def candidates(x, y, phi, xp=np, eps: float = 1e-6):
             by = x * xp.sin(phi) - y * xp.cos(phi)
         else:
             bx, by = x, y
-        for sx, sy, sphi, sign in ((1, 1, 1, 1), (-1, 1, -1, -1), (1, -1, -1, 1), (-1, -1, 1, -1)):
-            ok, t, u, v = fn(xp, sx * bx, sy * by, sphi * phi, eps)
-            zero = xp.zeros_like(t)
-            seg = xp.stack([c * sign for c in _pattern(pattern, t, u, v, zero)], axis=-1)
-            valids.append(ok)
-            segs.append(seg)
-    return xp.stack(valids, axis=-1), xp.stack(segs, axis=-2)
+        ok, t, u, v = fn(xp, sx * bx, sy * by, sphi * phi, eps)             # (..., 4) each
+        zero = xp.zeros_like(t)
+        valids.append(ok)
+        segs.append(xp.stack(_pattern(pattern, t, u, v, zero), axis=-1) * sign[:, None])
+    return xp.concatenate(valids, axis=-1), xp.concatenate(segs, axis=-2)
 
 
 def relative(start, goal, xp=np):
@@ -199,37 +204,6 @@ def length_m(start, goal, turn_radius_m: float, xp=np, eps: float = 1e-6):
     return xp.min(xp.where(valid, total, xp.inf), axis=-1) * turn_radius_m
 
 
-class _ScalarMath:
-    """The few array functions `candidates` uses, on Python floats (fast for one query)."""
-    pi = math.pi
-    inf = math.inf
-    sin, cos, sqrt, fmod, arctan2 = math.sin, math.cos, math.sqrt, math.fmod, math.atan2
-
-    @staticmethod
-    def where(c, a, b):
-        return a if c else b
-
-    @staticmethod
-    def clip(x, lo, hi):
-        return min(max(x, lo), hi)
-
-    @staticmethod
-    def arcsin(x):
-        return math.asin(x)
-
-    @staticmethod
-    def arccos(x):
-        return math.acos(x)
-
-    @staticmethod
-    def zeros_like(x):
-        return 0.0
-
-    @staticmethod
-    def stack(items, axis=-1):
-        return list(items)
-
-
 def shortest_paths(start, goal, turn_radius_m: float, max_paths: int = 3):
     """The `max_paths` shortest valid words from start to goal (one query, float64).
 
@@ -237,8 +211,8 @@ def shortest_paths(start, goal, turn_radius_m: float, max_paths: int = 3):
       list of (segments_m (5,) signed lengths [m], kinds (5,)) ordered by length.
     """
     x, y, phi = relative(np.asarray(start, np.float64), np.asarray(goal, np.float64))
-    valid, seg = candidates(float(x) / turn_radius_m, float(y) / turn_radius_m, float(phi),
-                            xp=_ScalarMath)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        valid, seg = candidates(x / turn_radius_m, y / turn_radius_m, phi)
     return best_words(valid, seg, turn_radius_m, max_paths)
 
 
@@ -270,7 +244,7 @@ def sample_path(start, segments_m, kinds, turn_radius_m: float, step_m: float = 
     """
     seg = np.asarray(segments_m, np.float64)
     kinds = np.asarray(kinds)
-    keep = np.abs(seg) >= 1e-9
+    keep = np.abs(seg) >= 1e-4           # shorter ones are numerical noise (analytic.MIN_SEGMENT_M)
     seg, kinds = seg[keep], kinds[keep]
     if len(seg) == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0)

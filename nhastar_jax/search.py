@@ -177,9 +177,19 @@ def holonomic_map(problem: Problem, config: PlannerConfig) -> heuristics.HoloMap
     return heuristics.holonomic_map(problem.holo_blocked, sc.origin, config.search.holo_cell_m, sc.goal[:2])
 
 
+def _shot_for(problem: Problem, config: PlannerConfig):
+    s, v = config.search, problem.vehicle
+    fn = analytic.make_shot(v.min_turn_radius_m, v.max_steer_rad, config.motion.substep_m,
+                            s.analytic_paths, s.analytic_max_m)
+    consts = analytic.ShotConsts(problem.prims, problem.grid, jnp.asarray(problem.scenario.goal, jnp.float32),
+                                 jax.tree_util.tree_map(jnp.float32, config.costs))
+    return lambda pose, prev_dir, prev_steer: analytic.shot_jax(
+        fn, consts, v.min_turn_radius_m, config.motion.substep_m, pose, prev_dir, prev_steer)
+
+
 def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None) -> None:
     """Compile every jitted function the search will call for this problem, before the clock."""
-    key = (guidance is not None, dataclasses.astuple(config.search), config.motion)
+    key = (guidance is not None, dataclasses.astuple(config.search), config.motion, problem.cells)
     if key in problem.warmed:
         return
     hmap = holonomic_map(problem, config)
@@ -187,8 +197,7 @@ def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None) -
     n_act = int(problem.prims.steer.shape[0])
     node = NodeInput(problem.scenario.start, 0.0, 0.0, np.zeros(n_act, np.float32))
     np.asarray(step(_consts(problem, config, hmap, guidance), _pack_node(node)))
-    analytic.shot_np(problem, config.costs, config.search.analytic_paths, config.motion.substep_m,
-                     problem.scenario.start, 0.0, 0.0)
+    _shot_for(problem, config)(problem.scenario.start, 0.0, 0.0)
     problem.warmed.add(key)
 
 
@@ -218,19 +227,40 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
     s = config.search
     result = _search(problem, config, guidance, seed, order, s.max_expansions, s.time_limit_s)
     if guidance is not None and not result.success and fallback:
-        spent = result.time_s - (result.inference_time_s or 0.0)
-        warmup(problem, config, None)
-        second = _search(problem, config, None, seed, order, max(0, s.max_expansions - result.expanded_nodes),
-                         max(0.0, s.time_limit_s - spent))
-        second.fallback = True
-        second.reason = f"guided search failed ({result.reason}); unguided: {second.reason}"
-        for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
-                  "heuristic_time_s", "search_time_s", "pruned_successors"):
-            setattr(second, f, getattr(second, f) + getattr(result, f))
-        second.inference_time_s = result.inference_time_s
-        second.expanded_xy = np.concatenate([result.expanded_xy, second.expanded_xy])
-        result = second
+        result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided")
+        result.fallback = True
+    if not result.success and result.reason.endswith("open list exhausted") and s.refine_cells:
+        fine = refined(problem, config)
+        result = _then(result, fine, config, None if result.fallback else guidance, seed, order,
+                       f"no path with {s.xy_cell_m:g} m cells", f"with {fine.cells.xy_cell_m:g} m cells")
     return result
+
+
+def refined(problem: Problem, config: PlannerConfig) -> Problem:
+    """The problem with closed-list cells of half the size in x and y (compiled before use)."""
+    c = problem.cells
+    cells = dataclasses.replace(c, xy_cell_m=0.5 * c.xy_cell_m, nx=2 * c.nx, ny=2 * c.ny)
+    return dataclasses.replace(problem, cells=cells)
+
+
+def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, seed, order,
+          why: str, label: str) -> PlanResult:
+    """A second search with what is left of the budget, reported together with the first."""
+    s = config.search
+    spent = first.time_s - (first.inference_time_s or 0.0)
+    warmup(problem, config, guidance)
+    second = _search(problem, config, guidance, seed, order, max(0, s.max_expansions - first.expanded_nodes),
+                     max(0.0, s.time_limit_s - spent))
+    second.reason = f"{why} ({first.reason}); {label}: {second.reason}"
+    for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
+              "heuristic_time_s", "search_time_s", "pruned_successors"):
+        setattr(second, f, getattr(second, f) + getattr(first, f))
+    if first.inference_time_s is not None:
+        second.time_s -= first.inference_time_s if second.inference_time_s is not None else 0.0
+        second.inference_time_s = first.inference_time_s
+    second.fallback = first.fallback
+    second.expanded_xy = np.concatenate([first.expanded_xy, second.expanded_xy])
+    return second
 
 
 class _Nodes:
@@ -269,6 +299,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     t_heur = time.perf_counter() - t0
     step = _step_for(problem, config, guidance is not None)
     consts = _consts(problem, config, hmap, guidance)
+    shoot = _shot_for(problem, config)
     rng = np.random.default_rng(seed)
     n_act = int(problem.prims.steer.shape[0])
     dir_tab = np.asarray(problem.prims.direction, np.float64).tolist()
@@ -308,8 +339,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
         if since_shot >= max(1, int(nodes.h_rs[nid] / s.analytic_every_m)):
             since_shot = 0
             attempts += 1
-            shot = analytic.shot_np(problem, config.costs, s.analytic_paths, config.motion.substep_m,
-                                    pose, nodes.dir[nid], nodes.steer[nid])
+            shot = shoot(pose, nodes.dir[nid], nodes.steer[nid])
             if shot is not None:
                 reason, found = "reached goal", (nid, shot)
                 break

@@ -63,7 +63,8 @@ def test_fallback_when_guidance_blocks_everything(fixed_problems, config):
     pr = fixed_problems[4]
     block = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
                             inference_time_s=0.01)
-    no_fb = search.plan(pr, config, guidance=block, fallback=False)
+    once = dataclasses.replace(config, search=dataclasses.replace(config.search, refine_cells=False))
+    no_fb = search.plan(pr, once, guidance=block, fallback=False)
     assert not no_fb.success and no_fb.reason == "open list exhausted"
     assert no_fb.pruned_successors > 0
     r = search.plan(pr, config, guidance=block)

@@ -63,11 +63,15 @@ def test_enclosed_goal_ends_with_open_list_exhausted(config):
     pr = search.prepare(sealed, config)
     r = search.plan(pr, config)
     # the obstacle-aware heuristic already knows: every successor has infinite cost-to-go
-    assert not r.success and r.reason == "open list exhausted" and len(r.path) == 0
-    assert r.expanded_nodes == 1
+    assert not r.success and len(r.path) == 0
+    assert r.reason == "no path with 2 m cells (open list exhausted); with 1 m cells: open list exhausted"
+    assert r.expanded_nodes == 2                      # the start, once per cell size
     blind = dataclasses.replace(config, search=dataclasses.replace(config.search, use_holonomic=False))
     r = search.plan(pr, blind)
-    assert not r.success and r.reason == "open list exhausted" and r.expanded_nodes > 50
+    assert not r.success and r.reason.endswith("open list exhausted") and r.expanded_nodes > 50
+    once = dataclasses.replace(blind, search=dataclasses.replace(blind.search, refine_cells=False))
+    r1 = search.plan(pr, once)
+    assert r1.reason == "open list exhausted" and r.expanded_nodes > r1.expanded_nodes
 
 
 def test_budget_is_respected(config):

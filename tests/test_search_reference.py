@@ -160,3 +160,26 @@ def test_search_finds_the_scalar_reference_cost(fixed_problems, config):
         ref = scalar_hybrid_astar(pr, config)
         assert r.success and math.isfinite(ref)
         assert r.cost == pytest.approx(ref, rel=1e-4), pr.scenario.name
+
+
+def test_jitted_shot_matches_the_numpy_word_code(fixed_problems, config):
+    """Same verdict and cost as `analytic.shot_np` (the NumPy Reeds-Shepp code), from poses
+    along each fixed scenario's planned path (near the goal most shots succeed) and beside it."""
+    from nhastar_jax import analytic
+    rng = np.random.default_rng(4)
+    agree = found = total = 0
+    for n, pr in fixed_problems.items():
+        shoot = search._shot_for(pr, config)
+        path = search.plan(pr, config).path
+        for row in path[::4]:
+            pose = tuple(row[:3] + rng.normal(0, [0.05, 0.05, 0.02]) * rng.integers(0, 2))
+            d, st = float(row[3]), float(rng.uniform(-0.6, 0.6))
+            a = shoot(pose, d, st)
+            b = analytic.shot_np(pr, config.costs, config.search.analytic_paths, config.motion.substep_m, pose, d, st)
+            if b is not None and b.length_m > config.search.analytic_max_m:
+                b = None                               # the jitted shot does not try such long words
+            agree += (a is None) == (b is None) and (a is None or a.cost == pytest.approx(b.cost, rel=1e-4))
+            found, total = found + (a is not None), total + 1
+            if a is not None:                          # the returned samples end at the goal
+                np.testing.assert_allclose(a.poses[-1, :2], pr.scenario.goal[:2], atol=1e-4)
+    assert found >= 10 and agree >= total - 2, (found, agree, total)   # float32 may flip a grazing sample
