@@ -40,6 +40,10 @@ class SearchConfig:
         expansions have passed since the last one (so every expansion once h_rs < this).
       analytic_paths: how many of the shortest words each shot collision-checks.
       analytic_max_m: longest word a shot samples (fixed shapes in the jitted shot).
+      pop_batch: nodes popped from the open list and expanded in one jitted call (1: the
+        paper's one at a time). With k > 1 the k best live nodes are closed and expanded
+        together, so a node may be expanded before the children of a better one in its batch
+        are pushed: a bounded reordering, measured in the README.
       refine_cells: when the open list runs dry, search once more with closed-list cells of
         half the size (what is left of the budget): the 2 m cells are only resolution-complete.
       max_expansions, time_limit_s: search budget.
@@ -53,6 +57,7 @@ class SearchConfig:
     analytic_every_m: float = 2.0
     analytic_paths: int = 3
     analytic_max_m: float = 20.0
+    pop_batch: int = 1
     refine_cells: bool = True
     max_expansions: int = 20000
     time_limit_s: float = 20.0
@@ -68,6 +73,8 @@ class SearchConfig:
             out.append(("analytic_paths", "must lie in 1..44 (the Reeds-Shepp words)"))
         if self.max_expansions < 1:
             out.append(("max_expansions", "must be at least 1"))
+        if not 1 <= self.pop_batch <= 256:
+            out.append(("pop_batch", "must lie in 1..256"))
         return out
 
     @property

@@ -119,11 +119,14 @@ def _unpack_expansion(a: np.ndarray) -> Expansion:
 
 
 @functools.lru_cache(maxsize=64)
-def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: bool, guided: bool):
+def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: bool, guided: bool,
+              batch: int = 1):
     """The per-expansion jitted function `(StepConsts, packed NodeInput) -> packed Expansion`.
 
-    Static values are closed over here, so the step compiles once per configuration and map
-    shape; cost weights, goal and maps are traced.
+    With `batch` > 1 it expands that many nodes at once (packed inputs (batch, 5 + A), outputs
+    (batch, A, 9)): the step vmapped over nodes, as `motion.expand_batch` is. Static values are
+    closed over here, so the step compiles once per configuration and map shape; cost weights,
+    goal and maps are traced.
     """
     def step(k: StepConsts, node: NodeInput) -> Expansion:
         succ = expand(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
@@ -142,8 +145,11 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
             keep = keep & ~pruned
         return Expansion(p, succ.cost, k.weight * h, h_rs, cells.cell_of(p, k.grid.origin_xy, jnp), keep, pruned)
 
-    def hybrid_astar_step(k: StepConsts, packed: jax.Array) -> jax.Array:
+    def one(k: StepConsts, packed: jax.Array) -> jax.Array:
         return _pack_expansion(step(k, _unpack_node(packed)))
+
+    def hybrid_astar_step(k: StepConsts, packed: jax.Array) -> jax.Array:
+        return one(k, packed) if batch == 1 else jax.vmap(one, in_axes=(None, 0))(k, packed)
 
     return jax.jit(hybrid_astar_step)
 
@@ -163,7 +169,8 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
 
 def _step_for(problem: Problem, config: PlannerConfig, guided: bool):
     s = config.search
-    return make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_rs, s.use_holonomic, guided)
+    return make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_rs, s.use_holonomic, guided,
+                     s.pop_batch)
 
 
 @functools.lru_cache(maxsize=1)
@@ -195,8 +202,9 @@ def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None) -
     hmap = holonomic_map(problem, config)
     step = _step_for(problem, config, guidance is not None)
     n_act = int(problem.prims.steer.shape[0])
-    node = NodeInput(problem.scenario.start, 0.0, 0.0, np.zeros(n_act, np.float32))
-    np.asarray(step(_consts(problem, config, hmap, guidance), _pack_node(node)))
+    node = _pack_node(NodeInput(problem.scenario.start, 0.0, 0.0, np.zeros(n_act, np.float32)))
+    batch = config.search.pop_batch
+    np.asarray(step(_consts(problem, config, hmap, guidance), node if batch == 1 else np.tile(node, (batch, 1))))
     _shot_for(problem, config)(problem.scenario.start, 0.0, 0.0)
     problem.warmed.add(key)
 
@@ -319,6 +327,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     since_shot = 10 ** 9
     expanded_xy = []
     reason, found = "open list exhausted", None
+    k_pop = s.pop_batch
     while open_list:
         if expanded >= max_expansions:
             reason = f"expansion budget reached ({s.max_expansions})"
@@ -326,40 +335,53 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
         if time.perf_counter() - t0 > time_limit_s:
             reason = f"time limit reached ({s.time_limit_s:g} s)"
             break
-        _, nid = heapq.heappop(open_list)
-        cell = nodes.cell[nid]
-        if closed[cell] or nodes.g[nid] > best_g[cell]:
-            continue                                   # superseded by a cheaper duplicate
-        closed[cell] = 1
-        expanded += 1
-        pose = nodes.pose[nid]
-        expanded_xy.append(pose[:2])
-
-        since_shot += 1
-        if since_shot >= max(1, int(nodes.h_rs[nid] / s.analytic_every_m)):
-            since_shot = 0
-            attempts += 1
-            shot = shoot(pose, nodes.dir[nid], nodes.steer[nid])
-            if shot is not None:
-                reason, found = "reached goal", (nid, shot)
-                break
-
-        draws = rng.random(n_act, dtype=np.float32) if guidance is not None else no_draws
-        node = NodeInput(pose, nodes.dir[nid], nodes.steer[nid], draws)
-        e = _unpack_expansion(np.asarray(step(consts, _pack_node(node))))
-        pruned += int(np.count_nonzero(e.pruned))
-        kept = np.flatnonzero(e.keep) if order is None else order[e.keep[order]]
-        g = nodes.g[nid]
-        poses, costs, f_h, cells, h_rs = (e.pose.tolist(), e.cost.tolist(), e.f_h.tolist(),
-                                          e.cell.tolist(), e.h_rs.tolist())
-        for a in kept.tolist():
-            c = cells[a]
-            g2 = g + costs[a]
-            if closed[c] or g2 >= best_g[c]:
-                continue
-            best_g[c] = g2
-            cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a])
-            heapq.heappush(open_list, (g2 + f_h[a], cid))
+        batch = []                                     # up to k_pop live nodes, best first
+        while open_list and len(batch) < min(k_pop, max_expansions - expanded):
+            _, nid = heapq.heappop(open_list)
+            cell = nodes.cell[nid]
+            if closed[cell] or nodes.g[nid] > best_g[cell]:
+                continue                               # superseded by a cheaper duplicate
+            closed[cell] = 1
+            batch.append(nid)
+        for nid in batch:                              # in f order: the first shot found wins
+            expanded += 1
+            expanded_xy.append(nodes.pose[nid][:2])
+            since_shot += 1
+            if since_shot >= max(1, int(nodes.h_rs[nid] / s.analytic_every_m)):
+                since_shot = 0
+                attempts += 1
+                shot = shoot(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid])
+                if shot is not None:
+                    found = (nid, shot)
+                    break
+        if found is not None:
+            reason = "reached goal"
+            break
+        if not batch:
+            continue
+        packed = [_pack_node(NodeInput(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid],
+                                       rng.random(n_act, dtype=np.float32) if guidance is not None else no_draws))
+                  for nid in batch]
+        if k_pop == 1:
+            outs = [np.asarray(step(consts, packed[0]))]
+        else:
+            packed += [packed[0]] * (k_pop - len(batch))          # fixed shape: pad, ignore
+            outs = np.asarray(step(consts, np.stack(packed)))[:len(batch)]
+        for nid, out in zip(batch, outs):
+            e = _unpack_expansion(out)
+            pruned += int(np.count_nonzero(e.pruned))
+            kept = np.flatnonzero(e.keep) if order is None else order[e.keep[order]]
+            g = nodes.g[nid]
+            poses, costs, f_h, cells, h_rs = (e.pose.tolist(), e.cost.tolist(), e.f_h.tolist(),
+                                              e.cell.tolist(), e.h_rs.tolist())
+            for a in kept.tolist():
+                c = cells[a]
+                g2 = g + costs[a]
+                if closed[c] or g2 >= best_g[c]:
+                    continue
+                best_g[c] = g2
+                cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a])
+                heapq.heappush(open_list, (g2 + f_h[a], cid))
 
     t_total = time.perf_counter() - t0
     inf_t = guidance.inference_time_s if guidance is not None else None

@@ -174,3 +174,14 @@ def test_fallback_has_only_the_remaining_budget(fixed_problems, config):
     block = Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0)
     r = search.plan(fixed_problems[4], tight, guidance=block)
     assert r.fallback and r.expanded_nodes <= 30
+
+
+def test_batched_pops_give_valid_paths_and_respect_the_budget(fixed_problems, config):
+    batched = dataclasses.replace(config, search=dataclasses.replace(config.search, pop_batch=4))
+    for n in (1, 2, 3, 4):
+        r = search.plan(fixed_problems[n], batched)
+        assert r.success and checker.check_path(fixed_problems[n].scenario, r.path).ok
+    tight = dataclasses.replace(batched, search=dataclasses.replace(
+        batched.search, max_expansions=6, analytic_every_m=1000.0, refine_cells=False))
+    r = search.plan(fixed_problems[4], tight)
+    assert not r.success and r.expanded_nodes == 6 and r.reason == "expansion budget reached (6)"
