@@ -71,11 +71,22 @@ def holonomic_map(blocked: np.ndarray | jax.Array, origin_xy, cell_m: float, goa
     return HoloMap(cost=cost, origin_xy=jnp.asarray(origin_xy, jnp.float32), cell_m=float(cell_m))
 
 
+#: An 8-connected grid path is at most this factor longer than the straight line it follows
+#: (worst at 22.5 deg: sqrt(4 - 2 sqrt 2) = 1.0824); dividing by it keeps the term a lower bound.
+OCTILE_FACTOR = math.sqrt(4.0 - 2.0 * math.sqrt(2.0))
+
+
 def holonomic_lookup(hmap: HoloMap, xy: jax.Array) -> jax.Array:
-    """(..., 2) -> (...) cost-to-go lower bound: cell value minus one cell diagonal, inf off the map."""
+    """(..., 2) -> (...) cost-to-go lower bound [m], +inf off the map.
+
+    The grid value is divided by OCTILE_FACTOR (the octile metric's worst excess over the
+    Euclidean one) and one cell diagonal is subtracted (the query and the goal lie anywhere in
+    their cells), so in free space the term never exceeds the straight-line distance to the
+    goal (tested), and around obstacles it is the grid's shortest path under the same bound.
+    """
     row, col, inside = geometry.pixel_index(xy, hmap.origin_xy, hmap.cell_m, hmap.cost.shape, jnp)
     v = hmap.cost[row, col]
-    return jnp.where(inside, jnp.maximum(v - hmap.cell_m * math.sqrt(2.0), 0.0), jnp.inf)
+    return jnp.where(inside, jnp.maximum(v / OCTILE_FACTOR - hmap.cell_m * math.sqrt(2.0), 0.0), jnp.inf)
 
 
 @struct.dataclass
