@@ -92,10 +92,13 @@ def check_path(scenario: Scenario, path: np.ndarray, vehicle: Vehicle | None = N
                (rects[..., 1] < oy) | (rects[..., 1] > oy + scenario.height_m)).any(axis=1)
     if outside.any():
         problems.append(f"{int(outside.sum())} poses leave the map")
-    for i, poly in enumerate(scenario.obstacles):
-        hit = geometry.rectangles_hit_polygon(rects, poly)
+    hits = [(f"obstacle {i}", geometry.rectangles_hit_polygon(rects, poly))
+            for i, poly in enumerate(scenario.obstacles)]
+    hits += [(f"polyline {i}", geometry.rectangles_hit_polyline(rects, line))
+             for i, line in enumerate(scenario.polylines)]
+    for name, hit in hits:
         if hit.any():
             j = int(np.argmax(hit))
-            problems.append(f"collision with obstacle {i} at pose ({dense[j, 0]:.2f}, "
+            problems.append(f"collision with {name} at pose ({dense[j, 0]:.2f}, "
                             f"{dense[j, 1]:.2f}, {math.degrees(dense[j, 2]):.1f} deg)")
     return CheckReport(not problems, problems)

@@ -101,8 +101,34 @@ def rectangles_hit_polygon(rects: np.ndarray, polygon: np.ndarray) -> np.ndarray
     return edges | corner_in_poly | vert_in_rect
 
 
+def _segment_distance(px, py, a, b, out) -> None:
+    """out = min(out, distance from the points (px, py) to segment a-b), in place."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    t = np.clip(((px - a[0]) * dx + (py - a[1]) * dy) / max(dx * dx + dy * dy, 1e-18), 0.0, 1.0)
+    np.minimum(out, np.hypot(px - (a[0] + t * dx), py - (a[1] + t * dy)), out=out)
+
+
+def rectangles_hit_polyline(rects: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Exact test of many rectangles against one open polyline (a point: two equal vertices).
+
+    Returns:
+      (N,) bool, True where a closed rectangle and the polyline share a point.
+    """
+    rects = np.asarray(rects, dtype=np.float64)
+    line = np.asarray(polyline, dtype=np.float64)
+    r1 = rects[:, :, None, :]
+    r2 = np.roll(rects, -1, axis=1)[:, :, None, :]
+    crosses = _segments_intersect(r1, r2, line[None, None, :-1], line[None, None, 1:]).any(axis=(1, 2))
+    e = np.roll(rects, -1, axis=1) - rects                              # (N, 4, 2)
+    rel = line[None, None, :, :] - rects[:, :, None, :]                 # (N, 4, V, 2)
+    cross = e[:, :, None, 0] * rel[..., 1] - e[:, :, None, 1] * rel[..., 0]
+    vert_in_rect = ((cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)).any(axis=1)
+    return crosses | vert_in_rect
+
+
 def distance_field(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
-                   polygons: list[np.ndarray], bounds_are_walls: bool = True) -> np.ndarray:
+                   polygons: list[np.ndarray], bounds_are_walls: bool = True,
+                   polylines: list[np.ndarray] = ()) -> np.ndarray:
     """Exact Euclidean distance from each pixel centre to the nearest obstacle.
 
     Args:
@@ -111,6 +137,8 @@ def distance_field(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
       resolution_m: pixel size [m].
       polygons: obstacle polygons, each (V, 2) in metres.
       bounds_are_walls: also measure the distance to the map's rectangular boundary.
+      polylines: open obstacle boundaries (sensor segments), each (V >= 2, 2); a point is a
+        polyline of two equal vertices. They have no inside.
 
     Returns:
       (H, W) float32 distances [m]; 0 at pixel centres inside an obstacle.
@@ -128,21 +156,21 @@ def distance_field(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
     pts = np.stack([px, py], axis=-1)
     for poly in polygons:
         poly = np.asarray(poly, dtype=np.float64)
-        a, b = poly, np.roll(poly, -1, axis=0)
-        for (ax, ay), (bx, by) in zip(a, b):
-            dx, dy = bx - ax, by - ay
-            seg2 = dx * dx + dy * dy
-            t = np.clip(((px - ax) * dx + (py - ay) * dy) / max(seg2, 1e-18), 0.0, 1.0)
-            d = np.hypot(px - (ax + t * dx), py - (ay + t * dy))
-            np.minimum(dist, d, out=dist)
+        for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+            _segment_distance(px, py, a, b, dist)
         inside |= points_in_polygon(pts, poly)
+    for line in polylines:
+        line = np.asarray(line, dtype=np.float64)
+        for a, b in zip(line[:-1], line[1:]):
+            _segment_distance(px, py, a, b, dist)
     dist[inside] = 0.0
     return dist.astype(np.float32)
 
 
 def occupancy(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
-              polygons: list[np.ndarray]) -> np.ndarray:
-    """(H, W) bool grid, True where the pixel centre lies inside an obstacle polygon."""
+              polygons: list[np.ndarray], polylines: list[np.ndarray] = ()) -> np.ndarray:
+    """(H, W) bool grid, True where the pixel centre lies inside an obstacle polygon, or
+    where a polyline (or point) passes within half a pixel diagonal of it."""
     h, w = shape_hw
     xs = origin_xy[0] + (np.arange(w) + 0.5) * resolution_m
     ys = origin_xy[1] + (np.arange(h) + 0.5) * resolution_m
@@ -150,6 +178,9 @@ def occupancy(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
     occ = np.zeros((h, w), dtype=bool)
     for poly in polygons:
         occ |= points_in_polygon(pts, poly)
+    if len(polylines):
+        near = distance_field(shape_hw, origin_xy, resolution_m, [], False, polylines)
+        occ |= near <= 0.5 * resolution_m * np.sqrt(2.0)
     return occ
 
 

@@ -26,6 +26,12 @@ def draw_scenario(ax, s: Scenario, show_grid: bool = False):
                              [ox, oy + s.height_m]], closed=True, fill=False, ec="k", lw=1))
     for p in s.obstacles:
         ax.add_patch(MplPolygon(p, closed=True, fc="0.55", ec="0.3", lw=0.8))
+    for line in s.polylines:
+        line = np.asarray(line)
+        if len(line) == 2 and np.array_equal(line[0], line[1]):
+            ax.plot(line[0, 0], line[0, 1], ".", c="0.25", ms=3)
+        else:
+            ax.plot(line[:, 0], line[:, 1], "-", c="0.25", lw=1.2)
     v = s.vehicle_or_default
     for pose, col in ((s.start, "tab:green"), (s.goal, "tab:red")):
         rect = geometry.footprint_corners(pose[None], v.length_m, v.width_m, v.rear_overhang_m)[0]

@@ -85,7 +85,8 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     grid = collision_grid(scenario, prims, config.motion)
     cell = config.search.holo_cell_m
     coarse_hw = (math.ceil(scenario.height_m / cell), math.ceil(scenario.width_m / cell))
-    cdist = geometry.distance_field(coarse_hw, scenario.origin, cell, list(scenario.obstacles))
+    cdist = geometry.distance_field(coarse_hw, scenario.origin, cell, list(scenario.obstacles),
+                                    polylines=list(scenario.polylines))
     clearance = min(0.5 * vehicle.width_m, vehicle.rear_overhang_m)
     blocked = heuristics.blocked_cells(cdist, cell, clearance)
     s = config.search
@@ -101,7 +102,7 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
 def collision_grid(scenario: Scenario, prims: Primitives, motion: MotionConfig) -> Grid:
     """The scenario's collision grid, from the exact distance field of its polygons."""
     dist = geometry.distance_field(scenario.shape_hw, scenario.origin, scenario.resolution_m,
-                                   list(scenario.obstacles))
+                                   list(scenario.obstacles), polylines=list(scenario.polylines))
     return make_grid(dist, scenario.origin, scenario.resolution_m, prims, motion)
 
 
@@ -120,11 +121,11 @@ def make_pose_check(config: PlannerConfig = PlannerConfig()):
     last: dict = {}
 
     def pose_ok(scenario: Scenario, pose) -> bool:
-        key = id(scenario.obstacles)
+        key = (id(scenario.obstacles), id(scenario.polylines))
         if last.get("key") != key:
             prims = primitives(scenario.vehicle_or_default, config.motion)
             last.update(key=key, prims=prims, grid=collision_grid(scenario, prims, config.motion),
-                        obstacles=scenario.obstacles)     # keeps id(obstacles) alive and unique
+                        keep=(scenario.obstacles, scenario.polylines))   # keeps the ids alive and unique
         pose = np.asarray(pose, np.float64)
         return bool(np.all(np.isfinite(pose)) and check_poses(last["prims"], last["grid"], pose[None])[0])
     return pose_ok

@@ -40,6 +40,8 @@ class Scenario:
       vehicle: vehicle to plan for (None: the default `Vehicle()`).
       origin: (2,) lower-left corner [m].
       name: free-form label.
+      polylines: open obstacle boundaries (fused sensor segments), each (V >= 2, 2) float64 [m];
+        a sensed point is a polyline of two equal vertices.
     """
     width_m: float
     height_m: float
@@ -50,6 +52,7 @@ class Scenario:
     vehicle: Vehicle | None = None
     origin: tuple = (0.0, 0.0)
     name: str = ""
+    polylines: tuple = ()
 
     @property
     def shape_hw(self) -> tuple[int, int]:
@@ -154,7 +157,8 @@ def footprint_clear(scenario: Scenario, pose: np.ndarray, clearance_m: float = 0
     if (rect[..., 0].min() < ox or rect[..., 0].max() > ox + scenario.width_m or
             rect[..., 1].min() < oy or rect[..., 1].max() > oy + scenario.height_m):
         return False
-    return not any(geometry.rectangles_hit_polygon(rect, p)[0] for p in scenario.obstacles)
+    return not (any(geometry.rectangles_hit_polygon(rect, p)[0] for p in scenario.obstacles)
+                or any(geometry.rectangles_hit_polyline(rect, p)[0] for p in scenario.polylines))
 
 
 def sample_scenario(rng: np.random.Generator, lot: LotConfig = LotConfig(),
@@ -219,7 +223,7 @@ def draw_arrow(img: np.ndarray, pose, value: int, origin_xy, resolution_m: float
 def condition_image(scenario: Scenario) -> np.ndarray:
     """The paper's condition c: (H, W) uint8, 0 free, 1 obstacle, 2 start arrow, 3 goal arrow."""
     img = geometry.occupancy(scenario.shape_hw, scenario.origin, scenario.resolution_m,
-                             list(scenario.obstacles)).astype(np.uint8)
+                             list(scenario.obstacles), list(scenario.polylines)).astype(np.uint8)
     draw_arrow(img, scenario.start, 2, scenario.origin, scenario.resolution_m)
     draw_arrow(img, scenario.goal, 3, scenario.origin, scenario.resolution_m)
     return img
@@ -237,6 +241,13 @@ def scenario_to_dict(s: Scenario) -> dict:
                    "resolution_m": s.resolution_m, "origin": [float(v) for v in s.origin]},
            "obstacles": [np.asarray(p).round(6).tolist() for p in s.obstacles],
            "start": pose(s.start), "goal": pose(s.goal)}
+    lines = [np.asarray(p) for p in s.polylines]
+    points = [p[0].round(6).tolist() for p in lines if len(p) == 2 and np.array_equal(p[0], p[1])]
+    segs = [p.round(6).tolist() for p in lines if not (len(p) == 2 and np.array_equal(p[0], p[1]))]
+    if segs:
+        out["polylines"] = segs
+    if points:
+        out["points"] = points
     if s.vehicle is not None:
         out["vehicle"] = s.vehicle.to_dict()
     return out
@@ -289,6 +300,20 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
             raise ScenarioError(f"{where}: obstacles[{i}] must be a list of >= 3 finite [x, y] points")
         polys.append(arr)
 
+    polylines = []
+    for i, p in enumerate(d.get("polylines", [])) if isinstance(d.get("polylines", []), list) else ():
+        arr = _points(p)
+        if arr is None or arr.shape[0] < 2:
+            raise ScenarioError(f"{where}: polylines[{i}] must be a list of >= 2 finite [x, y] points")
+        polylines.append(arr)
+    if not isinstance(d.get("polylines", []), list):
+        raise ScenarioError(f"{where}: field 'polylines' must be a list of polylines")
+    pts = d.get("points", [])
+    arr = _points(pts) if pts else np.zeros((0, 2))
+    if not isinstance(pts, list) or arr is None:
+        raise ScenarioError(f"{where}: field 'points' must be a list of finite [x, y] points")
+    polylines += [np.stack([q, q]) for q in arr]
+
     def pose(key):
         p = _field(d, key, where)
         # wrap in degrees, in float64, before converting: 1e17 deg is a valid (if odd) heading
@@ -298,9 +323,24 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
     vehicle = None
     if "vehicle" in d:
         vehicle = schema.build(Vehicle, d["vehicle"], f"{where}: vehicle", ScenarioError)
+    unknown = sorted(set(d) - {"name", "map", "obstacles", "polylines", "points", "start", "goal", "vehicle"})
+    if unknown:
+        raise ScenarioError(f"{where}: unknown fields {unknown}")
     return Scenario(width_m=w, height_m=h, resolution_m=res, obstacles=tuple(polys),
                     start=pose("start"), goal=pose("goal"), vehicle=vehicle,
-                    origin=(float(origin[0]), float(origin[1])), name=str(d.get("name", "")))
+                    origin=(float(origin[0]), float(origin[1])), name=str(d.get("name", "")),
+                    polylines=tuple(polylines))
+
+
+def _points(p) -> np.ndarray | None:
+    """A list of [x, y] as a finite (V, 2) float64 array, or None."""
+    try:
+        arr = np.asarray(p, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if arr.ndim != 2 or arr.shape[1] != 2 or not np.all(np.isfinite(arr)):
+        return None
+    return arr
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:
@@ -315,10 +355,10 @@ def save_scenario(s: Scenario, path: str | os.PathLike) -> None:
     items = list(d.items())
     for k, (key, val) in enumerate(items):
         comma = "," if k < len(items) - 1 else ""
-        if key == "obstacles":
+        if key in ("obstacles", "polylines"):
             polys = [json.dumps(p) for p in val]
             body = ",\n    ".join(polys)
-            lines.append(f'  "obstacles": [\n    {body}\n  ]{comma}' if polys else f'  "obstacles": []{comma}')
+            lines.append(f'  "{key}": [\n    {body}\n  ]{comma}' if polys else f'  "{key}": []{comma}')
         else:
             lines.append(f"  {json.dumps(key)}: {json.dumps(val)}{comma}")
     lines.append("}")

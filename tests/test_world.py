@@ -1,11 +1,13 @@
 """Parking world: condition image, scenario files, the random generator."""
+import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
 
-from nhastar_jax import problem, world
+from nhastar_jax import problem, search, world
 
 
 def test_condition_image_values_and_arrows():
@@ -95,3 +97,47 @@ def test_fixed_scenarios_match_the_paper_headings():
     assert len(goals) == 4
     with pytest.raises(world.ScenarioError):
         world.load_fixed_scenario(5)
+
+
+def _lot_as_sensor_map(sc):
+    """The lot's obstacles as open 2-node boundary segments plus points sampled on them."""
+    segs, pts = [], []
+    for poly in sc.obstacles:
+        for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+            segs.append(np.stack([a, b]))
+            pts += [a + t * (b - a) for t in (0.25, 0.75)]
+    return dataclasses.replace(sc, obstacles=(), polylines=tuple(segs) + tuple(np.stack([p, p]) for p in pts))
+
+
+def test_plans_through_a_lot_made_only_of_segments_and_points(tmp_path):
+    from nhastar_jax import checker, config
+    cfg = config.PlannerConfig()
+    sc = _lot_as_sensor_map(world.load_fixed_scenario(1))
+    p = tmp_path / "sensor.json"
+    world.save_scenario(sc, p)
+    d = json.loads(p.read_text())
+    assert "obstacles" in d and not d["obstacles"] and len(d["points"]) > 0 and len(d["polylines"]) > 0
+    back = world.load_scenario(p)
+    assert len(back.polylines) == len(sc.polylines)
+    r = search.plan(problem.prepare(back, cfg), cfg)
+    assert r.success and checker.check_path(back, r.path).ok
+    img = world.condition_image(back)
+    assert img[0, 100] == 1 and img[14, 100] == 1 and img[7, 100] == 0   # boundaries drawn, no inside
+    # the checker sees a segment the path crosses
+    mid = r.path[len(r.path) // 2, :2]
+    wall = dataclasses.replace(back, polylines=back.polylines + (np.stack([mid - [0, 1.0], mid + [0, 1.0]]),))
+    rep = checker.check_path(wall, r.path)
+    assert not rep.ok and any("polyline" in q for q in rep.problems)
+    pt = dataclasses.replace(back, polylines=back.polylines + (np.stack([mid, mid]),))
+    assert not checker.check_path(pt, r.path).ok
+
+
+def test_bad_polylines_and_points_are_named(tmp_path):
+    d = world.scenario_to_dict(world.load_fixed_scenario(1))
+    for key, val, needle in (("polylines", [[[0, 0]]], "polylines[0] must be a list of >= 2"),
+                             ("points", [[0, float("nan")]], "field 'points' must be a list of finite"),
+                             ("extra", 1, "unknown fields ['extra']")):
+        p = tmp_path / f"{key}.json"
+        p.write_text(json.dumps({**d, key: val}))
+        with pytest.raises(world.ScenarioError, match=re.escape(needle)):
+            world.load_scenario(p)
