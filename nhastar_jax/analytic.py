@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import geometry, reeds_shepp
+from nhastar_jax import exact, geometry, reeds_shepp
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -108,6 +108,7 @@ class ShotConsts(NamedTuple):
     grid: Grid
     goal: jax.Array           # (3,)
     costs: Costs
+    footprint: exact.Footprint | None     # only in tight mode
 
 
 class ShotOut(NamedTuple):
@@ -150,14 +151,15 @@ def _word_poses(start, seg_m, kinds, s, rho):
 
 @functools.lru_cache(maxsize=32)
 def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_words: int,
-              max_length_m: float):
+              max_length_m: float, tight: bool = False):
     """The analytic expansion as one jitted call: `(ShotConsts, pose (3,), prev_dir, prev_steer)
     -> ShotOut`.
 
     All 44 Reeds-Shepp words from the pose to the goal are solved at once; the `n_words`
     shortest distinct ones are priced with the search's costs, sampled every `substep_m` along
     their length (up to `max_length_m`; a longer word is not tried) and collision-checked
-    with the planner's model; the cheapest free one is chosen. A word whose float32 end pose
+    with the planner's model (with `tight`, a sample the disc cover rejects passes if the exact
+    footprint test clears it); the cheapest free one is chosen. A word whose float32 end pose
     misses the goal by more than 1 cm / 0.6 deg is refused, never patched. Shapes are fixed, so
     it compiles once per map shape.
     """
@@ -190,7 +192,10 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
             pd, ps = jnp.where(used, d, pd), jnp.where(used, st, ps)
         s = jnp.minimum(jnp.arange(1, n_samples + 1) * substep_m, len_k[:, None])   # (n, N)
         poses, ends = jax.vmap(_word_poses, in_axes=(None, 0, 0, 0, None))(pose, seg_k, kinds_k, s, turn_radius_m)
-        free = many_poses_free(k.prims, k.grid, poses).all(-1)
+        free = many_poses_free(k.prims, k.grid, poses)
+        if tight:
+            free = free | exact.poses_clear(k.footprint, poses)
+        free = free.all(-1)
         end_err = jnp.hypot(ends[0] - k.goal[0], ends[1] - k.goal[1])
         end_yaw = jnp.abs(jnp.mod(ends[2] - k.goal[2] + jnp.pi, 2 * jnp.pi) - jnp.pi)
         ok = jnp.isfinite(len_k) & (len_k <= max_length_m) & free & (end_err < 1e-2) & (end_yaw < 1e-2)

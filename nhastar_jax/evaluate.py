@@ -26,11 +26,11 @@ EVAL_TAG = 0x4556414C                 # "EVAL"
 HARD_EXPANSIONS = 100
 
 
-def run(prob: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = None,
+def run(pr: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = None,
         seed: int = 0) -> dict:
     """One planner run -> metrics row; the path is verified by the independent checker."""
-    sc = prob.scenario
-    r = search.plan(prob, cfg, guidance=guidance, seed=seed)
+    sc = pr.scenario
+    r = search.plan(pr, cfg, guidance=guidance, seed=seed)
     valid = bool(r.success and checker.check_path(sc, r.path).ok)
     return {"case": sc.name, "success": bool(r.success), "valid": valid, "reason": r.reason,
             "time_s": r.time_s, "search_time_s": r.search_time_s,
@@ -40,18 +40,18 @@ def run(prob: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = N
             "expansions_per_s": r.expanded_nodes / r.search_time_s if r.search_time_s > 0 else None,
             "length_m": r.path_length_m if r.success else math.nan,
             "cost": r.cost if r.success else math.nan, "gear_switches": r.gear_switches,
-            "fallback": r.fallback, "map_time_s": prob.map_time_s, "result": r}
+            "fallback": r.fallback, "map_time_s": pr.map_time_s, "result": r}
 
 
 def strip(row: dict) -> dict:
     return {k: v for k, v in row.items() if k != "result"}
 
 
-def neural_run(prob: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int = 0, **kw) -> dict:
+def neural_run(pr: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int = 0, **kw) -> dict:
     """A guided run whose time includes the inference (or an unguided one where the model
-    does not know the map, flagged `unsupported`)."""
-    g = guide.guidance_for(prob.scenario, seed=seed, **kw)
-    row = run(prob, cfg, g, seed)
+    does not know the map, flagged `unsupported`); `kw` overrides threshold / prob."""
+    g = guide.guidance_for(pr.scenario, seed=seed, **kw)
+    row = run(pr, cfg, g, seed)
     row["unsupported"] = g is None
     row["dmap"] = None if g is None else g.dmap
     return row
@@ -137,11 +137,11 @@ def heldout_scenarios(n: int, exp: Experiment, random_heading_fraction: float = 
     return out
 
 
-def oracle_map(prob: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarray:
+def oracle_map(pr: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarray:
     """The rasterised expert trajectories of this scenario (the dataset's recipe), as a map."""
     rng = np.random.default_rng([seed, 99, EVAL_TAG])
-    paths = dataset.expert_paths(prob, exp.planner, rng, exp.dataset.trajectories, exp.dataset.cost_jitter)
-    sc = prob.scenario
+    paths = dataset.expert_paths(pr, exp.planner, rng, exp.dataset.trajectories, exp.dataset.cost_jitter)
+    sc = pr.scenario
     return dataset.rasterise_paths(paths, sc.shape_hw, sc.origin, sc.resolution_m,
                                    exp.dataset.thickness_px).astype(np.float32)
 

@@ -87,18 +87,23 @@ def rectangles_hit_polygon(rects: np.ndarray, polygon: np.ndarray) -> np.ndarray
     """
     rects = np.asarray(rects, dtype=np.float64)
     poly = np.asarray(polygon, dtype=np.float64)
+    corner_in_poly = points_in_polygon(rects, poly).any(axis=1)
+    return _edges_cross(rects, poly, np.roll(poly, -1, axis=0)) | corner_in_poly | _vertex_in_rect(rects, poly)
+
+
+def _edges_cross(rects: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) True where an edge of rectangle n meets one of the segments a[k]-b[k] (K, 2)."""
     r1 = rects[:, :, None, :]
     r2 = np.roll(rects, -1, axis=1)[:, :, None, :]
-    q1 = poly[None, None, :, :]
-    q2 = np.roll(poly, -1, axis=0)[None, None, :, :]
-    edges = _segments_intersect(r1, r2, q1, q2).any(axis=(1, 2))
-    corner_in_poly = points_in_polygon(rects, poly).any(axis=1)
-    # Polygon vertex inside the rectangle: half-plane tests against the 4 edges.
+    return _segments_intersect(r1, r2, a[None, None], b[None, None]).any(axis=(1, 2))
+
+
+def _vertex_in_rect(rects: np.ndarray, verts: np.ndarray) -> np.ndarray:
+    """(N,) True where one of the points `verts` (V, 2) lies in rectangle n (half-plane tests)."""
     e = np.roll(rects, -1, axis=1) - rects                              # (N, 4, 2)
-    rel = poly[None, None, :, :] - rects[:, :, None, :]                 # (N, 4, V, 2)
+    rel = verts[None, None, :, :] - rects[:, :, None, :]                # (N, 4, V, 2)
     cross = e[:, :, None, 0] * rel[..., 1] - e[:, :, None, 1] * rel[..., 0]
-    vert_in_rect = ((cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)).any(axis=1)
-    return edges | corner_in_poly | vert_in_rect
+    return ((cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)).any(axis=1)
 
 
 def _segment_distance(px, py, a, b, out) -> None:
@@ -116,14 +121,7 @@ def rectangles_hit_polyline(rects: np.ndarray, polyline: np.ndarray) -> np.ndarr
     """
     rects = np.asarray(rects, dtype=np.float64)
     line = np.asarray(polyline, dtype=np.float64)
-    r1 = rects[:, :, None, :]
-    r2 = np.roll(rects, -1, axis=1)[:, :, None, :]
-    crosses = _segments_intersect(r1, r2, line[None, None, :-1], line[None, None, 1:]).any(axis=(1, 2))
-    e = np.roll(rects, -1, axis=1) - rects                              # (N, 4, 2)
-    rel = line[None, None, :, :] - rects[:, :, None, :]                 # (N, 4, V, 2)
-    cross = e[:, :, None, 0] * rel[..., 1] - e[:, :, None, 1] * rel[..., 0]
-    vert_in_rect = ((cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)).any(axis=1)
-    return crosses | vert_in_rect
+    return _edges_cross(rects, line[:-1], line[1:]) | _vertex_in_rect(rects, line)
 
 
 def distance_field(shape_hw: tuple[int, int], origin_xy, resolution_m: float,

@@ -13,14 +13,13 @@ import time
 
 import numpy as np
 
-from nhastar_jax import geometry, heuristics
+from nhastar_jax import exact, geometry, heuristics
 from nhastar_jax.config import PlannerConfig
 from nhastar_jax.motion import (
     Grid,
     MotionConfig,
     Primitives,
     Vehicle,
-    disc_cover,
     make_grid,
     make_primitives,
     poses_free,
@@ -70,6 +69,7 @@ class Problem:
     motion: MotionConfig
     prims: Primitives
     grid: Grid
+    footprint: exact.Footprint
     holo_blocked: np.ndarray
     cells: CellLayout
     map_time_s: float
@@ -82,7 +82,11 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     t0 = time.perf_counter()
     vehicle = scenario.vehicle_or_default
     prims = primitives(vehicle, config.motion)
-    grid = collision_grid(scenario, prims, config.motion)
+    dist = distance_field(scenario)
+    grid = make_grid(dist, scenario.origin, scenario.resolution_m, prims, config.motion)
+    fp = exact.make_footprint(scenario.obstacles, scenario.polylines, dist <= 0.0, scenario.origin,
+                              (scenario.width_m, scenario.height_m), scenario.resolution_m, vehicle,
+                              prims, config.motion)
     cell = config.search.holo_cell_m
     coarse_hw = (math.ceil(scenario.height_m / cell), math.ceil(scenario.width_m / cell))
     cdist = geometry.distance_field(coarse_hw, scenario.origin, cell, list(scenario.obstacles),
@@ -96,14 +100,18 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     if layout.n_cells > MAX_CLOSED_CELLS:
         raise PlanningError(f"{layout.n_cells:,} closed-list cells exceed {MAX_CLOSED_CELLS:,}: "
                             f"use larger search.xy_cell_m or yaw_cell_deg")
-    return Problem(scenario, vehicle, config.motion, prims, grid, blocked, layout, time.perf_counter() - t0)
+    return Problem(scenario, vehicle, config.motion, prims, grid, fp, blocked, layout, time.perf_counter() - t0)
+
+
+def distance_field(scenario: Scenario) -> np.ndarray:
+    """Exact distance from every pixel centre to the scenario's obstacles (0 inside polygons)."""
+    return geometry.distance_field(scenario.shape_hw, scenario.origin, scenario.resolution_m,
+                                   list(scenario.obstacles), polylines=list(scenario.polylines))
 
 
 def collision_grid(scenario: Scenario, prims: Primitives, motion: MotionConfig) -> Grid:
-    """The scenario's collision grid, from the exact distance field of its polygons."""
-    dist = geometry.distance_field(scenario.shape_hw, scenario.origin, scenario.resolution_m,
-                                   list(scenario.obstacles), polylines=list(scenario.polylines))
-    return make_grid(dist, scenario.origin, scenario.resolution_m, prims, motion)
+    """The scenario's collision grid, from the exact distance field of its obstacles."""
+    return make_grid(distance_field(scenario), scenario.origin, scenario.resolution_m, prims, motion)
 
 
 @functools.lru_cache(maxsize=16)
@@ -146,8 +154,15 @@ def check_poses(prims: Primitives, grid: Grid, poses: np.ndarray) -> np.ndarray:
     return out
 
 
-def validate_query(problem: Problem) -> None:
-    """Raise PlanningError naming the problem if start or goal is unusable."""
+def validate_query(problem: Problem) -> bool:
+    """Raise PlanningError naming the problem if start or goal is unusable.
+
+    Returns:
+      True when start and goal pass the fast disc cover; False when one of them passes only the
+      exact footprint test (it lies in the cover's conservative band): then the search must use
+      the exact test from the start.
+    """
+    fast = True
     sc = problem.scenario
     for name, pose in (("start", sc.start), ("goal", sc.goal)):
         pose = np.asarray(pose, dtype=np.float64)
@@ -164,14 +179,9 @@ def validate_query(problem: Problem) -> None:
             if not footprint_clear(sc, pose):
                 raise PlanningError(f"{where} is in collision: the car's body overlaps an obstacle "
                                     f"or leaves the map")
-            band = conservative_band_m(problem)
-            raise PlanningError(f"{where} is clear of obstacles but closer to one than the collision "
-                                f"model allows (up to {band:.2f} m): use a finer map resolution_m or "
-                                f"more discs (motion.disc_rows / disc_cols)")
-
-
-def conservative_band_m(problem: Problem) -> float:
-    """Largest clearance the disc cover may demand beyond the exact footprint [m]."""
-    d = disc_cover(problem.vehicle, problem.motion)
-    res = problem.grid.resolution_m
-    return max(d.lateral_overhang_m, d.end_overhang_m) + res * math.sqrt(2.0) + problem.motion.margin_m
+            if not bool(exact.poses_clear(problem.footprint, np.asarray(pose, np.float32)[None],
+                                          problem.motion.margin_m)[0]):
+                raise PlanningError(f"{where} is clear of obstacles but closer to one than the "
+                                    f"{problem.motion.margin_m:g} m margin (motion.margin_m)")
+            fast = False
+    return fast

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import analytic, heuristics, reeds_shepp
+from nhastar_jax import analytic, exact, heuristics, reeds_shepp
 from nhastar_jax.config import PlannerConfig, SearchConfig
 from nhastar_jax.guidance import Guidance, prune_mask
 from nhastar_jax.motion import Costs, Grid, Primitives, expand
@@ -88,6 +88,7 @@ class StepConsts(NamedTuple):
     dmap: jax.Array        # (H, W) distribution map (ones when unguided)
     tau: jax.Array
     prob: jax.Array
+    footprint: exact.Footprint | None   # the exact test of tight mode (None otherwise)
 
 
 _WIDTHS = {"pose": 3, "cost": 1, "f_h": 1, "h_rs": 1, "cell": 1, "keep": 1, "pruned": 1}
@@ -120,16 +121,20 @@ def _unpack_expansion(a: np.ndarray) -> Expansion:
 
 @functools.lru_cache(maxsize=64)
 def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: bool, guided: bool,
-              batch: int = 1):
+              batch: int = 1, tight: bool = False):
     """The per-expansion jitted function `(StepConsts, packed NodeInput) -> packed Expansion`.
 
     With `batch` > 1 it expands that many nodes at once (packed inputs (batch, 5 + A), outputs
-    (batch, A, 9)): the step vmapped over nodes, as `motion.expand_batch` is. Static values are
+    (batch, A, 9)): the step vmapped over nodes, as `motion.expand_batch` is. With `tight`, an
+    action the disc cover rejects is kept when the exact footprint test clears all its
+    sub-poses (`exact.poses_clear`). Static values are
     closed over here, so the step compiles once per configuration and map shape; cost weights,
     goal and maps are traced.
     """
     def step(k: StepConsts, node: NodeInput) -> Expansion:
         succ = expand(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
+        if tight:
+            succ = succ._replace(valid=succ.valid | exact.poses_clear(k.footprint, succ.path).all(-1))
         p = succ.pose
         h_rs = heuristics.rs_lookup(k.rs_table, p, k.goal, turn_radius_m)
         h = jnp.zeros(p.shape[0], jnp.float32)
@@ -154,7 +159,8 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
     return jax.jit(hybrid_astar_step)
 
 
-def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | None) -> StepConsts:
+def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | None,
+            tight: bool = False) -> StepConsts:
     sc = problem.scenario
     if guidance is not None:
         dmap = jnp.asarray(guidance.dmap, jnp.float32)
@@ -164,13 +170,14 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
         tau, prob = jnp.float32(0.0), jnp.float32(0.0)
     return StepConsts(problem.prims, problem.grid, hmap, rs_table(), jnp.asarray(sc.goal, jnp.float32),
                       jax.tree_util.tree_map(jnp.float32, config.costs),
-                      jnp.float32(config.search.heuristic_weight), dmap, tau, prob)
+                      jnp.float32(config.search.heuristic_weight), dmap, tau, prob,
+                      problem.footprint if tight else None)    # its shapes vary by map: only when used
 
 
-def _step_for(problem: Problem, config: PlannerConfig, guided: bool):
+def _step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False):
     s = config.search
     return make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_rs, s.use_holonomic, guided,
-                     s.pop_batch)
+                     s.pop_batch, tight)
 
 
 @functools.lru_cache(maxsize=1)
@@ -184,28 +191,30 @@ def holonomic_map(problem: Problem, config: PlannerConfig) -> heuristics.HoloMap
     return heuristics.holonomic_map(problem.holo_blocked, sc.origin, config.search.holo_cell_m, sc.goal[:2])
 
 
-def _shot_for(problem: Problem, config: PlannerConfig):
+def _shot_for(problem: Problem, config: PlannerConfig, tight: bool = False):
     s, v = config.search, problem.vehicle
     fn = analytic.make_shot(v.min_turn_radius_m, v.max_steer_rad, config.motion.substep_m,
-                            s.analytic_paths, s.analytic_max_m)
+                            s.analytic_paths, s.analytic_max_m, tight)
     consts = analytic.ShotConsts(problem.prims, problem.grid, jnp.asarray(problem.scenario.goal, jnp.float32),
-                                 jax.tree_util.tree_map(jnp.float32, config.costs))
+                                 jax.tree_util.tree_map(jnp.float32, config.costs),
+                                 problem.footprint if tight else None)
     return lambda pose, prev_dir, prev_steer: analytic.shot_jax(
         fn, consts, v.min_turn_radius_m, config.motion.substep_m, pose, prev_dir, prev_steer)
 
 
-def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None) -> None:
+def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None, tight: bool = False) -> None:
     """Compile every jitted function the search will call for this problem, before the clock."""
-    key = (guidance is not None, dataclasses.astuple(config.search), config.motion, problem.cells)
+    key = (guidance is not None, dataclasses.astuple(config.search), config.motion, problem.cells, tight)
     if key in problem.warmed:
         return
     hmap = holonomic_map(problem, config)
-    step = _step_for(problem, config, guidance is not None)
+    step = _step_for(problem, config, guidance is not None, tight)
     n_act = int(problem.prims.steer.shape[0])
     node = _pack_node(NodeInput(problem.scenario.start, 0.0, 0.0, np.zeros(n_act, np.float32)))
     batch = config.search.pop_batch
-    np.asarray(step(_consts(problem, config, hmap, guidance), node if batch == 1 else np.tile(node, (batch, 1))))
-    _shot_for(problem, config)(problem.scenario.start, 0.0, 0.0)
+    np.asarray(step(_consts(problem, config, hmap, guidance, tight),
+                    node if batch == 1 else np.tile(node, (batch, 1))))
+    _shot_for(problem, config, tight)(problem.scenario.start, 0.0, 0.0)
     problem.warmed.add(key)
 
 
@@ -226,21 +235,22 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
     Raises:
       PlanningError: start or goal off the map, non-finite or in collision.
     """
-    validate_query(problem)
+    tight = not validate_query(problem)       # start or goal only clear by the exact test
     n_act = int(problem.prims.steer.shape[0])
     order = None if action_order is None else np.asarray(action_order, dtype=np.int64)
     if order is not None and sorted(order.tolist()) != list(range(n_act)):
         raise ValueError(f"action_order must be a permutation of 0..{n_act - 1}")
-    warmup(problem, config, guidance)
+    warmup(problem, config, guidance, tight)
     s = config.search
-    result = _search(problem, config, guidance, seed, order, s.max_expansions, s.time_limit_s)
+    result = _search(problem, config, guidance, seed, order, s.max_expansions, s.time_limit_s, tight)
     if guidance is not None and not result.success and fallback:
-        result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided")
+        result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided", tight)
         result.fallback = True
     if not result.success and result.reason.endswith("open list exhausted") and s.refine_cells:
         fine = refined(problem, config)
         result = _then(result, fine, config, None if result.fallback else guidance, seed, order,
-                       f"no path with {s.xy_cell_m:g} m cells", f"with {fine.cells.xy_cell_m:g} m cells")
+                       f"no path with {s.xy_cell_m:g} m cells" + (" and the exact test" if tight else ""),
+                       f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test", True)
     return result
 
 
@@ -252,13 +262,13 @@ def refined(problem: Problem, config: PlannerConfig) -> Problem:
 
 
 def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, seed, order,
-          why: str, label: str) -> PlanResult:
+          why: str, label: str, tight: bool) -> PlanResult:
     """A second search with what is left of the budget, reported together with the first."""
     s = config.search
     spent = first.time_s - (first.inference_time_s or 0.0)
-    warmup(problem, config, guidance)
+    warmup(problem, config, guidance, tight)
     second = _search(problem, config, guidance, seed, order, max(0, s.max_expansions - first.expanded_nodes),
-                     max(0.0, s.time_limit_s - spent))
+                     max(0.0, s.time_limit_s - spent), tight)
     second.reason = f"{why} ({first.reason}); {label}: {second.reason}"
     for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
               "heuristic_time_s", "search_time_s", "pruned_successors"):
@@ -297,17 +307,19 @@ class _Nodes:
 
 
 def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, seed: int,
-            order: np.ndarray | None, max_expansions: int, time_limit_s: float) -> PlanResult:
-    """One run of Algorithm 1 (with Algorithm 2's pruning when `guidance` is given)."""
+            order: np.ndarray | None, max_expansions: int, time_limit_s: float,
+            tight: bool = False) -> PlanResult:
+    """One run of Algorithm 1 (with Algorithm 2's pruning when `guidance` is given); `tight`
+    adds the exact footprint test where the disc cover rejects a motion."""
     sc, s = problem.scenario, config.search
     goal = np.asarray(sc.goal, np.float64)
     t0 = time.perf_counter()
     hmap = holonomic_map(problem, config)
     hmap.cost.block_until_ready()
     t_heur = time.perf_counter() - t0
-    step = _step_for(problem, config, guidance is not None)
-    consts = _consts(problem, config, hmap, guidance)
-    shoot = _shot_for(problem, config)
+    step = _step_for(problem, config, guidance is not None, tight)
+    consts = _consts(problem, config, hmap, guidance, tight)
+    shoot = _shot_for(problem, config, tight)
     rng = np.random.default_rng(seed)
     n_act = int(problem.prims.steer.shape[0])
     dir_tab = np.asarray(problem.prims.direction, np.float64).tolist()

@@ -138,3 +138,17 @@ def test_table1_aggregates_real_runs_and_figures_run(tmp_path, config):
     paths = evaluate.figures(guide, config_lib.load(), str(tmp_path), runs=2)
     assert len(paths) == 9 and all(os.path.getsize(p) > 10_000 for p in paths)
 
+
+
+@needs_model
+def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
+    from nhastar_jax import evaluate, report
+    guide = guidance.load_guide()
+    h = evaluate.heldout(guide, config_lib.load(), n=2, ablations=True, progress=False)
+    s = h["summary"]
+    assert s["n"] == 2 and set(s["planners"]) == {"hybrid", "neural", *evaluate.ABLATIONS}
+    for row in h["rows"]:
+        assert row["hybrid"]["valid"] and row["neural"]["valid"] and row["oracle"]["valid"]
+        assert row["neural"]["inference_time_s"] > 0 and row["oracle"]["inference_time_s"] == 0.0
+    text = report.results_block(guide.cfg, None, s)
+    assert "Held-out scenarios" in text and "| oracle |" in text

@@ -254,3 +254,25 @@ def test_core_and_guidance_import_no_training_code(modules):
             "'nhastar_jax.checkpoint', 'nhastar_jax.cvae') if m in sys.modules]; print(bad); assert not bad")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_exact_footprint_test_agrees_with_shapely():
+    from nhastar_jax import exact
+    rng = np.random.default_rng(21)
+    polys = [sg.Polygon(p) for p in LOT.obstacles]
+    inside = np.asarray(geometry.distance_field((150, 250), (0, 0), 0.1, list(LOT.obstacles))) <= 0
+    fp = exact.make_footprint(LOT.obstacles, (), inside, (0, 0), (25, 15), 0.1, VEH, PRIMS, MOT)
+    poses = np.c_[rng.uniform(0, 25, 3000), rng.uniform(0, 15, 3000), rng.uniform(-math.pi, math.pi, 3000)]
+    d = 0.05
+    got = np.asarray(exact.poses_clear(fp, jnp.asarray(poses, jnp.float32), d))
+    bounds = sg.box(0, 0, 25, 15)
+    disagree = 0
+    for pose, ok in zip(poses, got):
+        body = sg.Polygon(_body_rect(pose)).buffer(d, join_style=2)        # the grown rectangle
+        truth = bounds.contains(body) and not any(body.intersects(p) for p in polys)
+        if ok != truth:
+            # float32 may only disagree within a hair of contact
+            gap = min([body.distance(p) for p in polys] + [body.exterior.distance(bounds.exterior)])
+            assert gap < 1e-3, (pose, ok, truth, gap)
+            disagree += 1
+    assert got.sum() > 300 and disagree <= 3

@@ -41,7 +41,6 @@ def _with(sc, **kw):
     ("start", [40.0, 5.0, 0.0], "start (40.00, 5.00) is off the map"),
     ("goal", [12.0, -3.0, 0.0], "goal (12.00, -3.00) is off the map"),
     ("start", [1.5, 12.0, 0.0], "start (1.50, 12.00, 0.0 deg) is in collision: the car's body overlaps"),
-    ("start", [6.0, 6.2, math.pi / 2], "is clear of obstacles but closer to one than the collision model allows"),
     ("goal", [float("nan"), 5.0, 0.0], "goal pose must be 3 finite numbers"),
 ])
 def test_bad_queries_raise_clear_errors(field, pose, needle, config):
@@ -64,7 +63,8 @@ def test_enclosed_goal_ends_with_open_list_exhausted(config):
     r = search.plan(pr, config)
     # the obstacle-aware heuristic already knows: every successor has infinite cost-to-go
     assert not r.success and len(r.path) == 0
-    assert r.reason == "no path with 2 m cells (open list exhausted); with 1 m cells: open list exhausted"
+    assert r.reason == ("no path with 2 m cells (open list exhausted); with 1 m cells and the exact "
+                        "footprint test: open list exhausted")
     assert r.expanded_nodes == 2                      # the start, once per cell size
     blind = dataclasses.replace(config, search=dataclasses.replace(config.search, use_holonomic=False))
     r = search.plan(pr, blind)
@@ -185,3 +185,16 @@ def test_batched_pops_give_valid_paths_and_respect_the_budget(fixed_problems, co
         batched.search, max_expansions=6, analytic_every_m=1000.0, refine_cells=False))
     r = search.plan(fixed_problems[4], tight)
     assert not r.success and r.expanded_nodes == 6 and r.reason == "expansion budget reached (6)"
+
+
+def test_start_in_the_covers_band_plans_with_the_exact_test(config):
+    # 0.1 m from a parked car: the disc cover rejects it, the exact footprint clears it
+    sc = _with(world.load_fixed_scenario(1), start=np.array([6.0, 6.2, math.pi / 2]))
+    pr = search.prepare(sc, config)
+    assert not problem.check_poses(pr.prims, pr.grid, sc.start[None])[0] and world.footprint_clear(sc, sc.start)
+    r = search.plan(pr, config)
+    assert r.success and checker.check_path(sc, r.path).ok
+    # closer than the margin: refused, saying so
+    touching = _with(sc, start=np.array([6.0, 6.29, math.pi / 2]))
+    with pytest.raises(search.PlanningError, match="closer to one than the 0.02 m margin|is in collision"):
+        search.plan(search.prepare(touching, config), config)

@@ -1,0 +1,117 @@
+"""Exact footprint test in JAX: the body rectangle against every obstacle edge (separating axes).
+
+The disc cover (`motion`) is fast and conservative; this test is exact up to a stated
+clearance and is what the search falls back to in tight places, so that no solution is lost to
+the cover's conservatism. A pose is clear when its rectangle, grown by `clearance_m`, lies
+inside the map, crosses no obstacle edge (polygon edges and sensor polylines; a separating-axis
+test per edge on the rectangle's two axes and the edge's normal) and is not inside a polygon (its
+centre pixel; with no edge crossed, the rectangle is wholly inside or wholly outside each polygon,
+and a centre pixel that straddled an edge would put that edge within the rectangle).
+
+`clearance_m` = the motion config's margin plus half the largest distance a body corner travels
+between two checked sub-poses, so a path whose sub-poses pass is clear in between as well.
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from nhastar_jax import geometry
+from nhastar_jax.motion import MotionConfig, Primitives, Vehicle
+
+#: Padding edges sit here (far outside any map): they never touch a rectangle.
+_FAR = 1.0e7
+
+
+@struct.dataclass
+class Footprint:
+    """Exact model of one map for one vehicle."""
+    a: jax.Array              # (E, 2) edge start points [m], padded to a multiple of 16
+    b: jax.Array              # (E, 2) edge end points [m]
+    inside: jax.Array         # (H, W) bool: pixel centre inside an obstacle polygon
+    origin_xy: jax.Array      # (2,) map lower-left corner [m]
+    upper_xy: jax.Array       # (2,) map upper-right corner [m]
+    resolution_m: float = struct.field(pytree_node=False)
+    rear_m: float = struct.field(pytree_node=False)
+    front_m: float = struct.field(pytree_node=False)
+    half_width_m: float = struct.field(pytree_node=False)
+    clearance_m: float = struct.field(pytree_node=False)
+
+
+def corner_travel_m(vehicle: Vehicle, prims: Primitives) -> float:
+    """Largest distance a body corner moves between two consecutive checked sub-poses [m]."""
+    lp = np.asarray(prims.local_poses, np.float64)                       # (A, K, 3)
+    lp = np.concatenate([np.zeros((lp.shape[0], 1, 3)), lp], axis=1)    # the node itself first
+    front = vehicle.length_m - vehicle.rear_overhang_m
+    corners = np.array([[-vehicle.rear_overhang_m, -vehicle.width_m / 2], [front, -vehicle.width_m / 2],
+                        [front, vehicle.width_m / 2], [-vehicle.rear_overhang_m, vehicle.width_m / 2]])
+    c, s = np.cos(lp[..., 2])[..., None], np.sin(lp[..., 2])[..., None]
+    x = lp[..., 0, None] + c * corners[:, 0] - s * corners[:, 1]
+    y = lp[..., 1, None] + s * corners[:, 0] + c * corners[:, 1]
+    return float(np.hypot(np.diff(x, axis=1), np.diff(y, axis=1)).max())
+
+
+def make_footprint(obstacles, polylines, inside: np.ndarray, origin_xy, size_xy, resolution_m: float,
+                   vehicle: Vehicle, prims: Primitives, motion: MotionConfig) -> Footprint:
+    """The exact model of a map: its obstacle edges, polygon interiors and bounds."""
+    edges = []
+    for poly in obstacles:
+        poly = np.asarray(poly, np.float64)
+        edges += list(zip(poly, np.roll(poly, -1, axis=0)))
+    for line in polylines:
+        line = np.asarray(line, np.float64)
+        edges += list(zip(line[:-1], line[1:]))
+    n = max(16, 16 * math.ceil(len(edges) / 16))
+    a = np.full((n, 2), _FAR)
+    b = np.full((n, 2), _FAR)
+    if edges:
+        a[:len(edges)] = [e[0] for e in edges]
+        b[:len(edges)] = [e[1] for e in edges]
+    origin = np.asarray(origin_xy, np.float64)
+    return Footprint(a=jnp.asarray(a, jnp.float32), b=jnp.asarray(b, jnp.float32),
+                     inside=jnp.asarray(inside, bool), origin_xy=jnp.asarray(origin, jnp.float32),
+                     upper_xy=jnp.asarray(origin + np.asarray(size_xy, np.float64), jnp.float32),
+                     resolution_m=float(resolution_m), rear_m=float(vehicle.rear_overhang_m),
+                     front_m=float(vehicle.length_m - vehicle.rear_overhang_m),
+                     half_width_m=0.5 * float(vehicle.width_m),
+                     clearance_m=float(motion.margin_m + 0.5 * corner_travel_m(vehicle, prims)))
+
+
+def poses_clear(fp: Footprint, poses: jax.Array, clearance_m: float | None = None) -> jax.Array:
+    """(..., 3) rear-axle poses -> (...) bool: the rectangle grown by the clearance is clear."""
+    d = fp.clearance_m if clearance_m is None else clearance_m
+    lo_u, hi_u, lo_v, hi_v = -fp.rear_m - d, fp.front_m + d, -fp.half_width_m - d, fp.half_width_m + d
+    x, y, th = poses[..., 0, None], poses[..., 1, None], poses[..., 2, None]
+    c, s = jnp.cos(th), jnp.sin(th)
+
+    def local(p):                                                       # (E, 2) -> (..., E)
+        dx, dy = p[:, 0] - x, p[:, 1] - y
+        return c * dx + s * dy, -s * dx + c * dy
+    ua, va = local(fp.a)
+    ub, vb = local(fp.b)
+    sep_u = (jnp.maximum(ua, ub) < lo_u) | (jnp.minimum(ua, ub) > hi_u)
+    sep_v = (jnp.maximum(va, vb) < lo_v) | (jnp.minimum(va, vb) > hi_v)
+    nu, nv = va - vb, ub - ua                                           # the edge's normal
+    edge_p = nu * ua + nv * va
+    cp = jnp.stack([nu * cu + nv * cv for cu in (lo_u, hi_u) for cv in (lo_v, hi_v)], axis=-1)
+    sep_n = (cp.max(-1) < edge_p) | (cp.min(-1) > edge_p)
+    no_edge = jnp.all(sep_u | sep_v | sep_n, axis=-1)
+    # corners inside the map
+    cu = jnp.array([lo_u, hi_u, hi_u, lo_u])
+    cv = jnp.array([lo_v, lo_v, hi_v, hi_v])
+    px, py = x + c * cu - s * cv, y + s * cu + c * cv                   # (..., 4)
+    in_map = jnp.all((px >= fp.origin_xy[0]) & (px <= fp.upper_xy[0]) &
+                     (py >= fp.origin_xy[1]) & (py <= fp.upper_xy[1]), axis=-1)
+    # centre not inside a polygon
+    centre_u, centre_v = 0.5 * (fp.front_m - fp.rear_m), 0.0
+    cx = poses[..., 0] + jnp.cos(poses[..., 2]) * centre_u - jnp.sin(poses[..., 2]) * centre_v
+    cy = poses[..., 1] + jnp.sin(poses[..., 2]) * centre_u + jnp.cos(poses[..., 2]) * centre_v
+    row, col, _ = geometry.pixel_index(jnp.stack([cx, cy], -1), fp.origin_xy, fp.resolution_m,
+                                       fp.inside.shape, jnp)
+    outside_obstacles = ~fp.inside[row, col]
+    finite = jnp.all(jnp.isfinite(poses), axis=-1)
+    return no_edge & in_map & outside_obstacles & finite
