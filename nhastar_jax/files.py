@@ -33,6 +33,9 @@ def check_output(path: str, what: str = "output", formats: tuple | None = None,
         raise OutputError(f"{what}: empty path")
     if os.path.isdir(path) and not allow_dir:
         raise OutputError(f"{path}: {what} path is a directory")
+    if os.path.exists(path) and not (os.path.isfile(path) or os.path.isdir(path)):
+        # a device or a pipe (e.g. /dev/full): renaming a temporary file over it would replace it
+        raise OutputError(f"{path}: {what} path is not a regular file")
     if formats is not None:
         ext = os.path.splitext(path)[1].lower().lstrip(".")
         if ext not in formats:

@@ -201,3 +201,9 @@ def test_non_finite_loss_stops_with_clear_message(tmp_path):
     data["split"][:] = 0
     with pytest.raises(training.TrainingError, match="non-finite loss"):
         training.train_and_evaluate(small_exp(batch_size=24, epochs=1), data, str(tmp_path / "nan"), **QUIET)
+
+
+def test_export_from_refuses_an_inference_checkpoint(tmp_path):
+    m = _saved(tmp_path)
+    with pytest.raises(checkpoint.CheckpointError, match="--export-from needs a training checkpoint"):
+        training.export_model(str(m), str(tmp_path / "out"), _data_dict(), "d.npz")

@@ -120,6 +120,7 @@ def bad_cases(tmp_path):
         (["--scenario", 1, "--plot", tmp_path / "noext"], "needs one of the extensions .png, .pdf, .svg"),
         (["--scenario", 1, "--plot", tmp_path / "p.xyz"], "not .xyz"),
         (["--scenario", 1, "--json", tmp_path / "adir"], "path is a directory"),
+        (["--scenario", 1, "--json", "/dev/full"], "/dev/full: --json path is not a regular file"),
         (["--scenario", 1, "--json", tmp_path / "afile" / "p.json"], "is a file, not a directory"),
         (["--scenario", 1, "--planner", "neural", "--checkpoint", tmp_path / "none"], "no checkpoint there"),
         (["--scenario-file", _scenario_file(tmp_path, start={"x": 1.5, "y": 12.0, "heading_deg": 0.0})], "is in collision"),
