@@ -74,18 +74,20 @@ def shot_np(problem: Problem, costs: Costs, n_words: int, substep_m: float, pose
 
 
 def reconstruct(problem: Problem, chain_poses: np.ndarray, chain_dir: np.ndarray,
-                chain_steer: np.ndarray, shot: Shot, n_substeps: int, step_m: float) -> np.ndarray:
+                chain_steer: np.ndarray, shot: Shot, chain_length: np.ndarray,
+                substep_m: float) -> np.ndarray:
     """Dense path (N, 4) of x, y, heading, direction from the start through the chain and shot.
 
     Args:
       chain_poses: (M + 1, 3) poses of the start and the M nodes on the way to the shot's node.
-      chain_dir, chain_steer: (M,) the action that reached each of those M nodes.
+      chain_dir, chain_steer, chain_length: (M,) the action that reached each of those M nodes
+        and its arc length [m] (sampled at most substep_m apart).
     """
     veh = problem.vehicle
-    k = n_substeps
-    s = step_m * np.arange(1, k + 1) / k
     rows = []
-    for (px, py, pth), d, delta in zip(chain_poses[:-1], chain_dir, chain_steer):
+    for (px, py, pth), d, delta, length in zip(chain_poses[:-1], chain_dir, chain_steer, chain_length):
+        k = max(1, math.ceil(length / substep_m - 1e-9))
+        s = length * np.arange(1, k + 1) / k
         local = arc_poses(np.full(k, delta), np.full(k, d), s, veh.wheelbase_m)
         c, sn = math.cos(pth), math.sin(pth)
         x = px + c * local[:, 0] - sn * local[:, 1]

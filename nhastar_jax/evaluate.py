@@ -128,13 +128,15 @@ def heldout_scenarios(n: int, exp: Experiment, random_heading_fraction: float = 
     (which only has 0 and 180 degrees).
     """
     check = problem.make_pose_check(exp.planner)
-    out = []
-    for i in range(n):
-        rng = np.random.default_rng([EVAL_STREAM, i, EVAL_TAG])
-        heading = float(rng.uniform(-math.pi, math.pi)) if rng.random() < random_heading_fraction else None
-        out.append(world.sample_scenario(rng, exp.lot, vehicle=exp.vehicle, pose_ok=check,
-                                         start_heading=heading, name=f"eval-{i}"))
-    return out
+    return [heldout_scenario(i, exp, check, random_heading_fraction) for i in range(n)]
+
+
+def heldout_scenario(i: int, exp: Experiment, check=None, random_heading_fraction: float = 0.5):
+    """Held-out scenario i (see `heldout_scenarios`)."""
+    rng = np.random.default_rng([EVAL_STREAM, i, EVAL_TAG])
+    heading = float(rng.uniform(-math.pi, math.pi)) if rng.random() < random_heading_fraction else None
+    return world.sample_scenario(rng, exp.lot, vehicle=exp.vehicle, pose_ok=check or problem.make_pose_check(exp.planner),
+                                 start_heading=heading, name=f"eval-{i}")
 
 
 def oracle_map(pr: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarray:

@@ -76,6 +76,8 @@ class MotionConfig:
       disc_rows, disc_cols: lattice of covering discs across and along the body. 1 x 4 is
         fast; tight cases (TPCAP) want a finer cover such as 4 x 12 on a 0.05 m grid.
       margin_m: guaranteed clearance of every accepted pose.
+      short_step_m: near obstacles (a node none of whose full arcs is free) each action is cut
+        to its longest free prefix of a multiple of this length; 0 turns it off.
     """
     step_m: float = 2.5
     substep_m: float = 0.1
@@ -83,6 +85,7 @@ class MotionConfig:
     disc_rows: int = 1
     disc_cols: int = 4
     margin_m: float = 0.02
+    short_step_m: float = 0.5
 
     def problems(self) -> list[tuple[str, str]]:
         out = []
@@ -98,6 +101,11 @@ class MotionConfig:
             out.append(("disc_rows", f"disc_rows and disc_cols must be >= 1 with at most {MAX_DISCS} discs"))
         if not self.margin_m >= 0:
             out.append(("margin_m", "must be >= 0"))
+        if not 0 <= self.short_step_m < self.step_m:
+            out.append(("short_step_m", "must lie in [0, step_m)"))
+        elif self.short_step_m > 0 and abs(self.short_step_m / (self.step_m / self.n_substeps) -
+                                           round(self.short_step_m / (self.step_m / self.n_substeps))) > 1e-6:
+            out.append(("short_step_m", "must be a whole number of substeps (step_m / n_substeps)"))
         return out
 
     @property

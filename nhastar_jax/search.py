@@ -21,7 +21,14 @@ import numpy as np
 from nhastar_jax import analytic, exact, heuristics, reeds_shepp
 from nhastar_jax.config import PlannerConfig, SearchConfig
 from nhastar_jax.guidance import Guidance, prune_mask
-from nhastar_jax.motion import Costs, Grid, Primitives, expand
+from nhastar_jax.motion import (
+    Costs,
+    Grid,
+    Primitives,
+    expand,
+    many_poses_free,
+    segment_cost,
+)
 from nhastar_jax.problem import (
     CellLayout,
     PlanningError,
@@ -74,6 +81,7 @@ class Expansion(NamedTuple):
     cell: jax.Array        # (A,) closed-list cell id
     keep: jax.Array        # (A,) collision-free, finite heuristic and not pruned
     pruned: jax.Array      # (A,) removed by Algorithm 2
+    length: jax.Array      # (A,) arc length of the action [m]: step_m, or shorter near obstacles
 
 
 class StepConsts(NamedTuple):
@@ -91,7 +99,7 @@ class StepConsts(NamedTuple):
     footprint: exact.Footprint | None   # the exact test of tight mode (None otherwise)
 
 
-_WIDTHS = {"pose": 3, "cost": 1, "f_h": 1, "h_rs": 1, "cell": 1, "keep": 1, "pruned": 1}
+_WIDTHS = {"pose": 3, "cost": 1, "f_h": 1, "h_rs": 1, "cell": 1, "keep": 1, "pruned": 1, "length": 1}
 
 
 def _pack_node(node: NodeInput) -> np.ndarray:
@@ -116,18 +124,20 @@ def _unpack_expansion(a: np.ndarray) -> Expansion:
         cols[k] = a[:, i] if w == 1 else a[:, i:i + w]
         i += w
     return Expansion(cols["pose"], cols["cost"], cols["f_h"], cols["h_rs"],
-                     cols["cell"].astype(np.int64), cols["keep"] > 0.5, cols["pruned"] > 0.5)
+                     cols["cell"].astype(np.int64), cols["keep"] > 0.5, cols["pruned"] > 0.5, cols["length"])
 
 
 @functools.lru_cache(maxsize=64)
 def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: bool, guided: bool,
-              batch: int = 1, tight: bool = False):
+              batch: int = 1, tight: bool = False, short_substeps: int = 0):
     """The per-expansion jitted function `(StepConsts, packed NodeInput) -> packed Expansion`.
 
     With `batch` > 1 it expands that many nodes at once (packed inputs (batch, 5 + A), outputs
     (batch, A, 9)): the step vmapped over nodes, as `motion.expand_batch` is. With `tight`, an
     action the disc cover rejects is kept when the exact footprint test clears all its
-    sub-poses (`exact.poses_clear`). Static values are
+    sub-poses (`exact.poses_clear`). With `short_substeps` = m > 0, a node none of whose
+    full-length actions is free gets, for each action, its longest free prefix of a multiple of
+    m sub-poses instead (shorter arcs where the full ones all collide). Static values are
     closed over here, so the step compiles once per configuration and map shape; cost weights,
     goal and maps are traced.
     """
@@ -135,6 +145,10 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
         succ = expand(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
         if tight:
             succ = succ._replace(valid=succ.valid | exact.poses_clear(k.footprint, succ.path).all(-1))
+        length = jnp.full(succ.cost.shape, k.prims.step_m, jnp.float32)
+        if short_substeps:
+            succ, length = jax.lax.cond(jnp.any(succ.valid), lambda: (succ, length),
+                                        lambda: _prefixes(k, node, succ, short_substeps, tight))
         p = succ.pose
         h_rs = heuristics.rs_lookup(k.rs_table, p, k.goal, turn_radius_m)
         h = jnp.zeros(p.shape[0], jnp.float32)
@@ -148,7 +162,8 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
             pruned = keep & prune_mask(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2],
                                        k.tau, k.prob, node.uniform)
             keep = keep & ~pruned
-        return Expansion(p, succ.cost, k.weight * h, h_rs, cells.cell_of(p, k.grid.origin_xy, jnp), keep, pruned)
+        return Expansion(p, succ.cost, k.weight * h, h_rs, cells.cell_of(p, k.grid.origin_xy, jnp), keep, pruned,
+                         length)
 
     def one(k: StepConsts, packed: jax.Array) -> jax.Array:
         return _pack_expansion(step(k, _unpack_node(packed)))
@@ -157,6 +172,22 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
         return one(k, packed) if batch == 1 else jax.vmap(one, in_axes=(None, 0))(k, packed)
 
     return jax.jit(hybrid_astar_step)
+
+
+def _prefixes(k: StepConsts, node: NodeInput, succ, m: int, tight: bool):
+    """Each action's longest free prefix of a multiple of `m` sub-poses, as a successor."""
+    free = many_poses_free(k.prims, k.grid, succ.path)                    # (A, K)
+    if tight:
+        free = free | exact.poses_clear(k.footprint, succ.path)
+    n_free = jnp.sum(jnp.cumprod(free, axis=1), axis=1)                  # free sub-poses from the start
+    n_use = (n_free // m) * m                                            # (A,) multiple of m
+    n_sub = succ.path.shape[1]
+    pose = jnp.take_along_axis(succ.path, jnp.clip(n_use - 1, 0, n_sub - 1)[:, None, None], axis=1)[:, 0]
+    length = n_use * (k.prims.step_m / n_sub)
+    cost = segment_cost(k.costs, length, k.prims.direction, k.prims.steer, node.prev_dir, node.prev_steer,
+                        k.prims.max_steer_rad)
+    ok = (n_use >= m) & jnp.all(jnp.isfinite(node.pose))
+    return succ._replace(pose=pose, cost=cost, valid=ok), length.astype(jnp.float32)
 
 
 def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | None,
@@ -176,8 +207,10 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
 
 def _step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False):
     s = config.search
+    m = config.motion
+    short = int(round(m.short_step_m / (m.step_m / m.n_substeps))) if m.short_step_m > 0 else 0
     return make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_rs, s.use_holonomic, guided,
-                     s.pop_batch, tight)
+                     s.pop_batch, tight, short)
 
 
 @functools.lru_cache(maxsize=1)
@@ -285,9 +318,11 @@ class _Nodes:
     """Search tree, one entry per node id: Python lists (the fastest per-item store in CPython)."""
 
     def __init__(self):
-        self.pose, self.g, self.parent, self.dir, self.steer, self.cell, self.h_rs = ([] for _ in range(7))
+        self.pose, self.g, self.parent, self.dir, self.steer, self.cell, self.h_rs, self.length = \
+            ([] for _ in range(8))
 
-    def add(self, pose, g, parent, direction, steer, cell, h_rs) -> int:
+    def add(self, pose, g, parent, direction, steer, cell, h_rs, length=0.0) -> int:
+        self.length.append(length)
         self.pose.append(pose)
         self.g.append(g)
         self.parent.append(parent)
@@ -384,15 +419,15 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             pruned += int(np.count_nonzero(e.pruned))
             kept = np.flatnonzero(e.keep) if order is None else order[e.keep[order]]
             g = nodes.g[nid]
-            poses, costs, f_h, cells, h_rs = (e.pose.tolist(), e.cost.tolist(), e.f_h.tolist(),
-                                              e.cell.tolist(), e.h_rs.tolist())
+            poses, costs, f_h, cells, h_rs, lengths = (e.pose.tolist(), e.cost.tolist(), e.f_h.tolist(),
+                                                       e.cell.tolist(), e.h_rs.tolist(), e.length.tolist())
             for a in kept.tolist():
                 c = cells[a]
                 g2 = g + costs[a]
                 if closed[c] or g2 >= best_g[c]:
                     continue
                 best_g[c] = g2
-                cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a])
+                cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a], lengths[a])
                 heapq.heappush(open_list, (g2 + f_h[a], cid))
 
     t_total = time.perf_counter() - t0
@@ -409,10 +444,10 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     path = analytic.reconstruct(problem, np.asarray([nodes.pose[i] for i in chain]),
                                 np.asarray([nodes.dir[i] for i in chain[1:]]),
                                 np.asarray([nodes.steer[i] for i in chain[1:]]), shot,
-                                config.motion.n_substeps, config.motion.step_m)
+                                np.asarray([nodes.length[i] for i in chain[1:]]), config.motion.substep_m)
     if len(path) < 2:                                  # start == goal: a trivial, valid path
         path = np.concatenate([path, path])
     switches = int(np.count_nonzero(np.diff(path[:, 3]) != 0))
     return PlanResult(success=True, reason=reason, path=path,
-                      path_length_m=(len(chain) - 1) * config.motion.step_m + shot.length_m,
+                      path_length_m=sum(nodes.length[i] for i in chain[1:]) + shot.length_m,
                       gear_switches=switches, cost=nodes.g[nid] + shot.cost, **common)

@@ -198,3 +198,20 @@ def test_start_in_the_covers_band_plans_with_the_exact_test(config):
     touching = _with(sc, start=np.array([6.0, 6.29, math.pi / 2]))
     with pytest.raises(search.PlanningError, match="closer to one than the 0.02 m margin|is in collision"):
         search.plan(search.prepare(touching, config), config)
+
+
+def test_short_arcs_where_every_full_arc_collides(config):
+    # held-out lot 105 starts at the right map edge, heading 119 deg: every 2.5 m primitive
+    # leaves the map or hits a car
+    from nhastar_jax import evaluate
+    sc = evaluate.heldout_scenario(105, config_lib.load())
+    pr = search.prepare(sc, config)
+    succ = search.expand(pr.prims, pr.grid, np.asarray(sc.start, np.float32), 0.0, 0.0, config.costs)
+    assert not np.asarray(succ.valid).any()
+    r = search.plan(pr, config)
+    assert r.success and checker.check_path(sc, r.path).ok
+    gaps = np.hypot(*np.diff(r.path[:, :2], axis=0).T)
+    assert gaps.max() <= config.motion.substep_m + 1e-6
+    off = dataclasses.replace(config, motion=dataclasses.replace(config.motion, short_step_m=0.0))
+    r0 = search.plan(search.prepare(sc, off), off)
+    assert not r0.success and r0.reason.endswith("open list exhausted")
