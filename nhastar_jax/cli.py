@@ -99,8 +99,7 @@ def result_json(label: str, planner: str, seed: int, sc: world.Scenario, r) -> d
 
 def user_errors() -> tuple:
     """The exception kinds that mean bad input or a bad artefact (reported, exit code 2)."""
-    from nhastar_jax import search
-    errors = [schema.ConfigError, problem.PlanningError, search.PlanningError]
+    errors = [schema.ConfigError, problem.PlanningError]     # search.PlanningError is the same class
     if "nhastar_jax.training" in sys.modules:
         errors.append(sys.modules["nhastar_jax.training"].TrainingError)
     return tuple(errors)

@@ -44,7 +44,8 @@ def run(pr: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = Non
 
 
 def strip(row: dict) -> dict:
-    return {k: v for k, v in row.items() if k != "result"}
+    """A row without its heavy objects (the PlanResult, the decoded map): what is reported."""
+    return {k: v for k, v in row.items() if k not in ("result", "dmap")}
 
 
 def neural_run(pr: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int = 0, **kw) -> dict:
@@ -169,7 +170,6 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
         neur = neural_run(pr, cfg, guide, seed)
         row = {"i": i, "start_heading_deg": math.degrees(sc.start[2]),
                "hybrid": strip(conv), "neural": strip(neur)}
-        row["neural"].pop("dmap")
         row["recall_of_hybrid_path"] = pose_recall(conv["result"].path, neur["dmap"], tau) \
             if conv["success"] and neur["dmap"] is not None else math.nan
         if ablations:
@@ -177,10 +177,8 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
             row["constant"] = strip(run(pr, cfg, Guidance(np.zeros(sc.shape_hw, np.float32), tau, p), seed))
             for q in (0.5, 1.0):
                 row[f"neural_p{q}"] = strip(neural_run(pr, cfg, guide, seed, prob=q))
-                row[f"neural_p{q}"].pop("dmap")
             row["hybrid_weak"] = strip(run(pr, weak, None, seed))
             row["neural_weak"] = strip(neural_run(pr, weak, guide, seed))
-            row["neural_weak"].pop("dmap")
         rows.append(row)
     return {"rows": rows, "summary": summarise(rows, ablations)}
 
@@ -225,7 +223,6 @@ def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progr
             for sc, cfg in cases:
                 pr = problem.prepare(sc, cfg)
                 row = neural_run(pr, cfg, guide, seed) if guide is not None else run(pr, cfg, None, seed)
-                row.pop("dmap", None)
                 rows.append(strip(row))
                 bar.update(1)
             out[name] = {"rows": rows, "aggregate": aggregate(rows)}

@@ -107,9 +107,8 @@ def poses_clear(fp: Footprint, poses: jax.Array, clearance_m: float | None = Non
     in_map = jnp.all((px >= fp.origin_xy[0]) & (px <= fp.upper_xy[0]) &
                      (py >= fp.origin_xy[1]) & (py <= fp.upper_xy[1]), axis=-1)
     # centre not inside a polygon
-    centre_u, centre_v = 0.5 * (fp.front_m - fp.rear_m), 0.0
-    cx = poses[..., 0] + jnp.cos(poses[..., 2]) * centre_u - jnp.sin(poses[..., 2]) * centre_v
-    cy = poses[..., 1] + jnp.sin(poses[..., 2]) * centre_u + jnp.cos(poses[..., 2]) * centre_v
+    centre_u = 0.5 * (fp.front_m - fp.rear_m)                           # the centre is on the axis
+    cx, cy = poses[..., 0] + c[..., 0] * centre_u, poses[..., 1] + s[..., 0] * centre_u
     row, col, _ = geometry.pixel_index(jnp.stack([cx, cy], -1), fp.origin_xy, fp.resolution_m,
                                        fp.inside.shape, jnp)
     outside_obstacles = ~fp.inside[row, col]

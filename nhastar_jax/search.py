@@ -118,7 +118,7 @@ def _pack_expansion(e: Expansion) -> jax.Array:
 
 
 def _unpack_expansion(a: np.ndarray) -> Expansion:
-    """(A, 9) packed array -> Expansion of NumPy views (cells as ints, flags as bools)."""
+    """(A, sum of _WIDTHS) packed array -> Expansion of NumPy views (cells as ints, flags as bools)."""
     cols, i = {}, 0
     for k, w in _WIDTHS.items():
         cols[k] = a[:, i] if w == 1 else a[:, i:i + w]
@@ -133,7 +133,7 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
     """The per-expansion jitted function `(StepConsts, packed NodeInput) -> packed Expansion`.
 
     With `batch` > 1 it expands that many nodes at once (packed inputs (batch, 5 + A), outputs
-    (batch, A, 9)): the step vmapped over nodes, as `motion.expand_batch` is. With `tight`, an
+    (batch, A, sum of _WIDTHS)): the step vmapped over nodes, as `motion.expand_batch` is. With `tight`, an
     action the disc cover rejects is kept when the exact footprint test clears all its
     sub-poses (`exact.poses_clear`). With `short_substeps` = m > 0, a node none of whose
     full-length actions is free gets, for each action, its longest free prefix of a multiple of
