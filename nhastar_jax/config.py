@@ -139,12 +139,33 @@ class ModelConfig:
     code_dim: int = 32
     latent_dim: int = 32
     beta: float = 0.1
-    # "mean" averages the squared error over pixels (PyTorch's MSELoss default), "sum" is the
-    # squared norm. With "sum" the 0.1 * KL term is negligible next to ~37,500 pixel errors, z
-    # carries the trajectories and maps decoded from z ~ N(0, I) ignore the condition (seen in
-    # our first run: identical maps for every scenario); with "mean" the KL term keeps z
-    # uninformative and the decoder must read the condition.
+    # The reconstruction term. "l2" is the paper's squared error; "bce" is the Bernoulli
+    # log-likelihood of the (soft) target, the natural likelihood of a map of probabilities.
+    loss: str = "l2"
+    # "mean" averages the per-pixel term over pixels (PyTorch's MSELoss default), "sum" adds it
+    # up (a log-likelihood). With the paper's L2 "sum" makes 0.1 * KL negligible next to
+    # ~37,500 pixel errors: z carries the trajectory and maps decoded from z ~ N(0, I) ignore
+    # the condition (our first run); with "mean" the KL term keeps z nearly uninformative.
     rec_reduction: str = "mean"
+    # Weight of target mass in the BCE term (> 1 pays for the thin paths' few pixels).
+    pos_weight: float = 1.0
+    # The decoder's output pixel is output_stride x the map's: 1 is the paper's full-resolution
+    # decoder; 2 drops its last transposed convolution (a 0.2 m map, upsampled by repetition).
+    output_stride: int = 1
+    # log-variance of q(z | c, xi) = b - softplus(b - raw), b = logvar_max: linear below b (the
+    # KL's gradient, 0.5 (exp(logvar) - 1), never vanishes there), and smoothly capped above,
+    # so an eval-mode outlier cannot make exp(logvar) explode. Our first fixes clipped both
+    # sides (tanh, then a softplus std): the reconstruction drove the posterior to the lower
+    # clip early, whose vanishing gradient kept the KL stuck there (~126 nats, z unused).
+    logvar_max: float = 5.0
+    # Free bits (Kingma et al. 2016): each latent dimension's KL counts in the loss only above
+    # this many nats, so the encoder may spend up to that much on telling the paths apart
+    # without the KL term erasing it (posterior collapse: the decoder ignoring z). 0: plain KL.
+    free_bits: float = 0.0
+    # BatchNorm's running-statistics momentum. Flax's 0.99 averages over ~100 steps, four
+    # epochs of our 25-step epochs: the eval-mode statistics then lag a network that is still
+    # changing and the recognition encoder's outputs (mu, logvar) explode in eval mode.
+    bn_momentum: float = 0.9
 
     def problems(self):
         out = [(k, "must be at least 8") for k in ("height", "width") if getattr(self, k) < 8]
@@ -154,9 +175,26 @@ class ModelConfig:
             out.append(("channels", "must all be >= 1"))
         if not self.beta >= 0:
             out.append(("beta", "must be >= 0"))
+        if self.loss not in ("l2", "bce"):
+            out.append(("loss", "must be 'l2' or 'bce'"))
         if self.rec_reduction not in ("mean", "sum"):
             out.append(("rec_reduction", "must be 'mean' or 'sum'"))
+        if not self.pos_weight > 0:
+            out.append(("pos_weight", "must be positive"))
+        if self.output_stride not in (1, 2, 4) or 2 ** (len(self.channels) - 1) < self.output_stride:
+            out.append(("output_stride", "must be 1, 2 or 4, at most 2 ** (len(channels) - 1)"))
+        if not 0 < self.bn_momentum < 1:
+            out.append(("bn_momentum", "must lie in (0, 1)"))
+        if not self.free_bits >= 0:
+            out.append(("free_bits", "must be >= 0"))
+        if not self.logvar_max > 0:
+            out.append(("logvar_max", "must be positive"))
         return out
+
+    @property
+    def output_hw(self) -> tuple[int, int]:
+        """The decoder's output grid (the map's, divided by output_stride and rounded up)."""
+        return math.ceil(self.height / self.output_stride), math.ceil(self.width / self.output_stride)
 
     @property
     def bottleneck_hw(self) -> tuple[int, int]:
@@ -174,9 +212,19 @@ class TrainConfig:
     epochs: int = 18
     seed: int = 0
     flip_augment: bool = True
+    # What one training pair's target xi is: "single", one of the scenario's expert paths drawn
+    # at random each step (so z can tell the paths apart), or "union", all of them at once.
+    target: str = "single"
+    # Soft target exp(-d^2 / (2 sigma^2)) of the distance d to the path [m]; 0 keeps the
+    # dataset's binary trace.
+    target_sigma_m: float = 0.0
 
     def problems(self):
         out = []
+        if self.target not in ("single", "union"):
+            out.append(("target", "must be 'single' or 'union'"))
+        if not self.target_sigma_m >= 0:
+            out.append(("target_sigma_m", "must be >= 0"))
         if not self.learning_rate > 0:
             out.append(("learning_rate", "must be positive"))
         out += [(k, "must be at least 1") for k in ("batch_size", "epochs") if getattr(self, k) < 1]

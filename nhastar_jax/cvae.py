@@ -2,7 +2,8 @@
 
 Condition encoder  c -> conv16/32/64 (k4, s2, BN, ReLU) -> FC -> c~ (32)
 Recognition encoder (c, xi) -> same conv stack -> FC -> mu (32), FC -> log-variance (32)
-Decoder (c~, z) -> FC -> deconv 32/16/1 (k4, s2; BN, ReLU between) -> sigmoid -> crop to H x W
+Decoder (c~, z) -> FC -> deconv 32/16/1 (k4, s2; BN, ReLU between) -> logits -> crop to H x W
+        (with output_stride 2: deconv 32/1, a map of H/2 x W/2 pixels)
 
 The modules are plain NNX modules; training and inference use them functionally through
 `nnx.split` / `nnx.merge`, so a single-example forward pass can be `jax.vmap`-ed with
@@ -34,7 +35,7 @@ class ConvStack(nnx.Module):
         k = (cfg.kernel, cfg.kernel)
         self.convs = nnx.List([nnx.Conv(a, b, k, strides=(2, 2), padding="SAME", rngs=rngs)
                                for a, b in zip(chans[:-1], chans[1:])])
-        self.norms = nnx.List([nnx.BatchNorm(b, axis_name=BATCH_AXIS, rngs=rngs) for b in chans[1:]])
+        self.norms = nnx.List([nnx.BatchNorm(b, momentum=cfg.bn_momentum, axis_name=BATCH_AXIS, rngs=rngs) for b in chans[1:]])
 
     def __call__(self, x):
         for conv, norm in zip(self.convs, self.norms):
@@ -43,17 +44,21 @@ class ConvStack(nnx.Module):
 
 
 class Decoder(nnx.Module):
+    """(code, z) -> logits of the map on the output grid (cfg.output_hw)."""
+
     def __init__(self, cfg: ModelConfig, rngs: nnx.Rngs):
         self.cfg = cfg
         bh, bw = cfg.bottleneck_hw
         top = cfg.channels[-1]
         self.fc = nnx.Linear(cfg.code_dim + cfg.latent_dim, bh * bw * top, rngs=rngs)
-        outs = tuple(reversed(cfg.channels[:-1])) + (1,)          # 32, 16, 1
+        # Mirror of the encoder (32, 16, 1); output_stride 2 drops the last upsampling.
+        n_up = len(cfg.channels) - int(math.log2(cfg.output_stride))
+        outs = tuple(reversed(cfg.channels[:-1]))[:n_up - 1] + (1,)
         ins = (top,) + outs[:-1]
         k = (cfg.kernel, cfg.kernel)
         self.deconvs = nnx.List([nnx.ConvTranspose(a, b, k, strides=(2, 2), padding="SAME", rngs=rngs)
                                  for a, b in zip(ins, outs)])
-        self.norms = nnx.List([nnx.BatchNorm(b, axis_name=BATCH_AXIS, rngs=rngs) for b in outs[:-1]])
+        self.norms = nnx.List([nnx.BatchNorm(b, momentum=cfg.bn_momentum, axis_name=BATCH_AXIS, rngs=rngs) for b in outs[:-1]])
 
     def __call__(self, code, z):
         cfg = self.cfg
@@ -63,7 +68,7 @@ class Decoder(nnx.Module):
             x = deconv(x)
             if i < len(self.norms):
                 x = nnx.relu(self.norms[i](x))
-        return crop(jax.nn.sigmoid(x[..., 0]), cfg.height, cfg.width)
+        return crop(x[..., 0], *cfg.output_hw)
 
 
 def crop(x: jax.Array, height: int, width: int) -> jax.Array:
@@ -73,6 +78,48 @@ def crop(x: jax.Array, height: int, width: int) -> jax.Array:
     top-left corner.
     """
     return x[:height, :width]
+
+
+def soft_target(trace: jax.Array, sigma_px: float) -> jax.Array:
+    """(H, W) binary trace -> exp(-d^2 / (2 sigma^2)), d the pixel distance to the trace.
+
+    A grey-value dilation with a Gaussian structuring element, which is separable: the max
+    over rows of weighted column shifts of the max over columns. Exact for sigma_px > 0
+    (up to a 3-sigma radius, beyond which the target is 0).
+    """
+    x = jnp.asarray(trace, jnp.float32)
+    if sigma_px <= 0:
+        return x
+    r = int(math.ceil(3.0 * sigma_px))
+    h, w = x.shape
+    for axis, n in ((1, w), (0, h)):
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (r, r)
+        xp = jnp.pad(x, pad)
+        out = x
+        for d in range(-r, r + 1):
+            wgt = math.exp(-d * d / (2.0 * sigma_px ** 2))
+            out = jnp.maximum(out, wgt * jax.lax.slice_in_dim(xp, r + d, r + d + n, axis=axis))
+        x = out
+    return x
+
+
+def to_map(out: jax.Array, cfg: ModelConfig) -> jax.Array:
+    """Decoder output grid -> (H, W) map on the scenario grid (each output pixel repeated)."""
+    s = cfg.output_stride
+    if s > 1:
+        out = jnp.repeat(jnp.repeat(out, s, axis=0), s, axis=1)
+    return out[:cfg.height, :cfg.width]
+
+
+def target_on_output(xi: jax.Array, cfg: ModelConfig) -> jax.Array:
+    """(H, W) target -> the decoder's output grid: the max over each stride x stride block."""
+    s = cfg.output_stride
+    if s == 1:
+        return xi
+    oh, ow = cfg.output_hw
+    pad = jnp.pad(xi, ((0, oh * s - xi.shape[0]), (0, ow * s - xi.shape[1])))
+    return pad.reshape(oh, s, ow, s).max(axis=(1, 3))
 
 
 class CVAE(nnx.Module):
@@ -93,25 +140,39 @@ class CVAE(nnx.Module):
     def posterior(self, c, xi):
         """c: (H, W, 1), xi: (H, W) -> mu, logvar (latent_dim,)"""
         h = self.rec_enc(jnp.concatenate([c, xi[..., None]], axis=-1))
-        return self.mu_fc(h), self.logvar_fc(h)
+        b = self.cfg.logvar_max
+        return self.mu_fc(h), b - jax.nn.softplus(b - self.logvar_fc(h))
 
     def __call__(self, c, xi, eps):
-        """Training pass for one example: reconstruction, mu, logvar."""
+        """Training pass for one example: decoder output (logits), mu, logvar."""
         mu, logvar = self.posterior(c, xi)
         z = mu + jnp.exp(0.5 * logvar) * eps
         return self.decoder(self.condition_code(c), z), mu, logvar
 
     def generate(self, c, z):
-        """Test-time pass: only the condition encoder and the decoder."""
-        return self.decoder(self.condition_code(c), z)
+        """Test-time pass: only the condition encoder and the decoder; probabilities on the
+        output grid."""
+        return jax.nn.sigmoid(self.decoder(self.condition_code(c), z))
 
 
-def example_loss(recon, target, mu, logvar, beta: float, reduction: str = "mean"):
-    """Per-example L2 + beta * KL(q(z|c, xi) || N(0, I)); returns (loss, rec, kl)."""
-    err = (recon - target) ** 2
-    rec = jnp.mean(err) if reduction == "mean" else jnp.sum(err)
-    kl = -0.5 * jnp.sum(1.0 + logvar - mu ** 2 - jnp.exp(logvar))
-    return rec + beta * kl, rec, kl
+def example_loss(logits, target, mu, logvar, cfg: ModelConfig):
+    """Per-example reconstruction + beta * KL(q(z|c, xi) || N(0, I)); returns (loss, rec, kl).
+
+    `target` is on the decoder's output grid, in [0, 1]. "l2" is the squared error of the
+    probabilities (the paper's), "bce" the binary cross-entropy of the logits, with target
+    mass weighted by cfg.pos_weight. `kl` is the true KL; the loss counts each latent
+    dimension's KL only above cfg.free_bits nats.
+    """
+    if cfg.loss == "l2":
+        err = (jax.nn.sigmoid(logits) - target) ** 2
+    else:
+        log_p, log_not_p = jax.nn.log_sigmoid(logits), jax.nn.log_sigmoid(-logits)
+        err = -(cfg.pos_weight * target * log_p + (1.0 - target) * log_not_p)
+    rec = jnp.mean(err) if cfg.rec_reduction == "mean" else jnp.sum(err)
+    kl_dims = -0.5 * (1.0 + logvar - mu ** 2 - jnp.exp(logvar))
+    kl = jnp.sum(kl_dims)
+    kl_term = jnp.sum(jnp.maximum(kl_dims, cfg.free_bits)) if cfg.free_bits > 0 else kl
+    return rec + cfg.beta * kl_term, rec, kl
 
 
 def make_model(cfg: ModelConfig, seed: int = 0) -> CVAE:

@@ -243,18 +243,34 @@ def check_output_path(out: str) -> None:
         raise DatasetError(str(e)) from e
 
 
+BACKENDS = ("local", "ray")
+RAY_INSTALL = "pip install -e '.[cluster]'"
+
+
 def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str | None = None,
-             progress: bool = False) -> dict:
+             progress: bool = False, backend: str = "local", ray_address: str | None = None) -> dict:
     """Generate (or resume) the dataset `exp.dataset` describes and merge it into `out` (.npz).
+
+    `backend` "local" runs chunks in `workers` processes; "ray" runs each chunk as a Ray task
+    (`write_chunk`, which writes its file atomically), on the cluster at `ray_address` or on
+    a local Ray instance of `workers` CPUs. On a cluster of several machines the chunk folder
+    must be storage every node sees. Either way the merged file is the same, byte for byte.
 
     Returns the metadata.
 
     Raises:
-      DatasetError: bad sizes, unwritable output, corrupt or mismatched chunks; before work.
+      DatasetError: bad sizes, unwritable output, corrupt or mismatched chunks, Ray missing;
+        before work.
     """
     from tqdm.auto import tqdm
     cfg = exp.dataset
     schema.check(cfg, "dataset", DatasetError)
+    if backend not in BACKENDS:
+        raise DatasetError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "ray":
+        _import_ray()
+    elif ray_address:
+        raise DatasetError("--ray-address needs --backend ray")
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise DatasetError(f"workers must be >= 1, got {workers}")
@@ -270,7 +286,9 @@ def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str
     jobs = [(cfg.seed, c, exp, cfg.num_scenarios, workdir) for c in todo]
     done = cfg.num_scenarios - sum(min(cfg.chunk_size, cfg.num_scenarios - c * cfg.chunk_size) for c in todo)
     with tqdm(total=cfg.num_scenarios, initial=done, desc="scenarios", disable=not progress) as bar:
-        if workers == 1 or len(jobs) <= 1:
+        if backend == "ray":
+            _run_ray(jobs, workers, ray_address, bar.update)
+        elif workers == 1 or len(jobs) <= 1:
             for j in jobs:
                 bar.update(_chunk_job(j))
         else:
@@ -283,6 +301,37 @@ def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str
     meta["generation_time_s_this_run"] = gen_time
     meta["chunks_generated_this_run"] = len(todo)
     return meta
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError as e:
+        raise DatasetError(f"--backend ray needs Ray, an optional extra: {RAY_INSTALL}") from e
+    return ray
+
+
+def _run_ray(jobs: list, workers: int, address: str | None, done) -> None:
+    """Each chunk a Ray task of one CPU; `done(n)` as each finishes (in completion order)."""
+    ray = _import_ray()
+    started = not ray.is_initialized()
+    if started:
+        kw = {"address": address} if address else {"num_cpus": workers}
+        try:
+            ray.init(include_dashboard=False, log_to_driver=False, logging_level="ERROR", **kw)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            raise DatasetError(f"--ray-address {address}: cannot join a Ray cluster there "
+                               f"({type(e).__name__})" if address else
+                               f"cannot start a local Ray instance ({type(e).__name__}: {e})") from e
+    try:
+        task = ray.remote(num_cpus=1, max_retries=2)(write_chunk)
+        pending = [task.remote(*j) for j in jobs]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            done(ray.get(ready[0]))
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def merge(exp: Experiment, workdir: str, out: str, n_chunks: int) -> dict:
@@ -348,6 +397,30 @@ def scenario_paths(d: dict, i: int) -> list[np.ndarray]:
     first = int(np.sum(d["paths_per_scenario"][:i]))
     off = d["path_offsets"]
     return [d["path_points"][off[j]:off[j + 1]] for j in range(first, first + int(d["paths_per_scenario"][i]))]
+
+
+def experiment_of(d: dict) -> Experiment:
+    """The generating experiment stored in a loaded dataset's metadata."""
+    return config_lib.from_dict(d["metadata"]["experiment"], "dataset metadata")
+
+
+def trajectory_images(d: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Each expert path of a loaded dataset rasterised on its own (thickness as generated).
+
+    Returns (N, T, H, W) uint8 traces (scenarios with fewer paths repeat their first) and the
+    (N,) number of paths per scenario.
+    """
+    exp = experiment_of(d)
+    lot = exp.lot
+    n, (h, w) = len(d["condition"]), d["condition"].shape[1:]
+    counts = d["paths_per_scenario"].astype(np.int64)
+    out = np.zeros((n, max(1, int(counts.max(initial=1))), h, w), np.uint8)
+    for i in range(n):
+        paths = scenario_paths(d, i)
+        for j in range(out.shape[1]):
+            out[i, j] = rasterise_paths([paths[j if j < len(paths) else 0]], (h, w), (0.0, 0.0),
+                                        lot.resolution_m, exp.dataset.thickness_px)
+    return out, counts
 
 
 def scenario_at(d: dict, i: int) -> world.Scenario:

@@ -51,10 +51,14 @@ def strip(row: dict) -> dict:
 def neural_run(pr: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int = 0, **kw) -> dict:
     """A guided run whose time includes the inference (or an unguided one where the model
     does not know the map, flagged `unsupported`); `kw` overrides threshold / prob."""
-    g = guide.guidance_for(pr.scenario, seed=seed, **kw)
+    if guide.supports(pr.scenario):
+        search.prewarm(pr, cfg, guided=True)       # compile before the query's clock starts
+    # the query: its inference is dispatched and overlaps the heuristic map; the time is
+    # the wall time from here to the path (search.plan)
+    g = guide.guidance_for(pr.scenario, seed=seed, problem=pr, overlap=True, **kw)
     row = run(pr, cfg, g, seed)
     row["unsupported"] = g is None
-    row["dmap"] = None if g is None else g.dmap
+    row["dmap"] = None if g is None else np.asarray(g.dmap)
     return row
 
 
@@ -304,12 +308,77 @@ def figures(guide: Guide, exp: Experiment, outdir: str, runs: int = 5) -> list[s
     return written
 
 
+def samples_figure(guide: Guide, data: dict, path: str, n: int = 2, k: int = 4) -> str:
+    """Does the decoder use z? For the first `n` validation scenarios whose expert paths differ
+    most (lowest mean pairwise IoU of their traces: a property of the data, fixed before any
+    run), the expert paths beside `k` maps decoded from single draws of z ~ N(0, I)."""
+    import matplotlib.pyplot as plt
+
+    from nhastar_jax.config import GuidanceConfig
+    val = np.flatnonzero(data["split"] == 1)[:40]
+    res = dataset.experiment_of(data).lot.resolution_m
+    iou = [dataset.pairwise_overlap(dataset.scenario_paths(data, int(i)), data["condition"].shape[1:],
+                                    (0.0, 0.0), res) for i in val]
+    pick = [int(val[j]) for j in np.argsort(iou, kind="stable")[:n]]
+    single = Guide(guide.model, GuidanceConfig(num_samples=1))
+    fig, axes = plt.subplots(len(pick), k + 1, figsize=(3.2 * (k + 1), 2.3 * len(pick)), squeeze=False)
+    for row, i in zip(axes, pick):
+        sc = dataset.scenario_at(data, i)
+        row[0].imshow(data["condition"][i] == 1, origin="lower", cmap="Greys", alpha=0.5)
+        for pth in dataset.scenario_paths(data, i):
+            row[0].plot(pth[:, 0] / res, pth[:, 1] / res, lw=1)
+        row[0].set_title(f"val {int(data['index'][i])}: expert paths")
+        for j, ax in enumerate(row[1:]):
+            dmap, _ = single.distribution_map(sc, seed=j)
+            ax.imshow(dmap, origin="lower", cmap="Blues", vmin=0, vmax=1)
+            ax.imshow(np.ma.masked_where(data["condition"][i] != 1, data["condition"][i]), origin="lower",
+                      cmap="Greys", alpha=0.4)
+            ax.set_title(f"z sample {j + 1}")
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.suptitle("Maps decoded from single draws of z: they differ where the expert paths differ")
+    return files.save_figure(fig, path, dpi=90)
+
+
 # ----------------------------------------------------------------------------- guidance sweep
 
-THRESHOLDS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
+def split_map_quality(guide: Guide, data: dict, idx, thresholds, progress: bool = False,
+                      desc: str = "maps") -> tuple[dict, dict]:
+    """Mean map quality over dataset scenarios `idx`: per threshold, the recall of the
+    conventional planner's path (the dataset's trajectory 0) and the free-space fraction
+    above it. Returns (quality, {index: map})."""
+    from tqdm.auto import tqdm
+
+    from nhastar_jax.guidance import map_quality
+    res = dataset.experiment_of(data).lot.resolution_m
+    acc = {t: {"recall": [], "free_above": []} for t in thresholds}
+    maps = {}
+    for i in tqdm(idx, desc=desc, disable=not progress):
+        dmap, _ = guide.distribution_map(dataset.scenario_at(data, int(i)), seed=int(i))
+        maps[int(i)] = dmap
+        q = map_quality(dmap, dataset.scenario_paths(data, int(i))[0], data["condition"][i],
+                        thresholds, res)
+        for t in thresholds:
+            for m in ("recall", "free_above"):
+                acc[t][m].append(q[t][m])
+    return {float(t): {m: float(np.mean(v)) for m, v in acc[t].items()} for t in thresholds}, maps
 
 
-def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 4), thresholds=THRESHOLDS,
+def area_bounded_recall(quality: dict, max_free_above: float = 0.15) -> dict:
+    """The threshold of highest recall whose free-space fraction above it is at most
+    `max_free_above` (the issue's map-quality target: recall >= 0.9 there)."""
+    ok = [(q["recall"], -t, t) for t, q in quality.items() if q["free_above"] <= max_free_above]
+    if not ok:
+        return {"tau": math.nan, "recall": math.nan, "free_above": math.nan}
+    _, _, t = max(ok)
+    return {"tau": t, **quality[t]}
+
+
+THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
+
+
+def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True) -> dict:
     """Map quality, decoder latency and a planner sweep over (K, tau) on the validation split.
 
@@ -320,28 +389,21 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 4), threshold
 
     from nhastar_jax.benchmarking import median_of
     from nhastar_jax.config import GuidanceConfig
-    from nhastar_jax.guidance import map_quality
     val = np.flatnonzero(data["split"] == 1)
     if len(val) == 0:
         raise ValueError("the dataset has no validation scenarios")
     cfg = exp.planner
     quality, maps = {}, {}
     for k in samples:
-        guide = Guide(model, GuidanceConfig(num_samples=k))
-        acc = {t: {"recall": [], "free_above": []} for t in thresholds}
-        for i in tqdm(val, desc=f"maps K={k}", disable=not progress):
-            dmap, _ = guide.distribution_map(dataset.scenario_at(data, i), seed=int(i))
-            maps[(k, int(i))] = dmap
-            q = map_quality(dmap, data["target"][i], data["condition"][i], thresholds)
-            for t in thresholds:
-                for m in ("recall", "free_above"):
-                    acc[t][m].append(q[t][m])
-        quality[k] = {t: {m: float(np.mean(v)) for m, v in acc[t].items()} for t in thresholds}
+        quality[k], m = split_map_quality(Guide(model, GuidanceConfig(num_samples=k)), data, val,
+                                          thresholds, progress, f"maps K={k}")
+        maps.update({(k, i): v for i, v in m.items()})
     sc0 = dataset.scenario_at(data, int(val[0]))
+    pr0 = problem.prepare(sc0, cfg)
     latency = {}
     for k in sorted(set(samples) | {1}):
         g = Guide(model, GuidanceConfig(num_samples=k))
-        latency[k] = {"median_ms": 1e3 * median_of(lambda: g.distribution_map(sc0, 0), 20)}
+        latency[k] = {"median_ms": 1e3 * median_of(lambda: g.distribution_map(sc0, 0, problem=pr0), 20)}
     problems = [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
     base = [run(pr, cfg) for pr in problems]
     sweep = []

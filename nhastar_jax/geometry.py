@@ -126,7 +126,7 @@ def rectangles_hit_polyline(rects: np.ndarray, polyline: np.ndarray) -> np.ndarr
 
 def distance_field(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
                    polygons: list[np.ndarray], bounds_are_walls: bool = True,
-                   polylines: list[np.ndarray] = ()) -> np.ndarray:
+                   polylines: list[np.ndarray] = (), with_inside: bool = False):
     """Exact Euclidean distance from each pixel centre to the nearest obstacle.
 
     Args:
@@ -139,7 +139,8 @@ def distance_field(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
         polyline of two equal vertices. They have no inside.
 
     Returns:
-      (H, W) float32 distances [m]; 0 at pixel centres inside an obstacle.
+      (H, W) float32 distances [m]; 0 at pixel centres inside an obstacle. With
+      `with_inside`, also the (H, W) bool mask of pixel centres inside a polygon.
     """
     h, w = shape_hw
     ox, oy = float(origin_xy[0]), float(origin_xy[1])
@@ -150,32 +151,44 @@ def distance_field(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
     if bounds_are_walls:
         dist = np.minimum.reduce([px - ox, ox + w * resolution_m - px,
                                   py - oy, oy + h * resolution_m - py])
-    inside = np.zeros((h, w), dtype=bool)
-    pts = np.stack([px, py], axis=-1)
+    inside = inside_polygons(np.stack([px, py], axis=-1), polygons)
     for poly in polygons:
         poly = np.asarray(poly, dtype=np.float64)
         for a, b in zip(poly, np.roll(poly, -1, axis=0)):
             _segment_distance(px, py, a, b, dist)
-        inside |= points_in_polygon(pts, poly)
     for line in polylines:
         line = np.asarray(line, dtype=np.float64)
         for a, b in zip(line[:-1], line[1:]):
             _segment_distance(px, py, a, b, dist)
     dist[inside] = 0.0
-    return dist.astype(np.float32)
+    dist = dist.astype(np.float32)
+    return (dist, inside) if with_inside else dist
+
+
+def inside_polygons(pts: np.ndarray, polygons) -> np.ndarray:
+    """(...) bool: the points (..., 2) inside any of the polygons (the one inside test of both
+    the distance field and the occupancy raster)."""
+    inside = np.zeros(pts.shape[:-1], dtype=bool)
+    for poly in polygons:
+        inside |= points_in_polygon(pts, np.asarray(poly, dtype=np.float64))
+    return inside
 
 
 def occupancy(shape_hw: tuple[int, int], origin_xy, resolution_m: float,
-              polygons: list[np.ndarray], polylines: list[np.ndarray] = ()) -> np.ndarray:
+              polygons: list[np.ndarray], polylines: list[np.ndarray] = (),
+              inside: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool grid, True where the pixel centre lies inside an obstacle polygon, or
-    where a polyline (or point) passes within half a pixel diagonal of it."""
+    where a polyline (or point) passes within half a pixel diagonal of it.
+
+    `inside`, the polygons' inside mask from `distance_field(..., with_inside=True)`, saves
+    testing the polygons again (map building already did).
+    """
     h, w = shape_hw
-    xs = origin_xy[0] + (np.arange(w) + 0.5) * resolution_m
-    ys = origin_xy[1] + (np.arange(h) + 0.5) * resolution_m
-    pts = np.stack(np.meshgrid(xs, ys), axis=-1)
-    occ = np.zeros((h, w), dtype=bool)
-    for poly in polygons:
-        occ |= points_in_polygon(pts, poly)
+    if inside is None:
+        xs = origin_xy[0] + (np.arange(w) + 0.5) * resolution_m
+        ys = origin_xy[1] + (np.arange(h) + 0.5) * resolution_m
+        inside = inside_polygons(np.stack(np.meshgrid(xs, ys), axis=-1), polygons)
+    occ = inside.copy()
     if len(polylines):
         near = distance_field(shape_hw, origin_xy, resolution_m, [], False, polylines)
         occ |= near <= 0.5 * resolution_m * np.sqrt(2.0)

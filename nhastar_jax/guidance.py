@@ -18,15 +18,24 @@ from nhastar_jax import geometry, world
 from nhastar_jax.config import REPO, Experiment, GuidanceConfig, ModelConfig
 
 DEFAULT_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae")
+#: The paper's model (configs/train_paper.json: L2 + 0.1 KL, full-resolution decoder), for Table I.
+PAPER_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae_paper")
 
 
 @dataclasses.dataclass(frozen=True)
 class Guidance:
-    """Algorithm 2's pruning inputs: a distribution map on the scenario grid, tau and p."""
-    dmap: np.ndarray          # (H, W) float32 in [0, 1], same grid as the scenario
+    """Algorithm 2's pruning inputs: a distribution map on the scenario grid, tau and p.
+
+    An overlapped inference carries `t_query` (the `time.perf_counter()` of the query) and a
+    map that may still be computing (a jax.Array: JAX dispatch is asynchronous); the search
+    then awaits it only after its heuristic map, and reports the wall time from `t_query`.
+    Otherwise the map is ready and `inference_time_s` is what making it took.
+    """
+    dmap: np.ndarray | jax.Array   # (H, W) float32 in [0, 1], same grid as the scenario
     threshold: float = 0.5
     prob: float = 0.8
-    inference_time_s: float = 0.0
+    inference_time_s: float | None = 0.0
+    t_query: float | None = None
 
 
 def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array,
@@ -47,23 +56,22 @@ def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: j
 def make_sampler(graphdef, cfg: ModelConfig, num_samples: int):
     """Jitted test-time decoder: (params, stats, condition (H, W) uint8, key) -> (H, W) map.
 
-    The distribution map is the mean of `num_samples` decodings with z ~ N(0, I); only the
-    condition encoder and the decoder run.
+    The distribution map is the mean of `num_samples` decodings with z ~ N(0, I). The
+    condition encoder runs once per query; only the decoder runs per sample (one batched
+    call); a decoder of output stride s has each of its pixels repeated s x s.
     """
     from flax import nnx
 
     from nhastar_jax import cvae
 
-    def gen(params, stats, c, z):
-        model = nnx.merge(graphdef, params, stats)
-        model.eval()
-        return model.generate(c, z)
-
     @jax.jit
     def sample(params, stats, condition, key):
-        c = cvae.encode_condition_image(condition)
+        model = nnx.merge(graphdef, params, stats)
+        model.eval()
+        code = model.condition_code(cvae.encode_condition_image(condition))
         z = jax.random.normal(key, (num_samples, cfg.latent_dim))
-        return jax.vmap(gen, in_axes=(None, None, None, 0))(params, stats, c, z).mean(axis=0)
+        logits = jax.vmap(lambda zi: model.decoder(code, zi))(z)
+        return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
     return sample
 
@@ -101,23 +109,38 @@ class Guide:
                                     np.zeros((m.height, m.width), np.uint8), jax.random.key(0)))
             self._warm = True
 
-    def distribution_map(self, sc: world.Scenario, seed: int = 0) -> tuple[np.ndarray, float]:
-        """(H, W) float32 map and the seconds it took (condition image + decoder), after warm-up."""
+    def _dispatch(self, sc: world.Scenario, problem, seed: int) -> jax.Array:
+        occ = None if problem is None else problem.occupancy
+        return self._sample(self.model.params, self.model.stats, world.condition_image(sc, occ),
+                            jax.random.key(seed))
+
+    def distribution_map(self, sc: world.Scenario, seed: int = 0, problem=None) -> tuple[np.ndarray, float]:
+        """(H, W) float32 map and the seconds it took, after warm-up: the condition image
+        (only its arrows if `problem`, the map building, gives the obstacle raster), the
+        samples and the transfer to the host."""
         self.warmup()
         t0 = time.perf_counter()
-        cond = world.condition_image(sc)
-        dmap = np.asarray(self._sample(self.model.params, self.model.stats, cond,
-                                       jax.random.key(seed)))
+        dmap = np.asarray(self._dispatch(sc, problem, seed))
         return dmap, time.perf_counter() - t0
 
     def guidance_for(self, sc: world.Scenario, seed: int = 0, threshold: float | None = None,
-                     prob: float | None = None) -> Guidance | None:
-        """Guidance for `sc`, or None where the map geometry is not the model's (run unguided)."""
+                     prob: float | None = None, problem=None, overlap: bool = False) -> Guidance | None:
+        """Guidance for `sc`, or None where the map geometry is not the model's (run unguided).
+
+        With `overlap` the map is only dispatched (see `Guidance`): call this as the query
+        starts and plan at once.
+        """
         if not self.supports(sc):
             return None
-        dmap, t = self.distribution_map(sc, seed)
-        return Guidance(dmap=dmap, threshold=self.cfg.threshold if threshold is None else threshold,
-                        prob=self.cfg.prob if prob is None else prob, inference_time_s=t)
+        tau = self.cfg.threshold if threshold is None else threshold
+        p = self.cfg.prob if prob is None else prob
+        if overlap:
+            self.warmup()
+            t0 = time.perf_counter()
+            return Guidance(dmap=self._dispatch(sc, problem, seed), threshold=tau, prob=p,
+                            inference_time_s=None, t_query=t0)
+        dmap, t = self.distribution_map(sc, seed, problem)
+        return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t)
 
 
 def load_guide(path: str | None = None, cfg: GuidanceConfig | None = None) -> Guide:
@@ -134,11 +157,12 @@ def load_guide(path: str | None = None, cfg: GuidanceConfig | None = None) -> Gu
     return Guide(model, cfg)
 
 
-def map_quality(dmap: np.ndarray, target: np.ndarray, condition: np.ndarray, thresholds) -> dict:
-    """Recall of expert-path pixels and fraction of free space above each threshold."""
-    path = target > 0
+def map_quality(dmap: np.ndarray, path: np.ndarray, condition: np.ndarray, thresholds,
+                resolution_m: float = 0.1) -> dict:
+    """Per threshold: the recall of the conventional path's poses (the map at or above it
+    there) and the fraction of free space above it (what pruning keeps)."""
     free = condition == 0
-    return {float(t): {"recall": float(np.mean(dmap[path] >= t)) if path.any() else float("nan"),
+    return {float(t): {"recall": pose_recall(path, dmap, t, resolution_m=resolution_m),
                        "free_above": float(np.mean(dmap[free] >= t))} for t in thresholds}
 
 

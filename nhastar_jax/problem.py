@@ -72,6 +72,7 @@ class Problem:
     footprint: exact.Footprint
     holo_blocked: np.ndarray
     cells: CellLayout
+    occupancy: np.ndarray     # (H, W) bool obstacle raster: the condition image's obstacle layer
     map_time_s: float
     # which jitted variants have been compiled for this map (the search compiles before timing)
     warmed: set = dataclasses.field(default_factory=set, repr=False)
@@ -82,7 +83,9 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     t0 = time.perf_counter()
     vehicle = scenario.vehicle_or_default
     prims = primitives(vehicle, config.motion)
-    dist = distance_field(scenario)
+    dist, inside = distance_field(scenario, with_inside=True)
+    occupancy = geometry.occupancy(scenario.shape_hw, scenario.origin, scenario.resolution_m,
+                                   list(scenario.obstacles), list(scenario.polylines), inside=inside)
     grid = make_grid(dist, scenario.origin, scenario.resolution_m, prims, config.motion)
     fp = exact.make_footprint(scenario.obstacles, scenario.polylines, dist <= 0.0, scenario.origin,
                               (scenario.width_m, scenario.height_m), scenario.resolution_m, vehicle,
@@ -100,13 +103,16 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     if layout.n_cells > MAX_CLOSED_CELLS:
         raise PlanningError(f"{layout.n_cells:,} closed-list cells exceed {MAX_CLOSED_CELLS:,}: "
                             f"use larger search.xy_cell_m or yaw_cell_deg")
-    return Problem(scenario, vehicle, config.motion, prims, grid, fp, blocked, layout, time.perf_counter() - t0)
+    return Problem(scenario, vehicle, config.motion, prims, grid, fp, blocked, layout, occupancy,
+                   time.perf_counter() - t0)
 
 
-def distance_field(scenario: Scenario) -> np.ndarray:
-    """Exact distance from every pixel centre to the scenario's obstacles (0 inside polygons)."""
+def distance_field(scenario: Scenario, with_inside: bool = False):
+    """Exact distance from every pixel centre to the scenario's obstacles (0 inside polygons);
+    with `with_inside`, also the polygons' inside mask."""
     return geometry.distance_field(scenario.shape_hw, scenario.origin, scenario.resolution_m,
-                                   list(scenario.obstacles), polylines=list(scenario.polylines))
+                                   list(scenario.obstacles), polylines=list(scenario.polylines),
+                                   with_inside=with_inside)
 
 
 def collision_grid(scenario: Scenario, prims: Primitives, motion: MotionConfig) -> Grid:

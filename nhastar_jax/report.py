@@ -25,18 +25,28 @@ def _f(v, spec, scale=1.0, suffix=""):
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{scale * v:{spec}}{suffix}"
 
 
-def table1(t1: dict) -> str:
-    cols = [f"Scen. {n}" for n in t1]
-    runs = next(iter(t1.values()))["runs"]
-    rows = [
-        {"": f"Time (mean of {runs}) hybrid / neural [ms]",
-         **{f"Scen. {n}": f"{_f(v['hybrid_time_s'], '.1f', 1e3)} / {_f(v['neural_time_s'], '.1f', 1e3)}"
-            for n, v in t1.items()}},
-        {"": "of which inference [ms]", **{f"Scen. {n}": _f(v["neural_inference_s"], ".1f", 1e3) for n, v in t1.items()}},
-        {"": "Open-list nodes hybrid / neural",
-         **{f"Scen. {n}": f"{v['hybrid_open_list']:.0f} / {v['neural_open_list']:.0f}" for n, v in t1.items()}},
-        {"": "Time reduction", **{f"Scen. {n}": _f(v["time_reduction_pct"], ".1f", suffix="%") for n, v in t1.items()}},
-        {"": "Node reduction", **{f"Scen. {n}": _f(v["node_reduction_pct"], ".1f", suffix="%") for n, v in t1.items()}}]
+#: Table I of the paper: time and open-list node reductions against Hybrid A*, per scenario.
+PAPER_TABLE1 = {1: (24.75, 50.91), 2: (30.33, 53.30), 3: (50.0, 79.36), 4: (10.86, 35.35)}
+
+
+def table1(t1s: dict) -> str:
+    """Table I for one or more models ({name: table1 result}) beside the paper's reductions."""
+    first = next(iter(t1s.values()))
+    cols = [f"Scen. {n}" for n in first]
+    runs = first[next(iter(first))]["runs"]
+    rows = [{"": f"Hybrid A* time (mean of {runs}) [ms] / open-list nodes",
+             **{f"Scen. {n}": f"{_f(v['hybrid_time_s'], '.1f', 1e3)} / {v['hybrid_open_list']:.0f}"
+                for n, v in first.items()}}]
+    for name, t1 in t1s.items():
+        rows += [
+            {"": f"{name}: time [ms] (of which inference) / open-list nodes",
+             **{f"Scen. {n}": f"{_f(v['neural_time_s'], '.1f', 1e3)} ({_f(v['neural_inference_s'], '.1f', 1e3)}) "
+                              f"/ {v['neural_open_list']:.0f}" for n, v in t1.items()}},
+            {"": f"{name}: time / node reduction",
+             **{f"Scen. {n}": f"{_f(v['time_reduction_pct'], '.1f', suffix='%')} / "
+                              f"{_f(v['node_reduction_pct'], '.1f', suffix='%')}" for n, v in t1.items()}}]
+    rows.append({"": "paper (its own Hybrid A*): time / node reduction",
+                 **{f"Scen. {n}": f"{PAPER_TABLE1[n][0]:.1f}% / {PAPER_TABLE1[n][1]:.1f}%" for n in first}})
     return table(rows, [""] + cols)
 
 
@@ -66,25 +76,47 @@ def replace_results_block(readme_path: str, text: str) -> bool:
     return bool(n)
 
 
-def results_block(guidance, t1: dict | None, summary: dict | None) -> str:
-    """The README's Results block: Table I and the held-out study."""
-    md = [f"Guidance: tau = {guidance.threshold}, p = {guidance.prob}, K = {guidance.num_samples} "
-          f"(chosen on the validation split)."]
-    if t1:
-        runs = next(iter(t1.values()))["runs"]
+def quality_table(quality: dict, chosen_tau: float) -> str:
+    rows = [{"tau": t, "recall of the conventional path": q["recall"], "free space above tau": q["free_above"],
+             "": "chosen" if abs(t - chosen_tau) < 1e-12 else ""} for t, q in sorted(quality.items())]
+    return table(rows, ["tau", "recall of the conventional path", "free space above tau", ""])
+
+
+def results_block(models: dict, t1s: dict | None) -> str:
+    """The README's Results block: Table I of every model, then each model's held-out study
+    and map quality. `models`: {name: {"guidance", "summary", "quality", "bounded", "about"}}."""
+    md = []
+    for name, m in models.items():
+        g = m["guidance"]
+        md.append(f"* `{name}`: {m['about']}; tau = {g.threshold}, p = {g.prob}, K = {g.num_samples} "
+                  f"(chosen on the validation split).")
+    if t1s:
+        runs = next(iter(next(iter(t1s.values())).values()))["runs"]
         md += ["", f"**Table I** (four fixed scenarios, mean of {runs} runs; neural time includes "
-                   f"inference):", "", table1(t1)]
-    if summary:
-        s, ood, hard = summary, summary["ood_heading"], summary["hard_subset"]
-        md += ["", f"**Held-out scenarios** ({s['n']}, from a seed stream no dataset uses; {ood['n']} "
-                   f"with random start headings). Ratios are per-scenario medians against conventional "
-                   f"Hybrid A* (for `neural_weak`: against `hybrid_weak`); `oracle` and `constant` carry "
-                   f"no inference (they bound what a map can do):", "", heldout(s), "",
-               f"Median recall of the conventional path's poses by the map above tau: "
-               f"{_f(s['median_recall_of_hybrid_path'], '.3f')}. Random-heading subset: median open-list "
-               f"ratio {_f(ood['paired']['median_open_list_ratio'], '.3f')}, time ratio "
-               f"{_f(ood['paired']['median_time_ratio'], '.3f')}. Hard subset ({hard['n']} scenarios where "
-               f"{hard['definition']}): median open-list ratio "
-               f"{_f(hard['paired']['median_open_list_ratio'], '.3f')}, time ratio "
-               f"{_f(hard['paired']['median_time_ratio'], '.3f')}."]
+                   f"inference; reductions are 1 - neural / Hybrid A*):", "", table1(t1s)]
+    for name, m in models.items():
+        s = m.get("summary")
+        if s:
+            ood, hard = s["ood_heading"], s["hard_subset"]
+            md += ["", f"**Held-out scenarios, `{name}`** ({s['n']}, from a seed stream no dataset uses; "
+                       f"{ood['n']} with random start headings). Ratios are per-scenario medians against "
+                       f"conventional Hybrid A* (for `neural_weak`: against `hybrid_weak`). The `oracle` "
+                       f"(the expert paths themselves as the map) and `constant` (an all-zero map) rows "
+                       f"carry no inference: they bound what a map can do, they are not planners:", "",
+                   heldout(s), "",
+                   f"Median recall of the conventional path's poses by the map above tau: "
+                   f"{_f(s['median_recall_of_hybrid_path'], '.3f')}. Random-heading subset: median "
+                   f"open-list ratio {_f(ood['paired']['median_open_list_ratio'], '.3f')}, time ratio "
+                   f"{_f(ood['paired']['median_time_ratio'], '.3f')}. Hard subset ({hard['n']} scenarios "
+                   f"where {hard['definition']}): median open-list ratio "
+                   f"{_f(hard['paired']['median_open_list_ratio'], '.3f')}, time ratio "
+                   f"{_f(hard['paired']['median_time_ratio'], '.3f')}."]
+        q = m.get("quality")
+        if q:
+            b = m["bounded"]
+            md += ["", f"**Map quality, `{name}`** ({m['quality_n']} test-split scenarios of the dataset): "
+                       f"at the highest-recall tau whose area is at most 15 % of free space (tau = "
+                       f"{_f(b['tau'], 'g')}) the map covers {_f(b['recall'], '.3f')} of the conventional "
+                       f"path's poses over {_f(b['free_above'], '.1f', 100, '%')} of free space.", "",
+                   quality_table(q, g.threshold)]
     return "\n".join(md) + "\n"

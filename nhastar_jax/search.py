@@ -58,6 +58,8 @@ class PlanResult:
     search_time_s: float
     inference_time_s: float | None
     pruned_successors: int = 0
+    # seconds the search waited, after its heuristic map, for an overlapped inference
+    inference_wait_s: float = 0.0
     fallback: bool = False
     expanded_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
 
@@ -251,6 +253,15 @@ def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None, t
     problem.warmed.add(key)
 
 
+def prewarm(problem: Problem, config: PlannerConfig, guided: bool) -> None:
+    """`warmup` for the query `plan` will see (a guided one with any map of the scenario's
+    shape): call it before starting a clock that covers the inference."""
+    g = None
+    if guided:
+        g = Guidance(dmap=np.ones(problem.scenario.shape_hw, np.float32))
+    warmup(problem, config, g, not validate_query(problem))
+
+
 # ----------------------------------------------------------------------------- the search
 
 def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
@@ -298,13 +309,17 @@ def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, 
           why: str, label: str, tight: bool) -> PlanResult:
     """A second search with what is left of the budget, reported together with the first."""
     s = config.search
-    spent = first.time_s - (first.inference_time_s or 0.0)
+    spent = first.time_s             # inference included: a fallback gets no extra budget
+    if guidance is not None and guidance.t_query is not None:
+        # the map is there now; the second search counts the first one's inference once
+        guidance = dataclasses.replace(guidance, dmap=np.asarray(guidance.dmap), t_query=None,
+                                       inference_time_s=first.inference_time_s)
     warmup(problem, config, guidance, tight)
     second = _search(problem, config, guidance, seed, order, max(0, s.max_expansions - first.expanded_nodes),
                      max(0.0, s.time_limit_s - spent), tight)
     second.reason = f"{why} ({first.reason}); {label}: {second.reason}"
     for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
-              "heuristic_time_s", "search_time_s", "pruned_successors"):
+              "heuristic_time_s", "search_time_s", "pruned_successors", "inference_wait_s"):
         setattr(second, f, getattr(second, f) + getattr(first, f))
     if first.inference_time_s is not None:
         second.time_s -= first.inference_time_s if second.inference_time_s is not None else 0.0
@@ -349,9 +364,19 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     sc, s = problem.scenario, config.search
     goal = np.asarray(sc.goal, np.float64)
     t0 = time.perf_counter()
+    # An overlapped inference (guidance.t_query set) was dispatched before the search: its
+    # time so far counts in the budget and the result, and the map is awaited only after the
+    # heuristic map, which the inference overlaps.
+    pending = guidance is not None and guidance.t_query is not None
+    before = t0 - guidance.t_query if pending else 0.0
+    time_limit_s -= before
     hmap = holonomic_map(problem, config)
     hmap.cost.block_until_ready()
     t_heur = time.perf_counter() - t0
+    wait = 0.0
+    if pending:
+        jax.block_until_ready(guidance.dmap)
+        wait = time.perf_counter() - t0 - t_heur
     step = _step_for(problem, config, guidance is not None, tight)
     consts = _consts(problem, config, hmap, guidance, tight)
     shoot = _shot_for(problem, config, tight)
@@ -431,10 +456,15 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 heapq.heappush(open_list, (g2 + f_h[a], cid))
 
     t_total = time.perf_counter() - t0
-    inf_t = guidance.inference_time_s if guidance is not None else None
+    if pending:     # the wall time from the query; inference = what the search did not hide
+        inf_t = before + wait
+        t_all, t_search = before + t_total, t_total - t_heur - wait
+    else:
+        inf_t = guidance.inference_time_s if guidance is not None else None
+        t_all, t_search = t_total + (inf_t or 0.0), t_total - t_heur
     common = dict(expanded_nodes=expanded, open_list_nodes=len(nodes.g), analytic_attempts=attempts,
-                  time_s=t_total + (inf_t or 0.0), heuristic_time_s=t_heur,
-                  search_time_s=t_total - t_heur, inference_time_s=inf_t, pruned_successors=pruned,
+                  time_s=t_all, heuristic_time_s=t_heur, inference_wait_s=wait,
+                  search_time_s=t_search, inference_time_s=inf_t, pruned_successors=pruned,
                   expanded_xy=np.asarray(expanded_xy).reshape(-1, 2))
     if found is None:
         return PlanResult(success=False, reason=reason, path=np.zeros((0, 4)), path_length_m=0.0,

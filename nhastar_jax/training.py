@@ -9,6 +9,7 @@ uninterrupted one, and `--epochs` may grow on resume.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import time
@@ -20,6 +21,7 @@ import optax
 from flax import nnx
 
 from nhastar_jax import checkpoint, cvae, files, schema
+from nhastar_jax import dataset as dataset_lib
 from nhastar_jax import config as config_lib
 from nhastar_jax.checkpoint import CheckpointError, split_model
 from nhastar_jax.config import Experiment
@@ -36,15 +38,45 @@ class TrainingError(RuntimeError):
 
 # ----------------------------------------------------------------------------- pure functions
 
-def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation):
-    """A jitted step over one batch; the loss is written per example and vmapped."""
+def _prepare_target(xi, exp: Experiment):
+    """uint8 (H, W) trace -> the float target on the map grid (soft if configured)."""
+    return cvae.soft_target(xi, exp.train.target_sigma_m / exp.lot.resolution_m)
+
+
+def data_mesh(devices=None) -> jax.sharding.Mesh:
+    """A 1-D mesh ("data") over the given devices (default: every visible one)."""
+    devs = jax.devices() if devices is None else list(devices)
+    return jax.sharding.Mesh(np.asarray(devs), (DATA_AXIS,))
+
+
+def shard_batch(mesh: jax.sharding.Mesh, x):
+    """Put a host batch on the mesh, split along its first axis (whole on every device if the
+    batch does not divide evenly)."""
+    from jax.sharding import NamedSharding, PartitionSpec
+    spec = PartitionSpec(DATA_AXIS) if x.shape[0] % mesh.size == 0 else PartitionSpec()
+    return jax.device_put(x, NamedSharding(mesh, spec))
+
+
+def replicate(mesh: jax.sharding.Mesh, tree):
+    from jax.sharding import NamedSharding, PartitionSpec
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
+
+
+def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation,
+                    mesh: jax.sharding.Mesh | None = None):
+    """A jitted step over one batch; the loss is written per example and vmapped.
+
+    With `mesh`, data-parallel: the state is replicated and each batch split over the mesh
+    (see `shard_batch`); XLA partitions the vmapped step, so BatchNorm's statistics and the
+    loss are still over the whole batch and the step computes what it computes on one device.
+    """
     m = exp.model
 
     def one(params, stats, c, xi, eps):
         model = nnx.merge(graphdef, params, stats)
         model.train()
-        recon, mu, logvar = model(c, xi, eps)
-        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, m.beta, m.rec_reduction)
+        logits, mu, logvar = model(c, xi, eps)
+        loss, rec, kl = cvae.example_loss(logits, cvae.target_on_output(xi, m), mu, logvar, m)
         return (loss, rec, kl), nnx.state(model, nnx.BatchStat)
 
     batched = jax.vmap(one, in_axes=(None, None, 0, 0, 0), out_axes=(0, None),
@@ -54,12 +86,11 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation)
         (loss, rec, kl), new_stats = batched(params, stats, c, xi, eps)
         return loss.mean(), (new_stats, rec.mean(), kl.mean())
 
-    @jax.jit
     def train_step(state, cond, target, key):
         k_eps, k_flip = jax.random.split(key)
         eps = jax.random.normal(k_eps, (cond.shape[0], m.latent_dim))
         c = jax.vmap(cvae.encode_condition_image)(cond)
-        xi = jnp.asarray(target, jnp.float32)
+        xi = jax.vmap(lambda t: _prepare_target(t, exp))(target)
         if exp.train.flip_augment:
             # The lot is mirror-symmetric across x = W/2: a mirrored scenario (headings
             # pi - theta, arrows mirrored with it) is another valid scenario with mirrored paths.
@@ -73,15 +104,20 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation)
         new = {"params": params, "stats": stats, "opt": opt_state, "step": state["step"] + 1}
         return new, {"loss": loss, "rec": rec, "kl": kl}
 
-    return train_step
+    if mesh is None:
+        return jax.jit(train_step)
+    from jax.sharding import NamedSharding, PartitionSpec
+    repl = NamedSharding(mesh, PartitionSpec())
+    return jax.jit(train_step, out_shardings=(repl, repl))
 
 
 def make_eval_step(graphdef, exp: Experiment):
     """Validation metrics with running batch statistics (eval mode), per example, vmapped.
 
     Returns sums over the batch of: the training loss and its two terms (z from the
-    posterior), and the test-time error: L2 of the map decoded from z ~ N(0, I), which is what
-    the planner uses and what selects the best checkpoint.
+    posterior; the loss selects the checkpoint), the reconstruction term of the map decoded
+    from z ~ N(0, I) (the test-time use), and the spread of that map over two prior samples
+    (mean absolute difference: 0 when the decoder ignores z).
     """
     m = exp.model
 
@@ -89,31 +125,54 @@ def make_eval_step(graphdef, exp: Experiment):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         c = cvae.encode_condition_image(cond)
-        recon, mu, logvar = model(c, xi, eps)
-        loss, rec, kl = cvae.example_loss(recon, xi, mu, logvar, m.beta, m.rec_reduction)
-        prior = model.generate(c, eps)
-        return loss, rec, kl, jnp.mean((prior - xi) ** 2)
+        logits, mu, logvar = model(c, xi, eps[0])
+        target = cvae.target_on_output(xi, m)
+        loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m)
+        code = model.condition_code(c)
+        prior_logits = jax.vmap(lambda z: model.decoder(code, z))(eps)
+        prior_rec = cvae.example_loss(prior_logits[0], target, jnp.zeros_like(mu),
+                                      jnp.zeros_like(logvar), m)[1]
+        probs = jax.nn.sigmoid(prior_logits)
+        return loss, rec, kl, prior_rec, jnp.mean(jnp.abs(probs[0] - probs[1]))
 
     @jax.jit
     def eval_step(params, stats, cond, target, key):
-        eps = jax.random.normal(key, (cond.shape[0], m.latent_dim))
-        loss, rec, kl, prior = jax.vmap(one, in_axes=(None, None, 0, 0, 0))(
-            params, stats, cond, jnp.asarray(target, jnp.float32), eps)
-        return loss.sum(), rec.sum(), kl.sum(), prior.sum()
+        eps = jax.random.normal(key, (cond.shape[0], 2, m.latent_dim))
+        xi = jax.vmap(lambda t: _prepare_target(t, exp))(target)
+        out = jax.vmap(one, in_axes=(None, None, 0, 0, 0))(params, stats, cond, xi, eps)
+        return tuple(v.sum() for v in out)
 
     return eval_step
 
 
+EVAL_METRICS = ("val_loss", "val_rec", "val_kl", "val_prior_rec", "val_z_spread")
+
+
 def evaluate_split(graphdef, params, stats, exp: Experiment, cond, target, idx, key) -> dict:
-    """Mean validation metrics over examples `idx` (batched like training)."""
+    """Mean validation metrics over examples `idx` (batched like training); `target` holds
+    the traces to compare with (the conventional planner's path, trajectory 0)."""
     eval_step = make_eval_step(graphdef, exp)
-    tot = np.zeros(4)
+    tot = np.zeros(len(EVAL_METRICS))
     bs = exp.train.batch_size
     for j in range(0, len(idx), bs):
         sel = idx[j:j + bs]
         tot += np.array([float(v) for v in eval_step(params, stats, cond[sel], target[sel], key)])
     tot /= max(1, len(idx))
-    return dict(zip(("val_loss", "val_rec", "val_kl", "val_prior_l2"), tot.tolist()))
+    return dict(zip(EVAL_METRICS, tot.tolist()))
+
+
+def training_targets(data: dict, exp: Experiment) -> tuple[np.ndarray, np.ndarray]:
+    """(traces, counts): the per-trajectory traces (N, T, H, W) for "single" targets, or the
+    dataset's union image as the one trajectory for "union"."""
+    if exp.train.target == "union":
+        return data["target"][:, None], np.ones(len(data["target"]), np.int64)
+    return dataset_lib.trajectory_images(data)
+
+
+def batch_targets(traces, counts, idx, rng: np.random.Generator) -> np.ndarray:
+    """One trajectory per example, drawn uniformly among the scenario's paths."""
+    j = np.floor(rng.random(len(idx)) * counts[idx]).astype(np.int64)
+    return traces[idx, j]
 
 
 # ----------------------------------------------------------------------------- state on disk
@@ -174,13 +233,22 @@ def check_resumable(saved: dict, exp: Experiment, saved_data_key, data_key, wher
 
 # ----------------------------------------------------------------------------- the loop
 
+#: The mesh axis a batch is split along in data-parallel training.
+DATA_AXIS = "data"
+
+#: The checkpoint kept in WORKDIR/best: lowest validation loss (the negative ELBO, eval mode).
+SELECT_METRIC = "val_loss"
+
+
 def _epoch_order(seed: int, epoch: int, n: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(n)
 
 
 def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool = False,
-                       progress: bool = True, log=print) -> dict:
+                       progress: bool = True, log=print, devices=None) -> dict:
     """Train `exp.model` on the dataset's train split, validate on its val split.
+
+    Each batch is split over `devices` (default: all visible ones; see `make_train_step`).
 
     Returns a dict with the final params, stats, graphdef and the history.
 
@@ -194,13 +262,19 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
     tr, va = np.flatnonzero(split == 0), np.flatnonzero(split == 1)
     if len(tr) == 0:
         raise TrainingError("the dataset has no training examples (split == 0)")
-    cond, targ = data["condition"], data["target"]
+    cond = data["condition"]
     m, t = exp.model, exp.train
     if cond.shape[1:] != (m.height, m.width):
         raise TrainingError(f"dataset images are {cond.shape[1:]}, the model expects {(m.height, m.width)}")
     data_key = data["metadata"].get("config_key")
+    traces, counts = training_targets(data, exp)
+    val_targets = traces[:, 0]
     graphdef, params, stats = split_model(cvae.make_model(m, t.seed))
     tx = _optimizer(exp)
+    mesh = data_mesh(devices)
+    if t.batch_size % mesh.size:
+        raise TrainingError(f"train.batch_size {t.batch_size} does not split evenly over "
+                            f"{mesh.size} devices")
     jstate = _initial_state(params, stats, exp)
     opt_tree = jax.tree_util.tree_structure(jstate["opt"])
     base_key = jax.random.key(t.seed)
@@ -212,10 +286,11 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
         got = checkpoint.restore_state(latest, _to_disk(jstate, base_key))
         jstate = _from_disk(got, params, stats, opt_tree)
         base_key = jax.random.wrap_key_data(jnp.asarray(got["key"]))
-        history, start_epoch, best = meta["history"], meta["epoch"] + 1, meta["best_val_prior_l2"]
+        history, start_epoch, best = meta["history"], meta["epoch"] + 1, meta["best_" + SELECT_METRIC]
         log(f"resumed from {latest} after epoch {start_epoch}")
     os.makedirs(workdir, exist_ok=True)
-    train_step = make_train_step(graphdef, exp, tx)
+    jstate = replicate(mesh, jstate)
+    train_step = make_train_step(graphdef, exp, tx, mesh)
     bs = t.batch_size
     steps_per_epoch = max(1, len(tr) // bs)
     for epoch in range(start_epoch, t.epochs):
@@ -227,7 +302,9 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
         for i in bar:
             idx = np.sort(order[i * bs:(i + 1) * bs])
             key = jax.random.fold_in(jax.random.fold_in(base_key, epoch), i)
-            new_state, mt = train_step(jstate, cond[idx], targ[idx], key)
+            rng = np.random.default_rng([t.seed, epoch, i])
+            new_state, mt = train_step(jstate, shard_batch(mesh, cond[idx]),
+                                       shard_batch(mesh, batch_targets(traces, counts, idx, rng)), key)
             mt = {k: float(v) for k, v in mt.items()}
             if not all(math.isfinite(v) for v in mt.values()):
                 raise TrainingError(f"non-finite loss at epoch {epoch + 1}, step {i + 1} ({mt}); "
@@ -237,22 +314,22 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
             bar.set_postfix(loss=f"{mt['loss']:.4g}")
         train_m = sums / steps_per_epoch
         if len(va):
-            val = evaluate_split(graphdef, jstate["params"], jstate["stats"], exp, cond, targ, va,
+            val = evaluate_split(graphdef, jstate["params"], jstate["stats"], exp, cond, val_targets, va,
                                  jax.random.fold_in(base_key, 10 ** 6))
         else:
             val = {"val_loss": train_m[0], "val_rec": train_m[1], "val_kl": train_m[2],
-                   "val_prior_l2": train_m[1]}
+                   "val_prior_rec": math.nan, "val_z_spread": math.nan}
         row = {"epoch": epoch + 1, "train_loss": train_m[0], "train_rec": train_m[1],
                "train_kl": train_m[2], **val, "epoch_time_s": time.perf_counter() - t0}
         history.append(row)
         log(f"epoch {epoch + 1}: train {train_m[0]:.5g} (rec {train_m[1]:.5g}, kl {train_m[2]:.4g}) "
-            f"val {val['val_loss']:.5g} (rec {val['val_rec']:.5g}, kl {val['val_kl']:.4g}; prior-sample "
-            f"L2 {val['val_prior_l2']:.5g})  {row['epoch_time_s']:.1f}s")
-        # Select on the test-time error (maps decoded from the prior): that is what guides.
-        is_best = val["val_prior_l2"] < best
-        best = min(best, val["val_prior_l2"])
+            f"val {val['val_loss']:.5g} (rec {val['val_rec']:.5g}, kl {val['val_kl']:.4g}; prior "
+            f"rec {val['val_prior_rec']:.5g}, z spread {val['val_z_spread']:.3g})  "
+            f"{row['epoch_time_s']:.1f}s")
+        is_best = val[SELECT_METRIC] < best
+        best = min(best, val[SELECT_METRIC])
         meta = {"kind": "train", "experiment": exp.to_dict(), "epoch": epoch, "history": history,
-                "best_val_prior_l2": best, "dataset": data_key}
+                "best_" + SELECT_METRIC: best, "dataset": data_key}
         full = _to_disk(jstate, base_key)
         checkpoint.save_checkpoint(latest, full, meta)
         if is_best:
@@ -275,8 +352,12 @@ def write_history(workdir: str, history: list) -> None:
         ax.plot(ep, [h[f"val_{k}"] for h in history], "s-", label="validation (eval mode)")
         ax.set_yscale("log")
         ax.set_title({"rec": "reconstruction", "kl": "KL divergence"}[k])
-    axes[2].plot(ep, [h["val_prior_l2"] for h in history], "s-", c="tab:green")
-    axes[2].set_title("validation L2 of maps decoded from the prior")
+    axes[2].plot(ep, [h["val_prior_rec"] for h in history], "s-", c="tab:green",
+                 label="decoded from z ~ N(0, I)")
+    axes[2].plot(ep, [h["val_rec"] for h in history], "o-", c="tab:gray",
+                 label="decoded from z ~ q(z | c, xi)")
+    axes[2].set_title("validation reconstruction term")
+    axes[2].legend()
     for ax in axes:
         ax.set_xlabel("epoch")
     axes[0].legend()
@@ -302,7 +383,7 @@ def export_model(src: str, dst: str, data: dict, data_path: str) -> dict:
                               f"{data['metadata'].get('config_key')}")
     va = np.flatnonzero(data["split"] == 1)
     val = evaluate_split(model.graphdef, model.params, model.stats, exp, data["condition"],
-                         data["target"], va, jax.random.key(10 ** 6))
+                         training_targets(data, exp)[0][:, 0], va, jax.random.key(10 ** 6))
     hist = meta["history"]
     epoch = meta["epoch"] + 1
     out = {"dataset": meta["dataset"], "dataset_counts": data["metadata"]["counts"],
@@ -318,27 +399,40 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
     """A model card beside an exported checkpoint: what it was trained on and how it was picked."""
     t, m = exp.train, exp.model
     wall = sum(h["epoch_time_s"] for h in hist)
-    best_epoch = min(hist, key=lambda h: h["val_prior_l2"])["epoch"] if hist else None
-    rule = ("the epoch with the lowest validation L2 of maps decoded from z ~ N(0, I)"
-            if epoch == best_epoch else "the last epoch (not the lowest validation prior-sample L2)")
+    best_epoch = min(hist, key=lambda h: h[SELECT_METRIC])["epoch"] if hist else None
+    rule = ("the epoch with the lowest validation loss (eval mode, z from the posterior)"
+            if epoch == best_epoch else "the last epoch trained (not the one of lowest validation loss)")
+    gen = {k: dmeta["experiment"][k] for k in ("vehicle", "lot", "motion", "search", "costs", "dataset")
+           if k in dmeta.get("experiment", {})}
+    rec = {"l2": "squared error", "bce": f"binary cross-entropy (target weight {m.pos_weight})"}[m.loss]
+    fb = f" (free bits {m.free_bits} nats per latent dimension)" if m.free_bits > 0 else ""
     lines = [
         "# CVAE checkpoint card", "",
         f"* Dataset: `{os.path.basename(data_path)}`, {dmeta['num_scenarios']} scenarios (train "
         f"{dmeta['counts']['train']}, val {dmeta['counts']['val']}, test {dmeta['counts']['test']}), "
-        f"generator v{dmeta['generator_version']}, dataset key `{dmeta['config_key']}` (a hash of "
-        f"the whole generating config: vehicle, lot, planner, dataset; stored in `meta.json`).",
-        f"* Model: channels {list(m.channels)}, code {m.code_dim}, latent {m.latent_dim}, beta "
-        f"{m.beta}, reconstruction {m.rec_reduction}.",
+        f"generator v{dmeta['generator_version']}, dataset key `{dmeta['config_key']}`: a hash of "
+        f"the generating config below (vehicle, lot, planner, dataset) and the generator version. "
+        f"A dataset with another key is refused.",
+        f"* Model: channels {list(m.channels)}, kernel {m.kernel}, code {m.code_dim}, latent "
+        f"{m.latent_dim}, decoder output stride {m.output_stride} "
+        f"({m.output_hw[1]} x {m.output_hw[0]} px), log-variance capped smoothly at {m.logvar_max}.",
+        f"* Loss: {rec}, {m.rec_reduction} over pixels, + {m.beta} x KL{fb}; target: "
+        f"{'one expert path per step' if t.target == 'single' else 'the union of the expert paths'}"
+        f"{f', soft with sigma {t.target_sigma_m} m' if t.target_sigma_m > 0 else ', binary trace'}.",
         f"* Training: seed {t.seed}, {len(hist)} epochs of batch {t.batch_size}, Adam lr "
         f"{t.learning_rate}, mirror augmentation {t.flip_augment}; {wall / 60:.1f} min on this "
         f"machine ({wall / max(1, len(hist)):.0f} s per epoch).",
-        f"* Selected: epoch {epoch}, {rule}. Measured again at export: validation prior-sample L2 "
-        f"{val['val_prior_l2']:.5f}, loss {val['val_loss']:.5g} (L2 {val['val_rec']:.5f}, KL "
-        f"{val['val_kl']:.4g}). Stored as float16, restored to float32.",
-        "", "| epoch | train loss | train L2 | train KL | val loss | val L2 | val KL | val prior-sample L2 |",
-        "|---|---|---|---|---|---|---|---|"]
+        f"* Selected: epoch {epoch}, {rule}. Measured again at export against the conventional "
+        f"planner's path (trajectory 0): validation loss {val['val_loss']:.5g} (reconstruction "
+        f"{val['val_rec']:.5g}, KL {val['val_kl']:.4g}), reconstruction of maps decoded from the "
+        f"prior {val['val_prior_rec']:.5g}, mean |difference| of two prior samples "
+        f"{val['val_z_spread']:.4g}. Stored as float16, restored to float32.",
+        "", "| epoch | train loss | train rec | train KL | val loss | val rec | val KL | val prior rec | z spread |",
+        "|---|---|---|---|---|---|---|---|---|"]
     for h in hist:
-        lines.append(f"| {h['epoch']} | {h['train_loss']:.5f} | {h['train_rec']:.5f} | {h['train_kl']:.4f} | "
-                     f"{h['val_loss']:.5g} | {h['val_rec']:.5f} | {h['val_kl']:.4g} | "
-                     f"{h.get('val_prior_l2', float('nan')):.5f} |")
+        lines.append(f"| {h['epoch']} | {h['train_loss']:.5g} | {h['train_rec']:.5g} | {h['train_kl']:.4g} | "
+                     f"{h['val_loss']:.5g} | {h['val_rec']:.5g} | {h['val_kl']:.4g} | "
+                     f"{h['val_prior_rec']:.5g} | {h['val_z_spread']:.3g} |")
+    lines += ["", "Generating config of the dataset:", "", "```json",
+              json.dumps(gen, indent=1), "```"]
     files.write_text(os.path.join(path, "CARD.md"), "\n".join(lines) + "\n")

@@ -220,10 +220,16 @@ def draw_arrow(img: np.ndarray, pose, value: int, origin_xy, resolution_m: float
     img[r0:r1, c0:c1][mask] = value
 
 
-def condition_image(scenario: Scenario) -> np.ndarray:
-    """The paper's condition c: (H, W) uint8, 0 free, 1 obstacle, 2 start arrow, 3 goal arrow."""
-    img = geometry.occupancy(scenario.shape_hw, scenario.origin, scenario.resolution_m,
-                             list(scenario.obstacles), list(scenario.polylines)).astype(np.uint8)
+def condition_image(scenario: Scenario, occupancy: np.ndarray | None = None) -> np.ndarray:
+    """The paper's condition c: (H, W) uint8, 0 free, 1 obstacle, 2 start arrow, 3 goal arrow.
+
+    `occupancy` is the scenario's obstacle raster if map building made it already
+    (`problem.Problem.occupancy`); then only the two arrows are drawn here.
+    """
+    if occupancy is None:
+        occupancy = geometry.occupancy(scenario.shape_hw, scenario.origin, scenario.resolution_m,
+                                       list(scenario.obstacles), list(scenario.polylines))
+    img = occupancy.astype(np.uint8)
     draw_arrow(img, scenario.start, 2, scenario.origin, scenario.resolution_m)
     draw_arrow(img, scenario.goal, 3, scenario.origin, scenario.resolution_m)
     return img

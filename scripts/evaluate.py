@@ -1,23 +1,39 @@
 #!/usr/bin/env python
-"""Reproduce the paper's Table I, run the held-out comparison with ablations, draw the figures.
+"""Reproduce the paper's Table I, run the held-out comparison with ablations, measure map
+quality on the dataset's test split, draw the figures; for each model given.
 
-Neural times always include the inference; JIT compilation happens before timing. Held-out
+Neural times always include the inference (the wall time from the query to the path; the
+inference overlaps the heuristic map); JIT compilation happens before timing. Held-out
 scenarios come from a seed stream no dataset run can produce, half of them with uniformly
-random start headings (the training data has 0 and 180 deg only).
+random start headings (the training data has 0 and 180 deg only). Map quality needs the
+dataset (--data): the recall of the conventional planner's path by the map above tau, and the
+free space above tau, on its test split.
 
-Example: python scripts/evaluate.py                     # full: Table I, 200 held-out, figures
-         python scripts/evaluate.py --num 20 --no-ablations --no-figures   # a quick look
+By default both shipped models are evaluated: `default` (checkpoints/cvae, what plan.py uses)
+and `paper` (checkpoints/cvae_paper, the paper's loss as written).
+
+Example: python scripts/evaluate.py --update-readme            # everything, both models
+         python scripts/evaluate.py --num 20 --no-ablations --no-figures --model default
 """
 import os
 
-from nhastar_jax import cli, evaluate, files, guidance, report
+from nhastar_jax import cli, dataset, evaluate, files, guidance, report
 from nhastar_jax.config import REPO
+
+MODELS = {"default": (guidance.DEFAULT_CHECKPOINT, "the project's default model (BCE on a soft target, "
+                                                   "0.2 m decoder output)"),
+          "paper": (guidance.PAPER_CHECKPOINT, "the paper's model as written (L2 + 0.1 KL, "
+                                               "full-resolution decoder)")}
 
 
 def main(argv=None):
     p = cli.parser(__doc__)
     cli.add_config_arg(p)
-    p.add_argument("--checkpoint", default=guidance.DEFAULT_CHECKPOINT)
+    p.add_argument("--model", choices=sorted(MODELS), action="append",
+                   help="evaluate this shipped model (repeatable; default: all)")
+    p.add_argument("--checkpoint", help="evaluate this checkpoint instead of the shipped models")
+    p.add_argument("--data", default="data/train.npz", help="dataset for the test-split map quality "
+                                                            "(skipped if absent)")
     p.add_argument("--num", type=cli.nonneg_int, default=200, help="held-out scenarios (0: none)")
     p.add_argument("--runs", type=cli.pos_int, default=5, help="runs per fixed scenario (Table I)")
     p.add_argument("--seed", type=cli.nonneg_int, default=0)
@@ -32,19 +48,38 @@ def main(argv=None):
         if path:
             files.check_output(path)
     exp = cli.experiment_from_args(a)
-    guide = guidance.load_guide(a.checkpoint)
-    t1 = evaluate.table1(guide, exp.planner, a.runs)
-    out = {"guidance": dict(threshold=guide.cfg.threshold, prob=guide.cfg.prob,
-                            num_samples=guide.cfg.num_samples), "table1": t1}
-    summary = None
-    if a.num > 0:
-        h = evaluate.heldout(guide, exp, a.num, a.seed, ablations=not a.no_ablations)
-        summary = h["summary"]
-        out["heldout"] = {"summary": summary, "rows": h["rows"]}
-    text = report.results_block(guide.cfg, t1, summary)
+    if a.checkpoint:
+        chosen = {os.path.basename(a.checkpoint.rstrip("/")): (a.checkpoint, a.checkpoint)}
+    else:
+        chosen = {k: MODELS[k] for k in (a.model or MODELS)}
+    guides = {name: guidance.load_guide(path) for name, (path, _) in chosen.items()}
+    data = dataset.load(a.data) if os.path.isfile(a.data) else None
+    if data is None:
+        print(f"{a.data}: no dataset there, map quality skipped (make it with scripts/make_dataset.py)")
+    out, models, t1s = {}, {}, {}
+    for name, guide in guides.items():
+        print(f"== {name}: {chosen[name][0]}")
+        m = {"guidance": guide.cfg, "about": chosen[name][1]}
+        t1s[name] = evaluate.table1(guide, exp.planner, a.runs)
+        res = {"guidance": dict(threshold=guide.cfg.threshold, prob=guide.cfg.prob,
+                                num_samples=guide.cfg.num_samples), "table1": t1s[name]}
+        if a.num > 0:
+            h = evaluate.heldout(guide, exp, a.num, a.seed, ablations=not a.no_ablations)
+            m["summary"] = h["summary"]
+            res["heldout"] = {"summary": h["summary"], "rows": h["rows"]}
+        if data is not None:
+            test = [i for i in range(len(data["split"])) if data["split"][i] == 2]
+            q, _ = evaluate.split_map_quality(guide, data, test, evaluate.THRESHOLDS, True, "test maps")
+            m.update(quality=q, quality_n=len(test), bounded=evaluate.area_bounded_recall(q))
+            res["map_quality_test"] = {"by_tau": q, "area_bounded": m["bounded"], "n": len(test)}
+        models[name], out[name] = m, res
+    text = report.results_block(models, t1s)
     print(text)
     if not a.no_figures:
-        print("wrote " + ", ".join(evaluate.figures(guide, exp, a.figdir, a.runs)))
+        name = "default" if "default" in guides else next(iter(guides))
+        print("wrote " + ", ".join(evaluate.figures(guides[name], exp, a.figdir, a.runs)))
+        if data is not None:
+            print("wrote " + evaluate.samples_figure(guides[name], data, os.path.join(a.figdir, "samples.png")))
     if a.json:
         files.write_json(a.json, out)
         print(f"wrote {a.json}")

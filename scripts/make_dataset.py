@@ -24,7 +24,13 @@ def main(argv=None):
     p.add_argument("--chunk-size", type=cli.pos_int)
     p.add_argument("--thickness-px", type=cli.nonneg_int)
     p.add_argument("--out", default="data/train.npz")
-    p.add_argument("--workers", type=cli.pos_int, default=None, help="processes (default: all cores)")
+    p.add_argument("--workers", type=cli.pos_int, default=None,
+                   help="processes, or the local Ray instance's CPUs (default: all cores)")
+    p.add_argument("--backend", choices=dataset.BACKENDS, default="local",
+                   help="local processes, or Ray tasks (pip install -e '.[cluster]')")
+    p.add_argument("--ray-address", default=None,
+                   help="join this Ray cluster (e.g. ray://head:10001 or auto) instead of "
+                        "starting a local instance; needs --backend ray")
     p.add_argument("--workdir", default=None, help="chunk folder (default: OUT minus .npz + .chunks)")
     p.add_argument("--diversity", type=cli.nonneg_int, default=100,
                    help="report the trajectories' mean pairwise IoU over this many scenarios")
@@ -35,7 +41,8 @@ def main(argv=None):
     exp = dataclasses.replace(exp, dataset=dataclasses.replace(exp.dataset, **over))
     schema.check(exp.dataset, "dataset", dataset.DatasetError)
     t0 = time.perf_counter()
-    meta = dataset.generate(exp, a.out, workers=a.workers, workdir=a.workdir, progress=True)
+    meta = dataset.generate(exp, a.out, workers=a.workers, workdir=a.workdir, progress=True,
+                            backend=a.backend, ray_address=a.ray_address)
     wall = time.perf_counter() - t0
     summary = {k: meta[k] for k in ("num_scenarios", "counts", "resampled_unsolvable", "config_key")}
     summary["wall_time_s"] = wall

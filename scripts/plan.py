@@ -11,6 +11,8 @@ Examples:
 """
 import sys
 
+import numpy as np
+
 from nhastar_jax import checker, cli, files, problem, report, search
 
 
@@ -39,7 +41,11 @@ def main(argv=None):
         if why:
             print(f"note: guidance unavailable for this map ({why}); planning unguided", file=sys.stderr)
         else:
-            guidance = guide.guidance_for(sc, seed=a.seed)
+            guide.warmup()
+            search.prewarm(prob, cfg, guided=True)       # compile before the query's clock
+            # the query: the map is dispatched and overlaps the heuristic; the reported
+            # time is the wall time from here to the path
+            guidance = guide.guidance_for(sc, seed=a.seed, problem=prob, overlap=True)
     r = search.plan(prob, cfg, guidance=guidance, seed=a.seed)
     report_ = checker.check_path(sc, r.path) if r.success else None
     row = {"scenario": label, "planner": a.planner, "success": r.success,
@@ -57,7 +63,8 @@ def main(argv=None):
     if a.plot:
         from nhastar_jax import plot
         title = f"{label}: {a.planner}, {r.expanded_nodes} expanded, {1e3 * r.time_s:.1f} ms"
-        plot.result_figure(sc, r, a.plot, title=title, dmap=None if guidance is None else guidance.dmap,
+        plot.result_figure(sc, r, a.plot, title=title,
+                           dmap=None if guidance is None else np.asarray(guidance.dmap),
                            threshold=None if guidance is None else guidance.threshold)
         print(f"wrote {a.plot}")
     return 0 if report_ is not None and report_.ok else 1

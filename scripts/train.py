@@ -13,11 +13,17 @@ Example:
 Writes WORKDIR/latest and WORKDIR/best (full training state), history.json and loss.png;
 --export PATH also writes a small inference checkpoint (float16) of the best model with a card.
 --resume continues WORKDIR/latest, also to a larger --epochs; it refuses any other change.
+
+Data-parallel: each batch is split over every visible device (jax.sharding, a 1-D mesh; GPUs
+with the .[cuda] extra, or several CPU devices with
+XLA_FLAGS=--xla_force_host_platform_device_count=N); the result is the same as on one device.
 """
 import dataclasses
 import json
 import os
 import time
+
+import jax
 
 from nhastar_jax import cli, dataset, files, training
 
@@ -50,10 +56,13 @@ def main(argv=None):
         print(f"wrote {a.export}")
         return 0
     exp = training.experiment_for_data(exp, data["metadata"], a.data)
+    devs = jax.devices()
+    print(f"training on {len(devs)} {devs[0].platform.upper()} device{'s' if len(devs) > 1 else ''} "
+          f"(each batch of {exp.train.batch_size} split over them)")
     t0 = time.perf_counter()
     res = training.train_and_evaluate(exp, data, a.workdir, resume=a.resume)
     hist = res["history"]
-    best = min(hist, key=lambda h: h["val_prior_l2"]) if hist else None
+    best = min(hist, key=lambda h: h[training.SELECT_METRIC]) if hist else None
     print(json.dumps({"epochs": len(hist), "wall_time_s_this_run": time.perf_counter() - t0,
                       "mean_epoch_time_s": sum(h["epoch_time_s"] for h in hist) / max(1, len(hist)),
                       "best": best}, indent=1))

@@ -2,12 +2,13 @@
 """Choose tau and K on the validation split (never the test scenarios) and report map quality.
 
 For every validation scenario of the dataset it decodes the distribution map and measures, per
-threshold, the recall of expert-path pixels and the fraction of free space above it; then it
+threshold, the recall of the conventional planner's path poses and the fraction of free space
+above it, and the inference latency for each K; then it
 runs conventional and neural Hybrid A* on a subset for each (K, tau) and picks the setting with
 the fewest median open-list nodes (within 0.02 of the best, the fastest, inference included)
 whose success rate matches the baseline and whose median path-cost ratio is at most 1.05.
 The chosen knobs are stored with the checkpoint (its meta.json); the sweep goes to
-docs/results/guidance_sweep.json and the figure to docs/figures/map_quality.png.
+docs/results/guidance_sweep_NAME.json and the figure to docs/figures/map_quality_NAME.png.
 
 Example: python scripts/tune_guidance.py --data data/train.npz
 """
@@ -31,19 +32,24 @@ def main(argv=None):
     p = cli.parser(__doc__)
     p.add_argument("--data", default="data/train.npz")
     p.add_argument("--checkpoint", default=guidance.DEFAULT_CHECKPOINT)
-    p.add_argument("--samples", type=cli.pos_int, nargs="+", default=[1, 4])
+    p.add_argument("--samples", type=cli.pos_int, nargs="+", default=[1, 2, 4])
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
-    p.add_argument("--results", default=os.path.join(REPO, "docs", "results", "guidance_sweep.json"))
-    p.add_argument("--figure", default=os.path.join(REPO, "docs", "figures", "map_quality.png"))
+    p.add_argument("--results", help="sweep JSON (default: docs/results/guidance_sweep_NAME.json, "
+                                     "NAME the checkpoint's folder name)")
+    p.add_argument("--figure", help="map figure (default: docs/figures/map_quality_NAME.png)")
     p.add_argument("--dry-run", action="store_true", help="report only; leave the checkpoint's knobs alone")
     a = p.parse_args(argv)
+    name = os.path.basename(os.path.abspath(a.checkpoint))
+    a.results = a.results or os.path.join(REPO, "docs", "results", f"guidance_sweep_{name}.json")
+    a.figure = a.figure or os.path.join(REPO, "docs", "figures", f"map_quality_{name}.png")
     files.check_output(a.results)
     files.check_output(a.figure, "--figure", files.FIGURE_FORMATS)
     data = dataset.load(a.data)
     model = checkpoint.load_model(a.checkpoint)
     out = evaluate.guidance_sweep(model, data, model.experiment, a.samples, n_plan=a.plan_scenarios)
     rows = [{"K": k, "tau": t, **q} for k, qs in out["quality"].items() for t, q in qs.items()]
-    print("Map quality on the validation split (mean over scenarios):")
+    print("Map quality on the validation split (mean over scenarios; recall of the conventional "
+          "planner's path poses, free space above tau):")
     print(report.table(rows, ["K", "tau", "recall", "free_above"]))
     print("\nInference latency after compilation (condition image + K decodes + transfer), median of 20:")
     print(report.table([{"K": k, **v} for k, v in out["latency"].items()], ["K", "median_ms"]))

@@ -17,7 +17,7 @@ SMALL = ModelConfig(height=30, width=50)
 
 
 def small_exp(**train):
-    return Experiment(model=SMALL, train=TrainConfig(**{"batch_size": 8, **train}))
+    return Experiment(model=SMALL, train=TrainConfig(**{"batch_size": 8, "target": "union", **train}))
 
 
 def test_full_size_shapes_single_and_batch():
@@ -33,9 +33,95 @@ def test_full_size_shapes_single_and_batch():
     m = sample(params, stats, np.zeros((150, 250), np.uint8), jax.random.key(0))
     chex.assert_shape(m, (150, 250))
     assert float(m.min()) >= 0.0 and float(m.max()) <= 1.0
-    recon, mu, logvar = jax.vmap(lambda cc, xx, e: model(cc, xx, e))(
+    logits, mu, logvar = jax.vmap(lambda cc, xx, e: model(cc, xx, e))(
         jnp.stack([c] * 2), jnp.zeros((2, 150, 250)), jnp.zeros((2, 32)))
-    chex.assert_shape([recon, mu, logvar], [(2, 150, 250), (2, 32), (2, 32)])
+    chex.assert_shape([logits, mu, logvar], [(2, 150, 250), (2, 32), (2, 32)])
+
+
+def test_stride_two_decoder_makes_a_half_resolution_map_repeated_onto_the_grid():
+    cfg = ModelConfig(output_stride=2, loss="bce", rec_reduction="sum")
+    assert cfg.output_hw == (75, 125)
+    model = cvae.make_model(cfg)
+    model.eval()
+    c = cvae.encode_condition_image(np.zeros((150, 250), np.uint8))
+    chex.assert_shape(model.generate(c, jnp.zeros(32)), (75, 125))
+    gd, params, stats = checkpoint.split_model(model)
+    m = np.asarray(guidance.make_sampler(gd, cfg, 2)(params, stats, np.zeros((150, 250), np.uint8),
+                                                      jax.random.key(0)))
+    chex.assert_shape(m, (150, 250))
+    np.testing.assert_array_equal(m[0::2, 0::2], m[1::2, 1::2])      # 2 x 2 blocks
+
+
+def test_target_on_output_is_the_block_maximum():
+    cfg = ModelConfig(height=5, width=7, output_stride=2)
+    x = np.zeros((5, 7), np.float32)
+    x[4, 6], x[1, 2] = 1.0, 0.5
+    y = np.asarray(cvae.target_on_output(jnp.asarray(x), cfg))
+    ref = np.zeros((3, 4), np.float32)
+    ref[2, 3], ref[0, 1] = 1.0, 0.5
+    np.testing.assert_array_equal(y, ref)
+
+
+@pytest.mark.parametrize("sigma", [0.0, 1.5, 4.0])
+def test_soft_target_matches_brute_force_distance_decay(sigma):
+    rng = np.random.default_rng(3)
+    trace = (rng.random((20, 31)) < 0.02).astype(np.uint8)
+    trace[0, 0] = 1
+    got = np.asarray(cvae.soft_target(trace, sigma))
+    if sigma == 0:
+        np.testing.assert_array_equal(got, trace)
+        return
+    r, c = np.nonzero(trace)
+    yy, xx = np.mgrid[:20, :31]
+    d2 = (yy[..., None] - r) ** 2 + (xx[..., None] - c) ** 2
+    ref = np.exp(-d2 / (2 * sigma ** 2)).max(axis=-1)
+    # exact within the 3-sigma box; beyond it the target is cut to 0 (ref below exp(-4.5))
+    inside = (np.abs(yy[..., None] - r) <= np.ceil(3 * sigma)) & (np.abs(xx[..., None] - c) <= np.ceil(3 * sigma))
+    ref_box = np.where(inside, np.exp(-d2 / (2 * sigma ** 2)), 0).max(axis=-1)
+    np.testing.assert_allclose(got, ref_box, atol=1e-6)
+    assert np.all(got <= ref + 1e-6)
+
+
+@pytest.mark.parametrize("loss,reduction", [("l2", "mean"), ("bce", "sum")])
+def test_example_loss_terms(loss, reduction):
+    cfg = ModelConfig(loss=loss, rec_reduction=reduction, beta=0.5, pos_weight=2.0)
+    logits = jnp.asarray([[0.0, 2.0], [-1.0, 3.0]])
+    target = jnp.asarray([[0.0, 1.0], [0.5, 1.0]])
+    mu, logvar = jnp.asarray([1.0, 0.0]), jnp.asarray([0.0, np.log(2.0)])
+    total, rec, kl = cvae.example_loss(logits, target, mu, logvar, cfg)
+    p = 1 / (1 + np.exp(-np.asarray(logits)))
+    t = np.asarray(target)
+    err = (p - t) ** 2 if loss == "l2" else -(2.0 * t * np.log(p) + (1 - t) * np.log(1 - p))
+    ref_rec = err.mean() if reduction == "mean" else err.sum()
+    ref_kl = 0.5 * (1.0 + (2.0 - np.log(2.0) - 1.0))
+    np.testing.assert_allclose([float(rec), float(kl), float(total)],
+                               [ref_rec, ref_kl, ref_rec + 0.5 * ref_kl], rtol=1e-5)
+
+
+def test_logvar_is_capped_above_and_linear_below():
+    cfg = ModelConfig(height=30, width=50, logvar_max=3.0)
+    model = cvae.make_model(cfg)
+    model.eval()
+    _, hi = model.posterior(jnp.full((30, 50, 1), 1e4), jnp.full((30, 50), 1e4))
+    assert float(jnp.max(hi)) <= 3.0
+    # below the cap the KL's gradient does not vanish: d logvar / d raw -> 1
+    g = jax.grad(lambda r: 3.0 - jax.nn.softplus(3.0 - r))(-20.0)
+    assert float(g) > 0.999
+
+
+def test_batch_targets_draw_each_scenarios_own_paths():
+    traces = np.zeros((3, 4, 2, 2), np.uint8)
+    for i in range(3):
+        for j in range(4):
+            traces[i, j] = 10 * i + j
+    counts = np.array([1, 4, 2])
+    rng = np.random.default_rng(0)
+    seen = {i: set() for i in range(3)}
+    for _ in range(50):
+        got = training.batch_targets(traces, counts, np.arange(3), rng)
+        for i in range(3):
+            seen[i].add(int(got[i, 0, 0]) - 10 * i)
+    assert seen == {0: {0}, 1: {0, 1, 2, 3}, 2: {0, 1}}
 
 
 def test_crop_keeps_top_left_corner():

@@ -88,6 +88,35 @@ def test_same_bytes_with_one_and_two_workers(tiny, tmp_path):
     assert open(tiny[0], "rb").read() == open(out2, "rb").read()
 
 
+def test_ray_backend_gives_the_same_bytes_and_resumes(tiny, tmp_path):
+    """A local 2-CPU Ray instance, one task per chunk; then a resume that skips finished chunks."""
+    pytest.importorskip("ray", reason="the cluster extra: pip install -e '.[cluster]'")
+    out, work = tmp_path / "ray.npz", tmp_path / "ray.chunks"
+    meta = dataset.generate(EXP, str(out), workers=2, backend="ray", workdir=str(work))
+    assert meta["chunks_generated_this_run"] == 2
+    assert open(tiny[0], "rb").read() == open(out, "rb").read()
+    os.remove(dataset.chunk_path(str(work), 1))                 # as if interrupted after chunk 0
+    again = dataset.generate(EXP, str(out), workers=2, backend="ray", workdir=str(work))
+    assert again["chunks_generated_this_run"] == 1
+    assert open(tiny[0], "rb").read() == open(out, "rb").read()
+
+
+def test_ray_backend_without_ray_says_how_to_install(tmp_path, monkeypatch):
+    import builtins
+    real = builtins.__import__
+
+    def no_ray(name, *a, **k):
+        if name == "ray" or name.startswith("ray."):
+            raise ImportError("No module named 'ray'")
+        return real(name, *a, **k)
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(dataset.DatasetError, match=r"pip install -e '\.\[cluster\]'"):
+        dataset.generate(EXP, str(tmp_path / "a.npz"), backend="ray")
+    assert not list(tmp_path.iterdir())                          # refused before any work
+    with pytest.raises(dataset.DatasetError, match="--ray-address needs --backend ray"):
+        dataset.generate(EXP, str(tmp_path / "a.npz"), ray_address="auto")
+
+
 def test_resume_after_interruption_completes_the_set(tiny, tmp_path):
     out = tmp_path / "r.npz"
     work = tmp_path / "r.chunks"

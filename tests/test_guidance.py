@@ -75,6 +75,43 @@ def test_fallback_when_guidance_blocks_everything(fixed_problems, config):
     assert checker.check_path(pr.scenario, r.path).ok
 
 
+def test_fallback_gets_no_budget_beyond_the_conventional_planners(fixed_problems, config):
+    """An inference that took most of the time limit leaves the fallback only the rest."""
+    pr = fixed_problems[4]
+    base = search.plan(pr, config)
+    limit = 0.5
+    tight = dataclasses.replace(config, search=dataclasses.replace(
+        config.search, time_limit_s=limit, refine_cells=False))
+    slow = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
+                             inference_time_s=limit - 1e-4)
+    r = search.plan(pr, tight, guidance=slow)
+    assert base.success and not r.success and r.fallback
+    assert "time limit reached" in r.reason
+    assert r.time_s <= limit + 0.05                      # inference + both searches within budget
+
+
+def test_overlapped_inference_is_timed_from_the_query(fixed_problems, config):
+    """A map still computing when the search starts (t_query set): the plan reports the wall
+    time from the query, waits for the map after the heuristic, and prunes as a ready map."""
+    import time
+
+    import jax
+    pr = fixed_problems[2]
+    search.prewarm(pr, config, guided=True)
+    ready = guidance.Guidance(dmap=_half_map(18.5), threshold=0.5, prob=1.0)
+    ref = search.plan(pr, config, guidance=ready, fallback=False)
+    t_query = time.perf_counter()
+    time.sleep(0.05)                                      # inference work done before planning
+    pending = guidance.Guidance(dmap=jax.numpy.asarray(_half_map(18.5)), threshold=0.5, prob=1.0,
+                                inference_time_s=None, t_query=t_query)
+    r = search.plan(pr, config, guidance=pending, fallback=False)
+    wall = time.perf_counter() - t_query
+    assert r.time_s == pytest.approx(wall, abs=0.01) and r.time_s >= 0.05
+    assert r.inference_time_s >= 0.05
+    assert r.open_list_nodes == ref.open_list_nodes and r.pruned_successors == ref.pruned_successors
+    np.testing.assert_array_equal(r.path, ref.path)
+
+
 def test_random_pruning_is_deterministic_per_seed(fixed_problems, config):
     pr = fixed_problems[2]
     half = np.zeros((150, 250), np.float32)
@@ -93,8 +130,11 @@ needs_model = pytest.mark.skipif(not os.path.isdir(SHIPPED), reason="no shipped 
 def test_neural_planner_paths_pass_the_checker(n, fixed_problems, config):
     guide = guidance.load_guide()
     pr = fixed_problems[n]
-    g = guide.guidance_for(pr.scenario, seed=0)
+    g = guide.guidance_for(pr.scenario, seed=0, problem=pr)
     assert g is not None and g.dmap.shape == (150, 250) and g.inference_time_s > 0
+    # the condition image from map building's raster is the one rasterised from scratch
+    np.testing.assert_array_equal(world.condition_image(pr.scenario, pr.occupancy),
+                                  world.condition_image(pr.scenario))
     assert 0.0 <= g.dmap.min() and g.dmap.max() <= 1.0
     r = search.plan(pr, config, guidance=g, seed=0)
     assert r.success
@@ -150,5 +190,16 @@ def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
     for row in h["rows"]:
         assert row["hybrid"]["valid"] and row["neural"]["valid"] and row["oracle"]["valid"]
         assert row["neural"]["inference_time_s"] > 0 and row["oracle"]["inference_time_s"] == 0.0
-    text = report.results_block(guide.cfg, None, s)
-    assert "Held-out scenarios" in text and "| oracle |" in text
+    q = {0.1: {"recall": 0.95, "free_above": 0.3}, 0.2: {"recall": 0.9, "free_above": 0.12},
+         0.4: {"recall": 0.5, "free_above": 0.05}}
+    bounded = evaluate.area_bounded_recall(q)
+    assert bounded == {"tau": 0.2, "recall": 0.9, "free_above": 0.12}
+    t1 = {n: {"runs": 1, "hybrid_time_s": 0.01, "neural_time_s": 0.008, "neural_inference_s": 0.002,
+              "hybrid_open_list": 100.0, "neural_open_list": 40.0, "time_reduction_pct": 20.0,
+              "node_reduction_pct": 60.0} for n in (1, 2, 3, 4)}
+    text = report.results_block({"default": {"guidance": guide.cfg, "about": "the model", "summary": s,
+                                             "quality": q, "bounded": bounded, "quality_n": 3}},
+                                {"default": t1, "paper": t1})
+    assert "Held-out scenarios, `default`" in text and "| oracle |" in text
+    assert "carry no inference" in text and "paper (its own Hybrid A*)" in text and "50.9%" in text
+    assert "covers 0.900 of the conventional path's poses over 12.0% of free space" in text

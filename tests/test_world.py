@@ -109,6 +109,21 @@ def _lot_as_sensor_map(sc):
     return dataclasses.replace(sc, obstacles=(), polylines=tuple(segs) + tuple(np.stack([p, p]) for p in pts))
 
 
+def test_condition_image_from_map_building_equals_the_rasterised_one():
+    """The neural query reuses map building's obstacle raster: identical to rasterising anew,
+    for random lots, a polygon lot with sensor segments on top, and a lot of segments only."""
+    from nhastar_jax import config
+    cfg = config.PlannerConfig()
+    cases = [world.sample_scenario(np.random.default_rng([7, i]), world.LotConfig()) for i in range(3)]
+    base = world.load_fixed_scenario(3)
+    cases += [dataclasses.replace(base, polylines=_lot_as_sensor_map(base).polylines[:6]),
+              _lot_as_sensor_map(world.load_fixed_scenario(1))]
+    for sc in cases:
+        pr = problem.prepare(sc, cfg)
+        np.testing.assert_array_equal(world.condition_image(sc, pr.occupancy), world.condition_image(sc))
+        assert pr.occupancy.any()
+
+
 def test_plans_through_a_lot_made_only_of_segments_and_points(tmp_path):
     from nhastar_jax import checker, config
     cfg = config.PlannerConfig()

@@ -1,0 +1,78 @@
+#!/usr/bin/env python
+"""Benchmark the neural inference per query: condition image + K decoder samples + transfer.
+
+For each checkpoint (default: the two shipped models) and each K it prints the median over
+--reps queries after compilation of:
+  * `query_ms`: what a guided plan pays (`Guide.distribution_map` with the planner's map
+    building given): the two arrows drawn on the obstacle raster map building made, the
+    condition encoder once, K decoder samples in one batched call, the mean, the transfer;
+  * `query_raster_ms`: the same when the obstacle raster is rasterised again (no map building
+    at hand: the polygons are tested per pixel);
+  * the parts: `condition_ms` (arrows only), `raster_ms` (the obstacle raster alone) and
+    `network_ms` (encoder + K decodes + transfer).
+Targets (issue 11): query_ms <= 5 ms for the default model, <= 10 ms for the paper's. Figures,
+not tests; the machine's timings drift between runs, so compare figures of one run.
+
+Example: python scripts/bench_inference.py --json out/bench_inference.json
+"""
+import os
+
+import jax
+import numpy as np
+
+from nhastar_jax import checkpoint, cli, files, geometry, guidance, problem, world
+from nhastar_jax.benchmarking import median_of
+from nhastar_jax.config import REPO, GuidanceConfig
+
+SHIPPED = {"default": guidance.DEFAULT_CHECKPOINT, "paper": guidance.PAPER_CHECKPOINT}
+
+
+def bench(path: str, samples, reps: int, scenario: int) -> dict:
+    model = checkpoint.load_model(path)
+    sc = world.load_fixed_scenario(scenario)
+    pr = problem.prepare(sc, model.experiment.planner)
+    out = {"checkpoint": os.path.relpath(path, REPO), "decoder_output_hw": list(model.config.output_hw),
+           "raster_ms": 1e3 * median_of(lambda: geometry.occupancy(
+               sc.shape_hw, sc.origin, sc.resolution_m, list(sc.obstacles), list(sc.polylines)), reps),
+           "condition_ms": 1e3 * median_of(lambda: world.condition_image(sc, pr.occupancy), reps),
+           "by_K": {}}
+    cond = world.condition_image(sc, pr.occupancy)
+    for k in samples:
+        g = guidance.Guide(model, GuidanceConfig(num_samples=k))
+        g.warmup()
+        key = jax.random.key(0)
+        out["by_K"][str(k)] = {
+            "query_ms": 1e3 * median_of(lambda: g.distribution_map(sc, 0, problem=pr), reps),
+            "query_raster_ms": 1e3 * median_of(lambda: g.distribution_map(sc, 0), reps),
+            "network_ms": 1e3 * median_of(lambda: np.asarray(g._sample(model.params, model.stats, cond, key)), reps)}
+    return out
+
+
+def main(argv=None):
+    p = cli.parser(__doc__)
+    p.add_argument("--checkpoint", action="append", help="a checkpoint to time (repeatable; default: "
+                                                         "checkpoints/cvae and checkpoints/cvae_paper)")
+    p.add_argument("--samples", type=cli.pos_int, nargs="+", default=[1, 2, 4])
+    p.add_argument("--reps", type=cli.pos_int, default=50)
+    p.add_argument("--scenario", type=int, choices=(1, 2, 3, 4), default=2)
+    p.add_argument("--json", help="write the figures to this file")
+    a = p.parse_args(argv)
+    if a.json:
+        files.check_output(a.json)
+    paths = {os.path.basename(c.rstrip("/")): c for c in a.checkpoint} if a.checkpoint else SHIPPED
+    res = {"devices": f"{jax.device_count()} x {jax.devices()[0].platform}", "scenario": a.scenario,
+           "models": {name: bench(path, a.samples, a.reps, a.scenario) for name, path in paths.items()}}
+    for name, r in res["models"].items():
+        print(f"{name} ({r['checkpoint']}, decoder output {r['decoder_output_hw'][1]} x "
+              f"{r['decoder_output_hw'][0]}): raster {r['raster_ms']:.2f} ms (map building), "
+              f"arrows {r['condition_ms']:.2f} ms")
+        for k, v in r["by_K"].items():
+            print(f"  K={k}: query {v['query_ms']:.2f} ms (network {v['network_ms']:.2f} ms); "
+                  f"rasterising again: {v['query_raster_ms']:.2f} ms")
+    if a.json:
+        files.write_json(a.json, res)
+        print(f"wrote {a.json}")
+
+
+if __name__ == "__main__":
+    cli.run_main(main)
