@@ -13,7 +13,7 @@ import sys
 import numpy as np
 
 from nhastar_jax import config as config_lib
-from nhastar_jax import problem, schema, tpcap, world
+from nhastar_jax import levels, problem, schema, tpcap, world
 from nhastar_jax.config import Experiment
 
 
@@ -43,6 +43,8 @@ def parser(doc: str) -> argparse.ArgumentParser:
 def add_config_arg(p: argparse.ArgumentParser, what: str = "") -> None:
     p.add_argument("--config", help="experiment config JSON (default: configs/default.json"
                                     + (", configs/tpcap.json for --tpcap" if what == "scenario" else "") + ")")
+    p.add_argument("--level", choices=levels.LEVELS, help="scenario level: its experiment "
+                   "configs/level_LEVEL.json (paper, the default: configs/default.json)")
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -55,6 +57,11 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def experiment_from_args(a, default: str | None = None) -> Experiment:
+    level = getattr(a, "level", None)
+    if level and a.config:
+        raise config_lib.ConfigError("give --config or --level, not both (a level is a config file)")
+    if level:
+        return config_lib.load(config_lib.level_config(level))
     return config_lib.load(a.config or default or config_lib.DEFAULT_CONFIG)
 
 
@@ -71,8 +78,8 @@ def scenario_from_args(a) -> tuple[world.Scenario, Experiment, str]:
         sc = world.load_scenario(a.scenario_file)
         label = sc.name or os.path.basename(a.scenario_file)
     else:
-        sc = world.sample_scenario(np.random.default_rng(a.random), exp.lot, vehicle=exp.vehicle,
-                                   pose_ok=problem.make_pose_check(exp.planner), name=f"random-{a.random}")
+        sc = levels.sample(np.random.default_rng(a.random), exp, pose_ok=problem.make_pose_check(exp.planner),
+                           name=f"random-{a.random}" + ("" if exp.level.name == "paper" else f"-{exp.level.name}"))
         label = sc.name
     if sc.vehicle is None:
         sc = world.with_vehicle(sc, exp.vehicle)

@@ -16,6 +16,7 @@ import os
 from nhastar_jax import schema
 from nhastar_jax.motion import Costs, MotionConfig, Vehicle
 from nhastar_jax.schema import ConfigError
+from nhastar_jax.levels import LEVELS, LevelConfig
 from nhastar_jax.world import LotConfig
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -265,6 +266,8 @@ class Experiment:
     model: ModelConfig = ModelConfig()
     train: TrainConfig = TrainConfig()
     guidance: GuidanceConfig = GuidanceConfig()
+    # the scenario generator: "paper" is the lot section's; the hard levels are levels.py's
+    level: LevelConfig = LevelConfig()
 
     @property
     def planner(self) -> PlannerConfig:
@@ -289,4 +292,23 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
     """Hash of everything that determines a dataset's bytes but its size: a chunk, a merged
     file and a checkpoint trained on it all carry it, and a mismatch is refused."""
     ds = dataclasses.replace(exp.dataset, num_scenarios=0)
-    return schema.digest(generator_version, ds, exp.vehicle, exp.lot, exp.planner)
+    planner = schema.to_dict(exp.planner)
+    # Fields added after datasets were made count only when set away from the behaviour
+    # those datasets had, so that data made before them keeps its key (it is the same data).
+    for (section, field), old in LATER_FIELDS.items():
+        if planner[section][field] == old:
+            del planner[section][field]
+    level = () if exp.level.name == "paper" else (exp.level,)
+    return schema.digest(generator_version, ds, exp.vehicle, exp.lot, planner, *level)
+
+
+#: Planner fields that did not exist when the shipped dataset was generated, with the value
+#: that reproduces the behaviour of before.
+LATER_FIELDS = {("motion", "short_when"): "all_blocked"}
+
+
+def level_config(name: str) -> str:
+    """The experiment file of a scenario level (paper: configs/default.json)."""
+    if name not in LEVELS:
+        raise ConfigError(f"--level: unknown level {name!r} (one of {', '.join(LEVELS)})")
+    return DEFAULT_CONFIG if name == "paper" else os.path.join(CONFIG_DIR, f"level_{name}.json")

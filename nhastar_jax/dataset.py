@@ -16,7 +16,7 @@ import zipfile
 
 import numpy as np
 
-from nhastar_jax import checker, files, geometry, problem, schema, search, world
+from nhastar_jax import checker, files, geometry, levels, problem, schema, search, world
 from nhastar_jax import config as config_lib
 from nhastar_jax.config import DatasetConfig, Experiment, PlannerConfig
 
@@ -129,8 +129,7 @@ def make_example(seed: int, index: int, exp: Experiment) -> dict:
     failures = 0
     for attempt in range(cfg.max_attempts):
         rng = np.random.default_rng([seed, index, attempt, SCENARIO_TAG])
-        sc = world.sample_scenario(rng, exp.lot, vehicle=exp.vehicle, pose_ok=pose_ok,
-                                   name=f"s{seed}-{index}")
+        sc = levels.sample(rng, exp, pose_ok=pose_ok, name=f"s{seed}-{index}")
         paths = expert_paths(problem.prepare(sc, planner), planner, rng, cfg.trajectories,
                              cfg.cost_jitter)
         if len(paths) == cfg.trajectories:

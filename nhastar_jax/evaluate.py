@@ -12,9 +12,9 @@ import os
 
 import numpy as np
 
-from nhastar_jax import checker, dataset, files, problem, search, tpcap, world
+from nhastar_jax import checker, dataset, files, levels, problem, search, tpcap, world
 from nhastar_jax.config import Experiment, PlannerConfig
-from nhastar_jax.guidance import Guidance, Guide, pose_recall
+from nhastar_jax.guidance import Guidance, Guide, pose_recall, ready_map
 
 #: Held-out scenarios use the entropy words [EVAL_STREAM, i, EVAL_TAG]; every dataset stream
 #: ends in another tag word (dataset.SCENARIO_TAG / SPLIT_TAG), so no `make_dataset --seed`
@@ -58,7 +58,7 @@ def neural_run(pr: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int 
     g = guide.guidance_for(pr.scenario, seed=seed, problem=pr, overlap=True, **kw)
     row = run(pr, cfg, g, seed)
     row["unsupported"] = g is None
-    row["dmap"] = None if g is None else np.asarray(g.dmap)
+    row["dmap"] = None if g is None else np.asarray(ready_map(g.dmap))
     return row
 
 
@@ -140,8 +140,8 @@ def heldout_scenario(i: int, exp: Experiment, check=None, random_heading_fractio
     """Held-out scenario i (see `heldout_scenarios`)."""
     rng = np.random.default_rng([EVAL_STREAM, i, EVAL_TAG])
     heading = float(rng.uniform(-math.pi, math.pi)) if rng.random() < random_heading_fraction else None
-    return world.sample_scenario(rng, exp.lot, vehicle=exp.vehicle, pose_ok=check or problem.make_pose_check(exp.planner),
-                                 start_heading=heading, name=f"eval-{i}")
+    return levels.sample(rng, exp, pose_ok=check or problem.make_pose_check(exp.planner),
+                         start_heading=heading, name=f"eval-{i}")
 
 
 def oracle_map(pr: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarray:
@@ -211,9 +211,8 @@ def benchmark_groups(exp: Experiment, tpcap_exp: Experiment, n_random: int, seed
     found = tpcap.case_files(tpcap_dir) if tpcap_dir else []
     groups["tpcap"] = [(tpcap.load_tpcap(f), tpcap_exp.planner) for f in found]
     check = problem.make_pose_check(exp.planner)
-    groups["random"] = [(world.sample_scenario(np.random.default_rng([seed, 1000 + i]), exp.lot,
-                                               vehicle=exp.vehicle, pose_ok=check, name=f"random-{i}"),
-                         exp.planner) for i in range(n_random)]
+    groups["random"] = [(levels.sample(np.random.default_rng([seed, 1000 + i]), exp, pose_ok=check,
+                                       name=f"random-{i}"), exp.planner) for i in range(n_random)]
     return groups
 
 

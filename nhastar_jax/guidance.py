@@ -6,6 +6,7 @@ is only read (through `nhastar_jax.checkpoint`) when `load_guide` is called.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import os
 import time
@@ -27,15 +28,24 @@ class Guidance:
     """Algorithm 2's pruning inputs: a distribution map on the scenario grid, tau and p.
 
     An overlapped inference carries `t_query` (the `time.perf_counter()` of the query) and a
-    map that may still be computing (a jax.Array: JAX dispatch is asynchronous); the search
-    then awaits it only after its heuristic map, and reports the wall time from `t_query`.
-    Otherwise the map is ready and `inference_time_s` is what making it took.
+    map that may still be computing: a `concurrent.futures.Future` of it (the inference runs
+    on a worker thread; XLA releases the GIL, so on two cores it truly runs beside the search's
+    heuristic map) or a jax.Array still in flight. The search awaits it (`ready_map`) only
+    after its heuristic map and reports the wall time from `t_query`. Otherwise the map is
+    ready and `inference_time_s` is what making it took.
     """
-    dmap: np.ndarray | jax.Array   # (H, W) float32 in [0, 1], same grid as the scenario
+    dmap: object                   # (H, W) float32 in [0, 1] on the scenario grid (or its Future)
     threshold: float = 0.5
     prob: float = 0.8
     inference_time_s: float | None = 0.0
     t_query: float | None = None
+
+
+def ready_map(dmap) -> np.ndarray | jax.Array:
+    """The map of a Guidance, waiting for an overlapped inference to finish."""
+    if isinstance(dmap, concurrent.futures.Future):
+        dmap = dmap.result()
+    return jax.block_until_ready(dmap)
 
 
 def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array,
@@ -102,6 +112,11 @@ class Guide:
     def supports(self, sc: world.Scenario) -> bool:
         return self.why_unsupported(sc) is None
 
+    def _pool(self) -> concurrent.futures.ThreadPoolExecutor:
+        if getattr(self, "_executor", None) is None:
+            self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="nhastar-inference")
+        return self._executor
+
     def warmup(self) -> None:
         if not self._warm:
             m = self.model.config
@@ -137,8 +152,8 @@ class Guide:
         if overlap:
             self.warmup()
             t0 = time.perf_counter()
-            return Guidance(dmap=self._dispatch(sc, problem, seed), threshold=tau, prob=p,
-                            inference_time_s=None, t_query=t0)
+            fut = self._pool().submit(lambda: np.asarray(self._dispatch(sc, problem, seed)))
+            return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0)
         dmap, t = self.distribution_map(sc, seed, problem)
         return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t)
 

@@ -76,8 +76,11 @@ class MotionConfig:
       disc_rows, disc_cols: lattice of covering discs across and along the body. 1 x 4 is
         fast; tight cases (TPCAP) want a finer cover such as 4 x 12 on a 0.05 m grid.
       margin_m: guaranteed clearance of every accepted pose.
-      short_step_m: near obstacles (a node none of whose full arcs is free) each action is cut
-        to its longest free prefix of a multiple of this length; 0 turns it off.
+      short_step_m: near obstacles each action is cut to its longest free prefix of a
+        multiple of this length; 0 turns it off.
+      short_when: "all_blocked" cuts only at a node none of whose full arcs is free (a dead
+        end); "any_blocked" cuts every action whose full arc collides, at every node, which
+        tight lots need (manoeuvres of less than a full arc between obstacles).
     """
     step_m: float = 2.5
     substep_m: float = 0.1
@@ -86,6 +89,7 @@ class MotionConfig:
     disc_cols: int = 4
     margin_m: float = 0.02
     short_step_m: float = 0.5
+    short_when: str = "all_blocked"
 
     def problems(self) -> list[tuple[str, str]]:
         out = []
@@ -101,6 +105,8 @@ class MotionConfig:
             out.append(("disc_rows", f"disc_rows and disc_cols must be >= 1 with at most {MAX_DISCS} discs"))
         if not self.margin_m >= 0:
             out.append(("margin_m", "must be >= 0"))
+        if self.short_when not in ("all_blocked", "any_blocked"):
+            out.append(("short_when", "must be 'all_blocked' or 'any_blocked'"))
         if not 0 <= self.short_step_m < self.step_m:
             out.append(("short_step_m", "must lie in [0, step_m)"))
         elif self.short_step_m > 0 and abs(self.short_step_m / (self.step_m / self.n_substeps) -

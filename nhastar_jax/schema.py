@@ -56,6 +56,17 @@ def _check_value(ref, v, where: str, key: str, error):
             raise bad("a string")
         return v
     if isinstance(ref, tuple):
+        # the element type is the default's: whole numbers, numbers or strings
+        kind = type(ref[0]) if ref else int
+        if kind is str:
+            if not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v):
+                raise bad("a non-empty list of strings")
+            return tuple(v)
+        if kind is float:
+            if not isinstance(v, list) or not v or any(
+                    isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in v):
+                raise bad("a non-empty list of finite numbers")
+            return tuple(float(x) for x in v)
         if not isinstance(v, list) or not v or any(isinstance(x, bool) or not isinstance(x, int)
                                                    for x in v):
             raise bad("a non-empty list of whole numbers")

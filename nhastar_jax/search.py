@@ -20,7 +20,7 @@ import numpy as np
 
 from nhastar_jax import analytic, exact, heuristics, reeds_shepp
 from nhastar_jax.config import PlannerConfig, SearchConfig
-from nhastar_jax.guidance import Guidance, prune_mask
+from nhastar_jax.guidance import Guidance, prune_mask, ready_map
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -58,7 +58,7 @@ class PlanResult:
     search_time_s: float
     inference_time_s: float | None
     pruned_successors: int = 0
-    # seconds the search waited, after its heuristic map, for an overlapped inference
+    # seconds the search waited for an overlapped inference's map (at its first expansion)
     inference_wait_s: float = 0.0
     fallback: bool = False
     expanded_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
@@ -131,7 +131,8 @@ def _unpack_expansion(a: np.ndarray) -> Expansion:
 
 @functools.lru_cache(maxsize=64)
 def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: bool, guided: bool,
-              batch: int = 1, tight: bool = False, short_substeps: int = 0):
+              batch: int = 1, tight: bool = False, short_substeps: int = 0,
+              short_any: bool = False):
     """The per-expansion jitted function `(StepConsts, packed NodeInput) -> packed Expansion`.
 
     With `batch` > 1 it expands that many nodes at once (packed inputs (batch, 5 + A), outputs
@@ -139,7 +140,8 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
     action the disc cover rejects is kept when the exact footprint test clears all its
     sub-poses (`exact.poses_clear`). With `short_substeps` = m > 0, a node none of whose
     full-length actions is free gets, for each action, its longest free prefix of a multiple of
-    m sub-poses instead (shorter arcs where the full ones all collide). Static values are
+    m sub-poses instead (shorter arcs where the full ones all collide); with `short_any`, every
+    action whose full arc collides gets its free prefix, at every node. Static values are
     closed over here, so the step compiles once per configuration and map shape; cost weights,
     goal and maps are traced.
     """
@@ -149,7 +151,8 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
             succ = succ._replace(valid=succ.valid | exact.poses_clear(k.footprint, succ.path).all(-1))
         length = jnp.full(succ.cost.shape, k.prims.step_m, jnp.float32)
         if short_substeps:
-            succ, length = jax.lax.cond(jnp.any(succ.valid), lambda: (succ, length),
+            done = jnp.all(succ.valid) if short_any else jnp.any(succ.valid)
+            succ, length = jax.lax.cond(done, lambda: (succ, length),
                                         lambda: _prefixes(k, node, succ, short_substeps, tight))
         p = succ.pose
         h_rs = heuristics.rs_lookup(k.rs_table, p, k.goal, turn_radius_m)
@@ -212,7 +215,7 @@ def _step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool
     m = config.motion
     short = int(round(m.short_step_m / (m.step_m / m.n_substeps))) if m.short_step_m > 0 else 0
     return make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_rs, s.use_holonomic, guided,
-                     s.pop_batch, tight, short)
+                     s.pop_batch, tight, short, m.short_when == "any_blocked")
 
 
 @functools.lru_cache(maxsize=1)
@@ -312,7 +315,7 @@ def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, 
     spent = first.time_s             # inference included: a fallback gets no extra budget
     if guidance is not None and guidance.t_query is not None:
         # the map is there now; the second search counts the first one's inference once
-        guidance = dataclasses.replace(guidance, dmap=np.asarray(guidance.dmap), t_query=None,
+        guidance = dataclasses.replace(guidance, dmap=np.asarray(ready_map(guidance.dmap)), t_query=None,
                                        inference_time_s=first.inference_time_s)
     warmup(problem, config, guidance, tight)
     second = _search(problem, config, guidance, seed, order, max(0, s.max_expansions - first.expanded_nodes),
@@ -364,9 +367,10 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     sc, s = problem.scenario, config.search
     goal = np.asarray(sc.goal, np.float64)
     t0 = time.perf_counter()
-    # An overlapped inference (guidance.t_query set) was dispatched before the search: its
-    # time so far counts in the budget and the result, and the map is awaited only after the
-    # heuristic map, which the inference overlaps.
+    # An overlapped inference (guidance.t_query set) was started with the query: its time so
+    # far counts in the budget and the result, and the map is awaited only when the first
+    # expansion needs it to prune (after the heuristic map and the start's analytic shot,
+    # which the inference overlaps; a query the start's shot solves never waits for it).
     pending = guidance is not None and guidance.t_query is not None
     before = t0 - guidance.t_query if pending else 0.0
     time_limit_s -= before
@@ -374,11 +378,8 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     hmap.cost.block_until_ready()
     t_heur = time.perf_counter() - t0
     wait = 0.0
-    if pending:
-        jax.block_until_ready(guidance.dmap)
-        wait = time.perf_counter() - t0 - t_heur
     step = _step_for(problem, config, guidance is not None, tight)
-    consts = _consts(problem, config, hmap, guidance, tight)
+    consts = None if pending else _consts(problem, config, hmap, guidance, tight)
     shoot = _shot_for(problem, config, tight)
     rng = np.random.default_rng(seed)
     n_act = int(problem.prims.steer.shape[0])
@@ -431,6 +432,11 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             break
         if not batch:
             continue
+        if consts is None:                             # the first pruning expansion
+            t_wait = time.perf_counter()
+            guidance = dataclasses.replace(guidance, dmap=ready_map(guidance.dmap))
+            wait = time.perf_counter() - t_wait
+            consts = _consts(problem, config, hmap, guidance, tight)
         packed = [_pack_node(NodeInput(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid],
                                        rng.random(n_act, dtype=np.float32) if guidance is not None else no_draws))
                   for nid in batch]

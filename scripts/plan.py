@@ -64,7 +64,7 @@ def main(argv=None):
         from nhastar_jax import plot
         title = f"{label}: {a.planner}, {r.expanded_nodes} expanded, {1e3 * r.time_s:.1f} ms"
         plot.result_figure(sc, r, a.plot, title=title,
-                           dmap=None if guidance is None else np.asarray(guidance.dmap),
+                           dmap=None if guidance is None else np.asarray(guidance_lib.ready_map(guidance.dmap)),
                            threshold=None if guidance is None else guidance.threshold)
         print(f"wrote {a.plot}")
     return 0 if report_ is not None and report_.ok else 1

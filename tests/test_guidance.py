@@ -91,25 +91,47 @@ def test_fallback_gets_no_budget_beyond_the_conventional_planners(fixed_problems
 
 
 def test_overlapped_inference_is_timed_from_the_query(fixed_problems, config):
-    """A map still computing when the search starts (t_query set): the plan reports the wall
-    time from the query, waits for the map after the heuristic, and prunes as a ready map."""
+    """A map still computing on a worker thread when the search starts (t_query set): the plan
+    reports the wall time from the query, waits for the map at its first pruning expansion,
+    and prunes exactly as with a ready map."""
+    import concurrent.futures
     import time
-
-    import jax
     pr = fixed_problems[2]
     search.prewarm(pr, config, guided=True)
     ready = guidance.Guidance(dmap=_half_map(18.5), threshold=0.5, prob=1.0)
     ref = search.plan(pr, config, guidance=ready, fallback=False)
-    t_query = time.perf_counter()
-    time.sleep(0.05)                                      # inference work done before planning
-    pending = guidance.Guidance(dmap=jax.numpy.asarray(_half_map(18.5)), threshold=0.5, prob=1.0,
-                                inference_time_s=None, t_query=t_query)
-    r = search.plan(pr, config, guidance=pending, fallback=False)
-    wall = time.perf_counter() - t_query
-    assert r.time_s == pytest.approx(wall, abs=0.01) and r.time_s >= 0.05
-    assert r.inference_time_s >= 0.05
+    assert ref.expanded_nodes > 1
+
+    def slow_inference():
+        time.sleep(0.08)
+        return _half_map(18.5)
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        t_query = time.perf_counter()
+        pending = guidance.Guidance(dmap=pool.submit(slow_inference), threshold=0.5, prob=1.0,
+                                    inference_time_s=None, t_query=t_query)
+        r = search.plan(pr, config, guidance=pending, fallback=False)
+        wall = time.perf_counter() - t_query
+    assert r.time_s == pytest.approx(wall, abs=0.01) and r.time_s >= 0.08
+    assert r.inference_wait_s > 0 and r.inference_time_s >= 0.08 - 0.01
     assert r.open_list_nodes == ref.open_list_nodes and r.pruned_successors == ref.pruned_successors
     np.testing.assert_array_equal(r.path, ref.path)
+
+
+def test_a_query_the_start_shot_solves_never_waits_for_the_map(config):
+    import concurrent.futures
+    import time
+    sc = world.load_fixed_scenario(1)
+    near = dataclasses.replace(sc, start=sc.goal + np.array([0.0, -6.0, 0.0]))   # straight below the slot
+    pr = search.prepare(near, config)
+    search.prewarm(pr, config, guided=True)
+    assert search.plan(pr, config).expanded_nodes == 1
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        fut = pool.submit(lambda: (time.sleep(0.3), _half_map())[1])
+        r = search.plan(pr, config, guidance=guidance.Guidance(dmap=fut, threshold=0.5, prob=1.0,
+                                                               inference_time_s=None,
+                                                               t_query=time.perf_counter()))
+        assert not fut.done()
+    assert r.success and r.expanded_nodes == 1 and r.inference_wait_s == 0.0 and r.time_s < 0.3
 
 
 def test_random_pruning_is_deterministic_per_seed(fixed_problems, config):

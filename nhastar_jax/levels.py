@@ -1,0 +1,245 @@
+"""Hard parking levels graded like the HOPE benchmark: tight bays, angled bays, parallel slots,
+walls, pillars and parked cars, where search is expensive.
+
+A level is a frozen `LevelConfig` (the `level` section of an experiment; `configs/level_*.json`)
+and every scenario of it is a pure function of (rng, level, vehicle): `sample_level_scenario`.
+The map is always 25 m x 15 m at 0.1 m (the model's 150 x 250 grid). Slots line the top edge
+(a wall); the free distance in front of them is the level's aisle, closed below by a wall.
+Extra obstacles (pillars and boxes) stand in the aisle, never in front of the target slot, and
+keep passages at least `passage_m` wide between each other and the aisle's sides, so the slot
+stays reachable along the aisle. Starts are anywhere in the aisle with any heading, with
+`start_clearance_m` of room around the car (not wedged against an obstacle).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from nhastar_jax.motion import Vehicle
+from nhastar_jax.world import Scenario, ScenarioError, footprint_clear, rectangle
+
+LEVELS = ("paper", "normal", "complex", "extreme")
+KINDS = ("bay", "angled", "parallel")
+
+
+@dataclasses.dataclass(frozen=True)
+class LevelConfig:
+    """One difficulty level. name "paper" means the paper's lot (the experiment's `lot`
+    section); the other fields then play no part.
+
+    Slot sizes are the car's (W width, L length) plus a margin drawn per scenario:
+    bay width W + U(bay_extra_m), parallel slot length L + U(parallel_extra_m).
+    """
+    name: str = "paper"
+    width_m: float = 25.0
+    height_m: float = 15.0
+    resolution_m: float = 0.1
+    kinds: tuple = ("bay", "angled", "parallel")
+    bay_extra_m: tuple = (0.85, 1.2)
+    parallel_extra_m: tuple = (1.17, 1.67)
+    bay_aisle_m: float = 7.0
+    parallel_aisle_m: float = 4.5
+    angled_deg: tuple = (45.0, 60.0)
+    n_obstacles: int = 3
+    obstacle_size_m: tuple = (0.4, 1.2)
+    passage_m: float = 2.9
+    occupied_prob: float = 0.8
+    pose_noise_m: float = 0.1
+    pose_noise_deg: float = 3.0
+    start_margin_m: float = 0.3
+    start_clearance_m: float = 0.5      # the start's footprint grown by this is clear
+
+    def problems(self) -> list[tuple[str, str]]:
+        out = []
+        if self.name not in LEVELS:
+            out.append(("name", f"must be one of {', '.join(LEVELS)}"))
+        if not self.kinds or any(k not in KINDS for k in self.kinds):
+            out.append(("kinds", f"must be a non-empty list of {', '.join(KINDS)}"))
+        for k in ("bay_extra_m", "parallel_extra_m", "angled_deg", "obstacle_size_m"):
+            v = getattr(self, k)
+            if len(v) != 2 or not 0 <= v[0] <= v[1]:
+                out.append((k, "must be [low, high] with 0 <= low <= high"))
+        for k in ("width_m", "height_m", "resolution_m", "bay_aisle_m", "parallel_aisle_m", "passage_m"):
+            if not getattr(self, k) > 0:
+                out.append((k, "must be positive"))
+        if self.n_obstacles < 0:
+            out.append(("n_obstacles", "must be >= 0"))
+        if not 0 <= self.occupied_prob <= 1:
+            out.append(("occupied_prob", "must lie in [0, 1]"))
+        return out
+
+
+def _noisy_car(rng, cx, cy, heading, vehicle: Vehicle, level: LevelConfig) -> np.ndarray:
+    n, d = level.pose_noise_m, math.radians(level.pose_noise_deg)
+    return rectangle(cx + rng.uniform(-n, n), cy + rng.uniform(-n, n), vehicle.length_m, vehicle.width_m,
+                     heading + rng.uniform(-d, d))
+
+
+def _box(x0, y0, x1, y1) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+
+
+def _goal_from_centre(cx, cy, heading, vehicle: Vehicle) -> np.ndarray:
+    """Rear-axle pose of a car whose body centre is (cx, cy)."""
+    back = 0.5 * vehicle.length_m - vehicle.rear_overhang_m
+    return np.array([cx - back * math.cos(heading), cy - back * math.sin(heading), heading])
+
+
+def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
+    """Parked cars, the goal, the aisle's top (slot mouths) and the keep-out zone in front of
+    the target slot, for one slot row along the top edge."""
+    W, L, H, X = vehicle.width_m, vehicle.length_m, level.height_m, level.width_m
+    cars = []
+    if kind == "parallel":
+        length = L + rng.uniform(*level.parallel_extra_m)
+        depth = W + 0.6
+        n = int((X - 1.0) // length)
+        x0 = 0.5 * (X - n * length)
+        t = int(rng.integers(1, n - 1))
+        cy = H - 0.3 - 0.5 * W
+        for i in range(n):
+            if i != t and (abs(i - t) == 1 or rng.random() < level.occupied_prob):
+                cars.append(_noisy_car(rng, x0 + (i + 0.5) * length, cy, 0.0, vehicle, level))
+        heading = float(rng.choice([0.0, math.pi]))
+        goal = _goal_from_centre(x0 + (t + 0.5) * length, cy, heading, vehicle)
+        mouth = H - depth
+        aisle = level.parallel_aisle_m
+        keep = (x0 + t * length - 1.0, x0 + (t + 1) * length + 1.0)
+        return cars, goal, mouth, aisle, keep, {"kind": kind, "slot_m": length}
+    width = W + rng.uniform(*level.bay_extra_m)
+    depth = L + 0.7
+    if kind == "bay":
+        n = int((X - 1.0) // width)
+        x0 = 0.5 * (X - n * width)
+        t = int(rng.integers(1, n - 1))
+        cy = H - 0.3 - 0.5 * L
+        for i in range(n):
+            if i != t and (abs(i - t) == 1 or rng.random() < level.occupied_prob):
+                cars.append(_noisy_car(rng, x0 + (i + 0.5) * width, cy, math.pi / 2, vehicle, level))
+        heading = float(rng.choice([math.pi / 2, -math.pi / 2]))
+        goal = _goal_from_centre(x0 + (t + 0.5) * width, cy, heading, vehicle)
+        keep = (x0 + (t - 1) * width, x0 + (t + 2) * width)
+        return cars, goal, H - depth, level.bay_aisle_m, keep, {"kind": kind, "slot_m": width}
+    # angled bays: slot axes at alpha to the aisle, leaning one way or the other
+    alpha = math.radians(rng.uniform(*level.angled_deg))
+    lean = float(rng.choice([1.0, -1.0]))
+    axis = math.pi / 2 - lean * (math.pi / 2 - alpha)          # direction into the slot
+    pitch = width / math.sin(alpha)
+    mouth = H - depth * math.sin(alpha) - 0.3
+    n = int((X - 2.0 - depth * math.cos(alpha)) // pitch)
+    x0 = 0.5 * (X - n * pitch) - lean * 0.5 * depth * math.cos(alpha)
+    t = int(rng.integers(1, n - 1))
+    u = np.array([math.cos(axis), math.sin(axis)])
+    for i in range(n):
+        c = np.array([x0 + (i + 0.5) * pitch, mouth]) + u * (0.5 * L + 0.4)
+        if i != t and (abs(i - t) == 1 or rng.random() < level.occupied_prob):
+            cars.append(_noisy_car(rng, c[0], c[1], axis, vehicle, level))
+    c = np.array([x0 + (t + 0.5) * pitch, mouth]) + u * (0.5 * L + 0.4)
+    heading = axis if rng.random() < 0.5 else axis - math.pi
+    goal = _goal_from_centre(c[0], c[1], heading, vehicle)
+    keep = (x0 + (t - 1) * pitch - 1.0, x0 + (t + 2) * pitch + 1.0)
+    return cars, goal, mouth, level.bay_aisle_m, keep, {"kind": kind, "slot_m": width,
+                                                         "angle_deg": math.degrees(alpha)}
+
+
+def _longest_free_run(col_blocked: np.ndarray) -> np.ndarray:
+    """(R, C) bool -> (C,) the longest run of free cells down each column."""
+    free = ~col_blocked
+    run = np.zeros(free.shape[1], np.int64)
+    best = np.zeros(free.shape[1], np.int64)
+    for row in free:
+        run = np.where(row, run + 1, 0)
+        best = np.maximum(best, run)
+    return best
+
+
+def _aisle_obstacles(rng, level: LevelConfig, y_lo: float, y_hi: float, keep) -> list[np.ndarray]:
+    """Pillars and boxes in the aisle, out of the target's keep-out span [keep[0], keep[1]],
+    placed only while every cross-section of the aisle keeps a free passage of `passage_m`
+    (tested on the obstacles' bounding boxes at 0.1 m)."""
+    res = 0.1
+    rows, cols = max(1, int(round((y_hi - y_lo) / res))), int(round(level.width_m / res))
+    blocked = np.zeros((rows, cols), bool)
+    need = int(math.ceil(level.passage_m / res))
+    if rows < need:
+        return []
+    out = []
+    lo, hi = level.obstacle_size_m
+    for _ in range(300 * max(1, level.n_obstacles)):
+        if len(out) == level.n_obstacles:
+            break
+        a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        if rng.random() < 0.4:                     # a box (a cart, a motorbike): longer one way
+            a = rng.uniform(max(lo, 1.0), max(hi, 2.0))
+        ang = float(rng.choice([0.0, math.pi / 2])) if rng.random() < 0.6 else rng.uniform(0, math.pi)
+        side = rng.random()
+        poly = rectangle(0.0, 0.0, a, b, ang)
+        hw, hh = poly[:, 0].max(), poly[:, 1].max()
+        if side < 0.35:                            # against the lower wall
+            cy = y_lo + hh
+        elif side < 0.55:                          # against the slot row
+            cy = y_hi - hh
+        else:
+            cy = rng.uniform(y_lo + hh, y_hi - hh) if y_hi - y_lo > 2 * hh else y_lo + hh
+        cx = rng.uniform(0.3 + hw, level.width_m - 0.3 - hw)
+        if keep[0] - hw < cx < keep[1] + hw:
+            continue
+        c0, c1 = max(0, int((cx - hw) / res)), min(cols, int(math.ceil((cx + hw) / res)))
+        r0, r1 = max(0, int((cy - hh - y_lo) / res)), min(rows, int(math.ceil((cy + hh - y_lo) / res)))
+        trial = blocked[:, c0:c1].copy()
+        trial[r0:r1] = True
+        if np.any(_longest_free_run(trial) < need):
+            continue
+        blocked[:, c0:c1] = trial
+        out.append(poly + [cx, cy])
+    return out
+
+
+def sample(rng: np.random.Generator, exp, pose_ok=None, start_heading: float | None = None,
+           name: str = "") -> Scenario:
+    """A random scenario of the experiment's level: the paper's lot (`world.sample_scenario`
+    on `exp.lot`) or a hard level (`sample_level_scenario` on `exp.level`)."""
+    from nhastar_jax import world
+    if exp.level.name == "paper":
+        return world.sample_scenario(rng, exp.lot, vehicle=exp.vehicle, pose_ok=pose_ok,
+                                     start_heading=start_heading, name=name)
+    return sample_level_scenario(rng, exp.level, exp.vehicle, pose_ok=pose_ok,
+                                 start_heading=start_heading, name=name)
+
+
+def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle: Vehicle,
+                          pose_ok=None, start_heading: float | None = None, max_tries: int = 2000,
+                          name: str = "") -> Scenario:
+    """A random scenario of `level` (not "paper": that is `world.sample_scenario`).
+
+    Raises:
+      ScenarioError: no collision-free goal or start within `max_tries`.
+    """
+    if level.name == "paper":
+        raise ValueError("the paper level is world.sample_scenario's lot")
+    pose_ok = pose_ok or footprint_clear
+    for _ in range(50):
+        kind = str(rng.choice(list(level.kinds)))
+        cars, goal, mouth, aisle, keep, info = _slots(rng, kind, level, vehicle)
+        y_wall = max(0.0, mouth - aisle)
+        obs = list(cars)
+        if y_wall > 0:
+            obs.append(_box(0.0, 0.0, level.width_m, y_wall))
+        obs += _aisle_obstacles(rng, level, y_wall, mouth, keep)
+        label = name or f"{level.name}-{kind}"
+        sc = Scenario(width_m=level.width_m, height_m=level.height_m, resolution_m=level.resolution_m,
+                      obstacles=tuple(obs), start=np.zeros(3), goal=goal, vehicle=vehicle, name=label)
+        if pose_ok(sc, goal):
+            break
+    else:
+        raise ScenarioError(f"level {level.name}: no collision-free goal in 50 layouts")
+    m = level.start_margin_m
+    for _ in range(max_tries):
+        heading = start_heading if start_heading is not None else float(rng.uniform(-math.pi, math.pi))
+        start = np.array([rng.uniform(m, level.width_m - m), rng.uniform(y_wall + m, mouth - m), heading])
+        if (np.hypot(*(start[:2] - goal[:2])) > 4.0 and footprint_clear(sc, start, level.start_clearance_m)
+                and pose_ok(sc, start)):
+            return dataclasses.replace(sc, start=start)
+    raise ScenarioError(f"level {level.name}: no collision-free start in {max_tries} tries")

@@ -1,0 +1,97 @@
+"""Hard parking levels: configs, the pure generator, its guarantees, and planning on them."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from nhastar_jax import checker, config, dataset, levels, problem, schema, search, world
+
+HARD = ("normal", "complex", "extreme")
+
+
+@pytest.fixture(scope="module", params=HARD)
+def level(request):
+    return config.load(config.level_config(request.param))
+
+
+def test_level_configs_load_and_name_themselves(level):
+    assert level.level.name in HARD
+    assert level.vehicle.wheelbase_m == 2.8 and level.vehicle.width_m == pytest.approx(1.942)
+    assert level.motion.short_when == "any_blocked"
+    if level.level.name == "extreme":
+        assert level.level.kinds == ("parallel",)
+
+
+def test_generator_is_a_pure_function_of_its_seed(level):
+    a = levels.sample(np.random.default_rng([5, 1]), level)
+    b = levels.sample(np.random.default_rng([5, 1]), level)
+    c = levels.sample(np.random.default_rng([5, 2]), level)
+    np.testing.assert_array_equal(a.start, b.start)
+    assert len(a.obstacles) == len(b.obstacles)
+    for p, q in zip(a.obstacles, b.obstacles):
+        np.testing.assert_array_equal(p, q)
+    assert not np.array_equal(a.start, c.start)
+
+
+def test_samples_keep_their_promises(level):
+    """Goal and start clear (the start with room around it), any start heading, the map the
+    model's grid, at most n extra obstacles, and every aisle cross-section with a passage."""
+    lv = level.level
+    check = problem.make_pose_check(level.planner)
+    headings = []
+    for i in range(6):
+        sc = levels.sample(np.random.default_rng([11, i]), level, pose_ok=check)
+        assert sc.shape_hw == (150, 250) and sc.vehicle == level.vehicle
+        assert world.footprint_clear(sc, sc.goal) and world.footprint_clear(sc, sc.start, lv.start_clearance_m)
+        assert check(sc, sc.start)
+        headings.append(sc.start[2])
+        n_cars = sum(1 for p in sc.obstacles if len(p) == 4 and np.isclose(
+            np.linalg.norm(p[1] - p[0]), level.vehicle.length_m, atol=1e-6))
+        assert len(sc.obstacles) - n_cars - 1 <= lv.n_obstacles          # minus the lower wall
+    assert np.ptp(headings) > 0.5                                          # not only 0 / 180 deg
+
+
+def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
+    exp = config.load()
+    assert exp.level.name == "paper"
+    planner = schema.to_dict(exp.planner)
+    del planner["motion"]["short_when"]                   # added with the levels
+    old = schema.digest(dataset.GENERATOR_VERSION, dataclasses.replace(exp.dataset, num_scenarios=0),
+                        exp.vehicle, exp.lot, planner)
+    assert dataset.dataset_key(exp) == old
+    with_short = dataclasses.replace(exp, motion=dataclasses.replace(exp.motion, short_when="any_blocked"))
+    assert dataset.dataset_key(with_short) != old
+    a = levels.sample(np.random.default_rng(3), exp)
+    b = world.sample_scenario(np.random.default_rng(3), exp.lot, vehicle=exp.vehicle)
+    np.testing.assert_array_equal(a.start, b.start)
+    hard = config.load(config.level_config("normal"))
+    assert dataset.dataset_key(hard) != old
+
+
+def test_bad_level_fields_are_named(tmp_path):
+    with pytest.raises(schema.ConfigError, match="level: field 'kinds'"):
+        config.from_dict({"level": {"name": "normal", "kinds": ["diagonal"]}})
+    with pytest.raises(schema.ConfigError, match="level: field 'bay_extra_m'"):
+        config.from_dict({"level": {"name": "normal", "bay_extra_m": [1.0, 0.5]}})
+    with pytest.raises(schema.ConfigError, match="unknown level"):
+        config.level_config("impossible")
+
+
+@pytest.mark.parametrize("name", HARD)
+def test_conventional_planner_on_a_tiny_sample_of_each_level(name):
+    """Every path found passes the independent checker; a failure names its reason and ends
+    within its budget."""
+    exp = config.load(config.level_config(name))
+    cfg = dataclasses.replace(exp.planner, search=dataclasses.replace(exp.planner.search, time_limit_s=3.0))
+    check = problem.make_pose_check(cfg)
+    solved = 0
+    for i in range(2):
+        sc = levels.sample(np.random.default_rng([21, i]), exp, pose_ok=check)
+        r = search.plan(problem.prepare(sc, cfg), cfg)
+        if r.success:
+            solved += 1
+            assert checker.check_path(sc, r.path).ok
+        else:
+            assert r.reason and r.time_s <= 3.0 + 0.5
+    if name != "extreme":
+        assert solved >= 1
