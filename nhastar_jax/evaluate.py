@@ -187,6 +187,24 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
     return {"rows": rows, "summary": summarise(rows, ablations)}
 
 
+def conventional_study(exp: Experiment, n: int = 200, progress: bool = True) -> dict:
+    """The conventional planner alone on the held-out scenarios of `exp`'s level: success,
+    validity, expansions, time and why the failures failed (their reasons, counted)."""
+    from collections import Counter
+
+    from tqdm.auto import tqdm
+    cfg = exp.planner
+    rows = [strip(run(problem.prepare(sc, cfg), cfg)) for sc in
+            tqdm(heldout_scenarios(n, exp), desc=f"held-out {exp.level.name}", disable=not progress)]
+    kind = (lambda r: r["case"].rsplit("-", 1)[-1]) if exp.level.name != "paper" else (lambda r: "lot")
+    kinds = {k: {"n": sum(kind(r) == k for r in rows), "solved": sum(kind(r) == k and r["success"] for r in rows)}
+             for k in sorted({kind(r) for r in rows})}
+    fails = Counter(r["reason"].split(": ")[-1] if r["reason"] else "" for r in rows if not r["success"])
+    return {"level": exp.level.name, "aggregate": aggregate(rows), "failure_reasons": dict(fails),
+            "max_failure_time_s": max([r["time_s"] for r in rows if not r["success"]], default=0.0),
+            "rows": rows, "kinds": kinds}
+
+
 def summarise(rows: list[dict], ablations: bool = True) -> dict:
     keys = ["hybrid", "neural"] + (list(ABLATIONS) if ablations else [])
     s = {"n": len(rows), "planners": {k: aggregate([r[k] for r in rows]) for k in keys},

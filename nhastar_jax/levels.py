@@ -228,7 +228,7 @@ def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle:
         if y_wall > 0:
             obs.append(_box(0.0, 0.0, level.width_m, y_wall))
         obs += _aisle_obstacles(rng, level, y_wall, mouth, keep)
-        label = name or f"{level.name}-{kind}"
+        label = f"{name or level.name}-{kind}"
         sc = Scenario(width_m=level.width_m, height_m=level.height_m, resolution_m=level.resolution_m,
                       obstacles=tuple(obs), start=np.zeros(3), goal=goal, vehicle=vehicle, name=label)
         if pose_ok(sc, goal):

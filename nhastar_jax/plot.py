@@ -112,3 +112,24 @@ def map_quality_figure(data: dict, maps: dict, k: int, tau: float, path: str, n:
             ax.set_xticks([])
             ax.set_yticks([])
     files.save_figure(fig, path, dpi=100)
+
+
+def levels_figure(samples: dict, path: str, results: dict | None = None):
+    """One row per level ({name: [Scenario, ...]}), optionally with each sample's plan
+    ({name: [PlanResult | None, ...]}) drawn on it."""
+    rows, cols = len(samples), max(len(v) for v in samples.values())
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.0 * rows), squeeze=False)
+    for r, (name, scs) in enumerate(samples.items()):
+        for c, sc in enumerate(scs):
+            ax = axes[r, c]
+            draw_scenario(ax, sc)
+            res = (results or {}).get(name, [None] * len(scs))[c]
+            if res is not None and res.success:
+                draw_result(ax, sc, res, outlines=False)
+            title = f"{name}: {sc.name}"
+            if res is not None:
+                title += f"\n{res.expanded_nodes} expanded" if res.success else "\nunsolved"
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel("")
+            ax.set_ylabel("")
+    return files.save_figure(fig, path, dpi=80)

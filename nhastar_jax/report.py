@@ -76,6 +76,19 @@ def replace_results_block(readme_path: str, text: str) -> bool:
     return bool(n)
 
 
+def level_block(st: dict) -> str:
+    """One level's conventional-planner study as a markdown line and table."""
+    g = st["aggregate"]
+    row = {"level": st["level"], "scenarios": g["n"], "success": _f(g["success_rate"], ".1f", 100, "%"),
+           "all paths valid": "yes" if g["all_valid"] else "NO",
+           "median expanded": _f(g["median_expanded"], ".0f"), "median ms": _f(g["median_time_s"], ".1f", 1e3),
+           "p90 ms": _f(g["p90_time_s"], ".1f", 1e3),
+           "slowest failure s": _f(st["max_failure_time_s"], ".2f")}
+    fails = ", ".join(f"{k} ({v})" for k, v in sorted(st["failure_reasons"].items(), key=lambda kv: -kv[1]))
+    kinds = ", ".join(f"{k} {v['solved']}/{v['n']}" for k, v in st["kinds"].items())
+    return table([row], list(row)) + f"\n\nSolved by slot kind: {kinds}. Failures: {fails or 'none'}.\n"
+
+
 def quality_table(quality: dict, chosen_tau: float) -> str:
     rows = [{"tau": t, "recall of the conventional path": q["recall"], "free space above tau": q["free_above"],
              "": "chosen" if abs(t - chosen_tau) < 1e-12 else ""} for t, q in sorted(quality.items())]

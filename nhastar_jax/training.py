@@ -221,7 +221,14 @@ def experiment_for_data(exp: Experiment, data_meta: dict, where: str = "dataset"
 
 
 def check_resumable(saved: dict, exp: Experiment, saved_data_key, data_key, where: str) -> None:
-    """Refuse a resume that would change what was already trained, naming the fields."""
+    """Refuse a resume that would change what was already trained, naming the fields.
+
+    Fields the saved run's code did not have yet count as their defaults (what it ran with).
+    """
+    try:
+        saved = config_lib.from_dict(saved, where).to_dict()
+    except schema.ConfigError:
+        pass                                     # not a readable experiment: diff it raw
     changed = [f for f in schema.diff(saved, exp.to_dict()) if f not in RESUMABLE_CHANGES]
     if changed:
         raise CheckpointError(f"{where}: cannot resume: {', '.join(changed)} differ from the run "

@@ -37,6 +37,9 @@ def main(argv=None):
     p.add_argument("--num", type=cli.nonneg_int, default=200, help="held-out scenarios (0: none)")
     p.add_argument("--runs", type=cli.pos_int, default=5, help="runs per fixed scenario (Table I)")
     p.add_argument("--seed", type=cli.nonneg_int, default=0)
+    p.add_argument("--conventional-only", action="store_true",
+                   help="only the conventional planner on --num held-out scenarios of the level "
+                        "(success, expansions, time, failure reasons)")
     p.add_argument("--no-ablations", action="store_true")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--figdir", default=os.path.join(REPO, "docs", "figures"))
@@ -48,21 +51,41 @@ def main(argv=None):
         if path:
             files.check_output(path)
     exp = cli.experiment_from_args(a)
+    if a.conventional_only:
+        st = evaluate.conventional_study(exp, a.num)
+        text = report.level_block(st)
+        print(text)
+        if a.json:
+            files.write_json(a.json, st)
+            print(f"wrote {a.json}")
+        if a.markdown:
+            files.write_text(a.markdown, text)
+            print(f"wrote {a.markdown}")
+        return
     if a.checkpoint:
         chosen = {os.path.basename(a.checkpoint.rstrip("/")): (a.checkpoint, a.checkpoint)}
     else:
         chosen = {k: MODELS[k] for k in (a.model or MODELS)}
     guides = {name: guidance.load_guide(path) for name, (path, _) in chosen.items()}
+    paper = exp.level.name == "paper"
     data = dataset.load(a.data) if os.path.isfile(a.data) else None
     if data is None:
         print(f"{a.data}: no dataset there, map quality skipped (make it with scripts/make_dataset.py)")
+    elif dataset.experiment_of(data).level != exp.level:
+        print(f"{a.data}: a dataset of another level, map quality skipped")
+        data = None
+    for name, guide in guides.items():
+        if guide.experiment is not None and guide.experiment.level != exp.level:
+            print(f"note: model {name} was trained for level {guide.experiment.level.name}, not "
+                  f"{exp.level.name}: its rows plan unguided (flagged unsupported)")
     out, models, t1s = {}, {}, {}
     for name, guide in guides.items():
         print(f"== {name}: {chosen[name][0]}")
         m = {"guidance": guide.cfg, "about": chosen[name][1]}
-        t1s[name] = evaluate.table1(guide, exp.planner, a.runs)
         res = {"guidance": dict(threshold=guide.cfg.threshold, prob=guide.cfg.prob,
-                                num_samples=guide.cfg.num_samples), "table1": t1s[name]}
+                                num_samples=guide.cfg.num_samples), "level": exp.level.name}
+        if paper:                      # Table I is the paper's four scenarios of its own lot
+            t1s[name] = res["table1"] = evaluate.table1(guide, exp.planner, a.runs)
         if a.num > 0:
             h = evaluate.heldout(guide, exp, a.num, a.seed, ablations=not a.no_ablations)
             m["summary"] = h["summary"]
@@ -75,7 +98,7 @@ def main(argv=None):
         models[name], out[name] = m, res
     text = report.results_block(models, t1s)
     print(text)
-    if not a.no_figures:
+    if not a.no_figures and paper:
         name = "default" if "default" in guides else next(iter(guides))
         print("wrote " + ", ".join(evaluate.figures(guides[name], exp, a.figdir, a.runs)))
         if data is not None:

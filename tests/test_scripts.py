@@ -17,7 +17,8 @@ from nhastar_jax import files, world
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = ["plan.py", "train.py", "make_dataset.py", "evaluate.py", "benchmark.py", "bench_expand.py",
-           "render_scenario.py", "tune_guidance.py"]
+           "render_scenario.py", "tune_guidance.py", "render_levels.py", "bench_inference.py",
+           "bench_scaling.py"]
 KEYS = ["scenario", "planner", "seed", "success", "reason", "time_s", "inference_time_s", "expanded_nodes",
         "open_list_nodes", "path_length_m", "gear_switches", "map", "obstacles", "vehicle", "start", "goal", "path"]
 
@@ -179,6 +180,28 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
                        ("make_dataset.py", ["--seed", -5])):
         code, _, err = script(name, *args, capsys=capsys)
         assert code == 2 and "must be >=" in err and "Traceback" not in err, (name, args, err)
+
+
+def test_levels_from_the_command_line(tmp_path, capsys):
+    """--level reaches the generator from plan.py, render_levels.py and evaluate.py; a level
+    with --config is refused in one line."""
+    j = tmp_path / "lv.json"
+    code, out, _ = script("plan.py", "--random", 4, "--level", "normal", "--json", j, capsys=capsys)
+    d = json.loads(j.read_text())
+    assert code in (0, 1) and d["scenario"].startswith("random-4-normal")
+    assert d["vehicle"]["wheelbase_m"] == 2.8                     # the level's car (TPCAP's)
+    if code == 0:
+        assert "independent check: valid" in out
+    code, _, err = script("plan.py", "--random", 4, "--level", "normal", "--config", "configs/default.json",
+                          capsys=capsys)
+    assert code == 2 and "not both" in err and "Traceback" not in err
+    code, out, _ = script("evaluate.py", "--level", "complex", "--conventional-only", "--num", 2,
+                          "--json", tmp_path / "st.json", capsys=capsys)
+    st = json.loads((tmp_path / "st.json").read_text())
+    assert code == 0 and st["level"] == "complex" and st["aggregate"]["n"] == 2 and "| complex |" in out
+    code, out, _ = script("render_levels.py", "--out", tmp_path / "l.png", "--samples", 1,
+                          "--levels", "normal", "extreme", capsys=capsys)
+    assert code == 0 and (tmp_path / "l.png").stat().st_size > 10_000
 
 
 def test_failed_write_keeps_the_previous_file(tmp_path, monkeypatch):
