@@ -241,15 +241,25 @@ class GuidanceConfig:
     threshold: tau; a successor whose map value is below it may be skipped.
     prob: p, the chance that a below-threshold successor is skipped (the paper's 0.8).
     num_samples: K decoder samples averaged into the map.
+    temperature: z ~ N(0, temperature^2 I) (1: the prior, the paper's sampling; below 1 keeps
+      the samples nearer the prior's mode, the usual trade of diversity for sample quality).
+    wait_for_map: with the inference overlapping the search (the default way of planning),
+      True waits for the map at the first expansion that prunes (Algorithm 2 exactly);
+      False never waits: expansions made before the map is ready prune nothing. Faster where
+      a plan takes about as long as the inference, but its result then depends on timing.
     """
     threshold: float = 0.4
     prob: float = 0.8
     num_samples: int = 4
+    temperature: float = 1.0
+    wait_for_map: bool = True
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]
         if self.num_samples < 1:
             out.append(("num_samples", "must be at least 1"))
+        if not self.temperature >= 0:
+            out.append(("temperature", "must be >= 0"))
         return out
 
 

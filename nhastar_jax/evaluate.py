@@ -140,6 +140,8 @@ def heldout_scenario(i: int, exp: Experiment, check=None, random_heading_fractio
     """Held-out scenario i (see `heldout_scenarios`)."""
     rng = np.random.default_rng([EVAL_STREAM, i, EVAL_TAG])
     heading = float(rng.uniform(-math.pi, math.pi)) if rng.random() < random_heading_fraction else None
+    if exp.level.name != "paper":
+        heading = None                 # the hard levels draw any heading that fits the aisle
     return levels.sample(rng, exp, pose_ok=check or problem.make_pose_check(exp.planner),
                          start_heading=heading, name=f"eval-{i}")
 
@@ -396,11 +398,15 @@ THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 
 
 def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
-                   n_plan: int = 60, prob: float = 0.8, progress: bool = True) -> dict:
-    """Map quality, decoder latency and a planner sweep over (K, tau) on the validation split.
+                   n_plan: int = 60, prob: float = 0.8, progress: bool = True,
+                   temperatures=(1.0,)) -> dict:
+    """Map quality, inference latency and a planner sweep over (K, temperature, tau) on the
+    validation split.
 
-    Only validation scenarios are used. Returns the quality table, the latencies, the sweep
-    rows, the chosen GuidanceConfig (`choose_guidance`) and the decoded maps.
+    Only validation scenarios are used. Each neural run is paired with a conventional run of
+    the same scenario made just before it (the machine's speed drifts). Returns the quality
+    table, the latencies, the sweep rows, the chosen GuidanceConfig (`choose_guidance`) and
+    the decoded maps.
     """
     from tqdm.auto import tqdm
 
@@ -410,11 +416,13 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     if len(val) == 0:
         raise ValueError("the dataset has no validation scenarios")
     cfg = exp.planner
+    # at temperature 0 every sample is the prior's mode: K = 1 says it all
+    settings = [(k, temp) for temp in temperatures for k in samples if temp > 0 or k == min(samples)]
     quality, maps = {}, {}
-    for k in samples:
-        quality[k], m = split_map_quality(Guide(model, GuidanceConfig(num_samples=k)), data, val,
-                                          thresholds, progress, f"maps K={k}")
-        maps.update({(k, i): v for i, v in m.items()})
+    for k, temp in settings:
+        quality[(k, temp)], m = split_map_quality(Guide(model, GuidanceConfig(num_samples=k, temperature=temp)),
+                                                  data, val, thresholds, progress, f"maps K={k} T={temp}")
+        maps.update({(k, temp, i): v for i, v in m.items()})
     sc0 = dataset.scenario_at(data, int(val[0]))
     pr0 = problem.prepare(sc0, cfg)
     latency = {}
@@ -422,26 +430,27 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
         g = Guide(model, GuidanceConfig(num_samples=k))
         latency[k] = {"median_ms": 1e3 * median_of(lambda: g.distribution_map(sc0, 0, problem=pr0), 20)}
     problems = [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
-    base = [run(pr, cfg) for pr in problems]
     sweep = []
-    with tqdm(total=len(samples) * len(thresholds) * len(problems), desc="tau sweep", disable=not progress) as bar:
-        for k in samples:
-            guide = Guide(model, GuidanceConfig(threshold=0.5, prob=prob, num_samples=k))
+    with tqdm(total=len(settings) * len(thresholds) * len(problems), desc="tau sweep", disable=not progress) as bar:
+        for k, temp in settings:
+            guide = Guide(model, GuidanceConfig(threshold=0.5, prob=prob, num_samples=k, temperature=temp))
             for t in thresholds:
                 rows = []
-                for pr, b in zip(problems, base):
+                for pr in problems:
+                    b = run(pr, cfg)
                     rows.append({"hybrid": b, "neural": neural_run(pr, cfg, guide, 0, threshold=t)})
                     bar.update(1)
                 pair = paired(rows, "neural")
-                sweep.append({"K": k, "tau": t,
+                sweep.append({"K": k, "temperature": temp, "tau": t,
                               "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
-                              "baseline_success_rate": float(np.mean([b["success"] for b in base])),
+                              "baseline_success_rate": float(np.mean([r["hybrid"]["success"] for r in rows])),
                               "median_open_list_ratio": pair["median_open_list_ratio"],
                               "median_time_ratio": pair["median_time_ratio"],
                               "median_cost_ratio": pair["median_cost_ratio"],
                               "fallback_rate": float(np.mean([r["neural"]["fallback"] for r in rows])),
-                              **quality[k][t]})
+                              **quality[(k, temp)][t]})
     best = choose_guidance(sweep)
-    chosen = GuidanceConfig(threshold=best["tau"], prob=prob, num_samples=best["K"])
+    chosen = GuidanceConfig(threshold=best["tau"], prob=prob, num_samples=best["K"],
+                            temperature=best["temperature"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
             "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}

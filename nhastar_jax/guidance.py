@@ -39,6 +39,13 @@ class Guidance:
     prob: float = 0.8
     inference_time_s: float | None = 0.0
     t_query: float | None = None
+    # overlapped only: False lets the search expand, unpruned, until the map is there
+    wait_for_map: bool = True
+
+
+def map_ready(dmap) -> bool:
+    """True if an overlapped inference's map is available without waiting."""
+    return dmap.done() if isinstance(dmap, concurrent.futures.Future) else True
 
 
 def ready_map(dmap) -> np.ndarray | jax.Array:
@@ -63,10 +70,11 @@ def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: j
     return (dmap[row, col] < threshold) & (uniform < prob)
 
 
-def make_sampler(graphdef, cfg: ModelConfig, num_samples: int):
+def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     """Jitted test-time decoder: (params, stats, condition (H, W) uint8, key) -> (H, W) map.
 
-    The distribution map is the mean of `num_samples` decodings with z ~ N(0, I). The
+    The distribution map is the mean of `num_samples` decodings with z ~ N(0, t^2 I), t the
+    temperature (1: the prior). The
     condition encoder runs once per query; only the decoder runs per sample (one batched
     call); a decoder of output stride s has each of its pixels repeated s x s.
     """
@@ -79,7 +87,7 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         code = model.condition_code(cvae.encode_condition_image(condition))
-        z = jax.random.normal(key, (num_samples, cfg.latent_dim))
+        z = temperature * jax.random.normal(key, (num_samples, cfg.latent_dim))
         logits = jax.vmap(lambda zi: model.decoder(code, zi))(z)
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
@@ -92,7 +100,7 @@ class Guide:
     def __init__(self, model, cfg: GuidanceConfig):
         self.model, self.cfg = model, cfg
         self.experiment: Experiment | None = model.experiment
-        self._sample = make_sampler(model.graphdef, model.config, cfg.num_samples)
+        self._sample = make_sampler(model.graphdef, model.config, cfg.num_samples, cfg.temperature)
         self._warm = False
 
     def why_unsupported(self, sc: world.Scenario) -> str | None:
@@ -153,7 +161,8 @@ class Guide:
             self.warmup()
             t0 = time.perf_counter()
             fut = self._pool().submit(lambda: np.asarray(self._dispatch(sc, problem, seed)))
-            return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0)
+            return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0,
+                            wait_for_map=self.cfg.wait_for_map)
         dmap, t = self.distribution_map(sc, seed, problem)
         return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t)
 

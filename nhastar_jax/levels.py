@@ -127,7 +127,9 @@ def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
     lean = float(rng.choice([1.0, -1.0]))
     axis = math.pi / 2 - lean * (math.pi / 2 - alpha)          # direction into the slot
     pitch = width / math.sin(alpha)
-    mouth = H - depth * math.sin(alpha) - 0.3
+    # the slot's far corners stay 0.3 m below the top wall: (L + 0.4) along the axis and W / 2
+    # across it, projected on y
+    mouth = H - 0.3 - (L + 0.4) * math.sin(alpha) - 0.5 * W * math.cos(alpha)
     n = int((X - 2.0 - depth * math.cos(alpha)) // pitch)
     x0 = 0.5 * (X - n * pitch) - lean * 0.5 * depth * math.cos(alpha)
     t = int(rng.integers(1, n - 1))
@@ -206,12 +208,13 @@ def sample(rng: np.random.Generator, exp, pose_ok=None, start_heading: float | N
         return world.sample_scenario(rng, exp.lot, vehicle=exp.vehicle, pose_ok=pose_ok,
                                      start_heading=start_heading, name=name)
     return sample_level_scenario(rng, exp.level, exp.vehicle, pose_ok=pose_ok,
-                                 start_heading=start_heading, name=name)
+                                 start_heading=start_heading, name=name,
+                                 goal_clearance_m=exp.motion.margin_m)
 
 
 def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle: Vehicle,
                           pose_ok=None, start_heading: float | None = None, max_tries: int = 2000,
-                          name: str = "") -> Scenario:
+                          name: str = "", goal_clearance_m: float = 0.0) -> Scenario:
     """A random scenario of `level` (not "paper": that is `world.sample_scenario`).
 
     Raises:
@@ -220,7 +223,8 @@ def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle:
     if level.name == "paper":
         raise ValueError("the paper level is world.sample_scenario's lot")
     pose_ok = pose_ok or footprint_clear
-    for _ in range(50):
+    m = level.start_margin_m
+    for _ in range(50):                        # layouts; a layout without a start is redrawn
         kind = str(rng.choice(list(level.kinds)))
         cars, goal, mouth, aisle, keep, info = _slots(rng, kind, level, vehicle)
         y_wall = max(0.0, mouth - aisle)
@@ -228,18 +232,18 @@ def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle:
         if y_wall > 0:
             obs.append(_box(0.0, 0.0, level.width_m, y_wall))
         obs += _aisle_obstacles(rng, level, y_wall, mouth, keep)
-        label = f"{name or level.name}-{kind}"
         sc = Scenario(width_m=level.width_m, height_m=level.height_m, resolution_m=level.resolution_m,
-                      obstacles=tuple(obs), start=np.zeros(3), goal=goal, vehicle=vehicle, name=label)
-        if pose_ok(sc, goal):
-            break
-    else:
-        raise ScenarioError(f"level {level.name}: no collision-free goal in 50 layouts")
-    m = level.start_margin_m
-    for _ in range(max_tries):
-        heading = start_heading if start_heading is not None else float(rng.uniform(-math.pi, math.pi))
-        start = np.array([rng.uniform(m, level.width_m - m), rng.uniform(y_wall + m, mouth - m), heading])
-        if (np.hypot(*(start[:2] - goal[:2])) > 4.0 and footprint_clear(sc, start, level.start_clearance_m)
-                and pose_ok(sc, start)):
-            return dataclasses.replace(sc, start=start)
-    raise ScenarioError(f"level {level.name}: no collision-free start in {max_tries} tries")
+                      obstacles=tuple(obs), start=np.zeros(3), goal=goal, vehicle=vehicle,
+                      name=f"{name or level.name}-{kind}")
+        # the goal need only be clear by the exact test: the planner searches a goal in its
+        # disc cover's conservative band with the exact footprint test (a tight slot)
+        if not footprint_clear(sc, goal, goal_clearance_m):
+            continue
+        for _ in range(max_tries // 10):
+            heading = start_heading if start_heading is not None else float(rng.uniform(-math.pi, math.pi))
+            start = np.array([rng.uniform(m, level.width_m - m), rng.uniform(y_wall + m, mouth - m), heading])
+            if (np.hypot(*(start[:2] - goal[:2])) > 4.0 and footprint_clear(sc, start, level.start_clearance_m)
+                    and pose_ok(sc, start)):
+                return dataclasses.replace(sc, start=start)
+    raise ScenarioError(f"level {level.name}: no layout with a collision-free goal and start in 50 draws"
+                        + ("" if start_heading is None else f" (start heading fixed at {start_heading:.3f} rad)"))

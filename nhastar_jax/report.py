@@ -101,8 +101,8 @@ def results_block(models: dict, t1s: dict | None) -> str:
     md = []
     for name, m in models.items():
         g = m["guidance"]
-        md.append(f"* `{name}`: {m['about']}; tau = {g.threshold}, p = {g.prob}, K = {g.num_samples} "
-                  f"(chosen on the validation split).")
+        md.append(f"* `{name}`: {m['about']}; tau = {g.threshold}, p = {g.prob}, K = {g.num_samples}, "
+                  f"z temperature {g.temperature} (chosen on the validation split).")
     if t1s:
         runs = next(iter(next(iter(t1s.values())).values()))["runs"]
         md += ["", f"**Table I** (four fixed scenarios, mean of {runs} runs; neural time includes "
@@ -131,5 +131,5 @@ def results_block(models: dict, t1s: dict | None) -> str:
                        f"at the highest-recall tau whose area is at most 15 % of free space (tau = "
                        f"{_f(b['tau'], 'g')}) the map covers {_f(b['recall'], '.3f')} of the conventional "
                        f"path's poses over {_f(b['free_above'], '.1f', 100, '%')} of free space.", "",
-                   quality_table(q, g.threshold)]
+                   quality_table(q, m["guidance"].threshold)]
     return "\n".join(md) + "\n"

@@ -20,7 +20,7 @@ import numpy as np
 
 from nhastar_jax import analytic, exact, heuristics, reeds_shepp
 from nhastar_jax.config import PlannerConfig, SearchConfig
-from nhastar_jax.guidance import Guidance, prune_mask, ready_map
+from nhastar_jax.guidance import Guidance, map_ready, prune_mask, ready_map
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -60,6 +60,8 @@ class PlanResult:
     pruned_successors: int = 0
     # seconds the search waited for an overlapped inference's map (at its first expansion)
     inference_wait_s: float = 0.0
+    # expansions made before an overlapped map was ready (guidance.wait_for_map False)
+    unpruned_before_map: int = 0
     fallback: bool = False
     expanded_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
 
@@ -322,7 +324,8 @@ def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, 
                      max(0.0, s.time_limit_s - spent), tight)
     second.reason = f"{why} ({first.reason}); {label}: {second.reason}"
     for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
-              "heuristic_time_s", "search_time_s", "pruned_successors", "inference_wait_s"):
+              "heuristic_time_s", "search_time_s", "pruned_successors", "inference_wait_s",
+              "unpruned_before_map"):
         setattr(second, f, getattr(second, f) + getattr(first, f))
     if first.inference_time_s is not None:
         second.time_s -= first.inference_time_s if second.inference_time_s is not None else 0.0
@@ -380,6 +383,9 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     wait = 0.0
     step = _step_for(problem, config, guidance is not None, tight)
     consts = None if pending else _consts(problem, config, hmap, guidance, tight)
+    # with guidance.wait_for_map False, expansions before the map is ready go unpruned
+    early = pending and not guidance.wait_for_map
+    unguided_early = 0
     shoot = _shot_for(problem, config, tight)
     rng = np.random.default_rng(seed)
     n_act = int(problem.prims.steer.shape[0])
@@ -432,11 +438,18 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             break
         if not batch:
             continue
-        if consts is None:                             # the first pruning expansion
+        if early and not map_ready(guidance.dmap):
+            # do not wait for the network: prune nothing until its map is there
+            if consts is None:
+                consts = _consts(problem, config, hmap, dataclasses.replace(
+                    guidance, dmap=np.ones(sc.shape_hw, np.float32)), tight)
+            unguided_early += len(batch)
+        elif consts is None or early:                  # the map is needed (or here) now
             t_wait = time.perf_counter()
             guidance = dataclasses.replace(guidance, dmap=ready_map(guidance.dmap))
             wait = time.perf_counter() - t_wait
             consts = _consts(problem, config, hmap, guidance, tight)
+            early = False
         packed = [_pack_node(NodeInput(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid],
                                        rng.random(n_act, dtype=np.float32) if guidance is not None else no_draws))
                   for nid in batch]
@@ -470,6 +483,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
         t_all, t_search = t_total + (inf_t or 0.0), t_total - t_heur
     common = dict(expanded_nodes=expanded, open_list_nodes=len(nodes.g), analytic_attempts=attempts,
                   time_s=t_all, heuristic_time_s=t_heur, inference_wait_s=wait,
+                  unpruned_before_map=unguided_early,
                   search_time_s=t_search, inference_time_s=inf_t, pruned_successors=pruned,
                   expanded_xy=np.asarray(expanded_xy).reshape(-1, 2))
     if found is None:

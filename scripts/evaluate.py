@@ -17,7 +17,7 @@ Example: python scripts/evaluate.py --update-readme            # everything, bot
 """
 import os
 
-from nhastar_jax import cli, dataset, evaluate, files, guidance, report
+from nhastar_jax import cli, dataset, evaluate, files, guidance, report, schema
 from nhastar_jax.config import REPO
 
 MODELS = {"default": (guidance.DEFAULT_CHECKPOINT, "the project's default model (BCE on a soft target, "
@@ -82,8 +82,7 @@ def main(argv=None):
     for name, guide in guides.items():
         print(f"== {name}: {chosen[name][0]}")
         m = {"guidance": guide.cfg, "about": chosen[name][1]}
-        res = {"guidance": dict(threshold=guide.cfg.threshold, prob=guide.cfg.prob,
-                                num_samples=guide.cfg.num_samples), "level": exp.level.name}
+        res = {"guidance": schema.to_dict(guide.cfg), "level": exp.level.name}
         if paper:                      # Table I is the paper's four scenarios of its own lot
             t1s[name] = res["table1"] = evaluate.table1(guide, exp.planner, a.runs)
         if a.num > 0:

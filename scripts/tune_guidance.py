@@ -33,6 +33,8 @@ def main(argv=None):
     p.add_argument("--data", default="data/train.npz")
     p.add_argument("--checkpoint", default=guidance.DEFAULT_CHECKPOINT)
     p.add_argument("--samples", type=cli.pos_int, nargs="+", default=[1, 2, 4])
+    p.add_argument("--temperatures", type=float, nargs="+", default=[1.0, 0.5, 0.0],
+                   help="z ~ N(0, T^2 I): 1 is the prior (the paper's sampling), 0 its mode")
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
     p.add_argument("--results", help="sweep JSON (default: docs/results/guidance_sweep_NAME.json, "
                                      "NAME the checkpoint's folder name)")
@@ -46,11 +48,15 @@ def main(argv=None):
     files.check_output(a.figure, "--figure", files.FIGURE_FORMATS)
     data = dataset.load(a.data)
     model = checkpoint.load_model(a.checkpoint)
-    out = evaluate.guidance_sweep(model, data, model.experiment, a.samples, n_plan=a.plan_scenarios)
-    rows = [{"K": k, "tau": t, **q} for k, qs in out["quality"].items() for t, q in qs.items()]
+    if any(not t >= 0 for t in a.temperatures):
+        cli.fail("--temperatures must be >= 0")
+    out = evaluate.guidance_sweep(model, data, model.experiment, a.samples, n_plan=a.plan_scenarios,
+                                  temperatures=a.temperatures)
+    rows = [{"K": k, "temperature": temp, "tau": t, **q} for (k, temp), qs in out["quality"].items()
+            for t, q in qs.items()]
     print("Map quality on the validation split (mean over scenarios; recall of the conventional "
           "planner's path poses, free space above tau):")
-    print(report.table(rows, ["K", "tau", "recall", "free_above"]))
+    print(report.table(rows, ["K", "temperature", "tau", "recall", "free_above"]))
     print("\nInference latency after compilation (condition image + K decodes + transfer), median of 20:")
     print(report.table([{"K": k, **v} for k, v in out["latency"].items()], ["K", "median_ms"]))
     print(f"\nPlanner sweep on {out['planned_scenarios']} validation scenarios:")
@@ -63,9 +69,11 @@ def main(argv=None):
     if not a.dry_run:
         meta = checkpoint.read_meta(a.checkpoint)
         checkpoint.write_meta(a.checkpoint, {**meta, "guidance": schema.to_dict(chosen)})
-    print(f"\nchosen: tau={chosen.threshold}, p={chosen.prob}, K={chosen.num_samples}"
+    print(f"\nchosen: tau={chosen.threshold}, p={chosen.prob}, K={chosen.num_samples}, "
+          f"temperature={chosen.temperature}"
           + ("" if a.dry_run else f" -> stored in {a.checkpoint}/meta.json") + f"; wrote {a.results}")
-    plot.map_quality_figure(data, out["maps"], chosen.num_samples, chosen.threshold, a.figure)
+    maps = {(k, i): m for (k, temp, i), m in out["maps"].items() if temp == chosen.temperature}
+    plot.map_quality_figure(data, maps, chosen.num_samples, chosen.threshold, a.figure)
     print(f"wrote {a.figure}")
 
 

@@ -225,3 +225,45 @@ def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
     assert "Held-out scenarios, `default`" in text and "| oracle |" in text
     assert "carry no inference" in text and "paper (its own Hybrid A*)" in text and "50.9%" in text
     assert "covers 0.900 of the conventional path's poses over 12.0% of free space" in text
+
+
+def test_choose_guidance_keeps_success_and_cost_then_fewest_nodes_then_fastest():
+    from nhastar_jax import evaluate
+
+    def row(k, t, tau, ok=1.0, ol=0.5, time=1.0, cost=1.0):
+        return {"K": k, "temperature": t, "tau": tau, "success_rate": ok, "baseline_success_rate": 1.0,
+                "median_open_list_ratio": ol, "median_time_ratio": time, "median_cost_ratio": cost}
+    sweep = [row(1, 1.0, 0.1, ol=0.40, time=1.3),
+             row(2, 1.0, 0.2, ol=0.41, time=0.9),          # within 0.02 of the fewest, faster: chosen
+             row(4, 0.5, 0.3, ol=0.30, ok=0.95),           # fewer nodes but loses a success
+             row(4, 1.0, 0.5, ol=0.20, cost=1.08),         # fewer nodes but a dearer path
+             row(1, 0.5, 0.05, ol=0.45, time=0.5)]         # fastest, but prunes too little
+    best = evaluate.choose_guidance(sweep)
+    assert (best["K"], best["temperature"], best["tau"]) == (2, 1.0, 0.2)
+
+
+def test_without_waiting_the_search_expands_unpruned_until_the_map_arrives(fixed_problems, config):
+    """guidance.wait_for_map False: the map is used from the first expansion after it is ready;
+    the expansions before it prune nothing, and the plan is still a checked path."""
+    import concurrent.futures
+    import time
+    pr = fixed_problems[2]
+    search.prewarm(pr, config, guided=True)
+    import threading
+    release = threading.Event()
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        slow = pool.submit(lambda: (release.wait(30.0), _half_map(18.5))[1])
+        g = guidance.Guidance(dmap=slow, threshold=0.5, prob=1.0, inference_time_s=None,
+                              t_query=time.perf_counter(), wait_for_map=False)
+        r = search.plan(pr, config, guidance=g, fallback=False)
+        assert not slow.done()                           # planned entirely before the map
+        release.set()
+    base = search.plan(pr, config)
+    assert r.success and r.pruned_successors == 0 and r.inference_wait_s == 0.0
+    assert r.unpruned_before_map == r.expanded_nodes - 1 == base.expanded_nodes - 1
+    assert checker.check_path(pr.scenario, r.path).ok
+    ready = concurrent.futures.Future()
+    ready.set_result(_half_map(18.5))
+    g2 = dataclasses.replace(g, dmap=ready, t_query=time.perf_counter())
+    r2 = search.plan(pr, config, guidance=g2, fallback=False)
+    assert r2.unpruned_before_map == 0 and r2.pruned_successors > 0
