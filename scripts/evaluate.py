@@ -26,6 +26,15 @@ MODELS = {"default": (guidance.DEFAULT_CHECKPOINT, "the project's default model 
                                                "full-resolution decoder)")}
 
 
+def _write(a, numbers: dict, text: str) -> None:
+    if a.json:
+        files.write_json(a.json, numbers)
+        print(f"wrote {a.json}")
+    if a.markdown:
+        files.write_text(a.markdown, text)
+        print(f"wrote {a.markdown}")
+
+
 def main(argv=None):
     p = cli.parser(__doc__)
     cli.add_config_arg(p)
@@ -55,12 +64,7 @@ def main(argv=None):
         st = evaluate.conventional_study(exp, a.num)
         text = report.level_block(st)
         print(text)
-        if a.json:
-            files.write_json(a.json, st)
-            print(f"wrote {a.json}")
-        if a.markdown:
-            files.write_text(a.markdown, text)
-            print(f"wrote {a.markdown}")
+        _write(a, st, text)
         return
     if a.checkpoint:
         chosen = {os.path.basename(a.checkpoint.rstrip("/")): (a.checkpoint, a.checkpoint)}
@@ -102,12 +106,7 @@ def main(argv=None):
         print("wrote " + ", ".join(evaluate.figures(guides[name], exp, a.figdir, a.runs)))
         if data is not None:
             print("wrote " + evaluate.samples_figure(guides[name], data, os.path.join(a.figdir, "samples.png")))
-    if a.json:
-        files.write_json(a.json, out)
-        print(f"wrote {a.json}")
-    if a.markdown:
-        files.write_text(a.markdown, text)
-        print(f"wrote {a.markdown}")
+    _write(a, out, text)
     if a.update_readme and report.replace_results_block(os.path.join(REPO, "README.md"), text):
         print("updated README.md")
 
