@@ -424,7 +424,7 @@ def trajectory_images(d: dict) -> tuple[np.ndarray, np.ndarray]:
 
 def scenario_at(d: dict, i: int) -> world.Scenario:
     """Rebuild scenario i of a loaded dataset (its lot and vehicle from the metadata)."""
-    exp = config_lib.from_dict(d["metadata"]["experiment"], "dataset metadata")
+    exp = experiment_of(d)
     lot = exp.lot
     first = int(np.sum(d["obstacles_per_scenario"][:i]))
     off = d["obstacle_offsets"]
@@ -446,7 +446,7 @@ def pairwise_overlap(paths, shape_hw, origin, resolution_m, thickness_px=1) -> f
 def diversity(d: dict, n: int) -> dict:
     """Mean pairwise IoU of the expert trajectories over the first `n` scenarios of a dataset."""
     n = min(n, len(d["split"]))
-    exp = config_lib.from_dict(d["metadata"]["experiment"], "dataset metadata")
+    exp = experiment_of(d)
     lot, px = exp.lot, exp.dataset.thickness_px
     shape = (int(round(lot.height_m / lot.resolution_m)), int(round(lot.width_m / lot.resolution_m)))
     ious = [pairwise_overlap(scenario_paths(d, i), shape, (0.0, 0.0), lot.resolution_m, px) for i in range(n)]

@@ -30,8 +30,9 @@ class Guidance:
     An overlapped inference carries `t_query` (the `time.perf_counter()` of the query) and a
     map that may still be computing: a `concurrent.futures.Future` of it (the inference runs
     on a worker thread; XLA releases the GIL, so on two cores it truly runs beside the search's
-    heuristic map) or a jax.Array still in flight. The search awaits it (`ready_map`) only
-    after its heuristic map and reports the wall time from `t_query`. Otherwise the map is
+    heuristic map) or a jax.Array still in flight. The search awaits it (`ready_map`) only at
+    its first expansion that prunes (or, with `wait_for_map` False, not at all: it prunes
+    once the map is there) and reports the wall time from `t_query`. Otherwise the map is
     ready and `inference_time_s` is what making it took.
     """
     dmap: object                   # (H, W) float32 in [0, 1] on the scenario grid (or its Future)
@@ -102,6 +103,7 @@ class Guide:
         self.experiment: Experiment | None = model.experiment
         self._sample = make_sampler(model.graphdef, model.config, cfg.num_samples, cfg.temperature)
         self._warm = False
+        self._executor: concurrent.futures.ThreadPoolExecutor | None = None
 
     def why_unsupported(self, sc: world.Scenario) -> str | None:
         """None if the model was trained for this map geometry and vehicle, else the reason."""
@@ -121,7 +123,7 @@ class Guide:
         return self.why_unsupported(sc) is None
 
     def _pool(self) -> concurrent.futures.ThreadPoolExecutor:
-        if getattr(self, "_executor", None) is None:
+        if self._executor is None:
             self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="nhastar-inference")
         return self._executor
 

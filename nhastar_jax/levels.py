@@ -87,11 +87,18 @@ def _goal_from_centre(cx, cy, heading, vehicle: Vehicle) -> np.ndarray:
     return np.array([cx - back * math.cos(heading), cy - back * math.sin(heading), heading])
 
 
+def _parked_row(rng, n: int, target: int, centre, heading: float, vehicle: Vehicle,
+                level: LevelConfig) -> list[np.ndarray]:
+    """Parked cars in a row of `n` slots (`centre(i)` -> (x, y)): always beside the target,
+    elsewhere with p = occupied_prob, none in the target."""
+    return [_noisy_car(rng, *centre(i), heading, vehicle, level) for i in range(n)
+            if i != target and (abs(i - target) == 1 or rng.random() < level.occupied_prob)]
+
+
 def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
-    """Parked cars, the goal, the aisle's top (slot mouths) and the keep-out zone in front of
-    the target slot, for one slot row along the top edge."""
+    """Parked cars, the goal, the aisle's top (slot mouths), the aisle width and the keep-out
+    span in front of the target slot, for one slot row along the top edge."""
     W, L, H, X = vehicle.width_m, vehicle.length_m, level.height_m, level.width_m
-    cars = []
     if kind == "parallel":
         length = L + rng.uniform(*level.parallel_extra_m)
         depth = W + 0.6
@@ -99,15 +106,13 @@ def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
         x0 = 0.5 * (X - n * length)
         t = int(rng.integers(1, n - 1))
         cy = H - 0.3 - 0.5 * W
-        for i in range(n):
-            if i != t and (abs(i - t) == 1 or rng.random() < level.occupied_prob):
-                cars.append(_noisy_car(rng, x0 + (i + 0.5) * length, cy, 0.0, vehicle, level))
+        cars = _parked_row(rng, n, t, lambda i: (x0 + (i + 0.5) * length, cy), 0.0, vehicle, level)
         heading = float(rng.choice([0.0, math.pi]))
         goal = _goal_from_centre(x0 + (t + 0.5) * length, cy, heading, vehicle)
         mouth = H - depth
         aisle = level.parallel_aisle_m
         keep = (x0 + t * length - 1.0, x0 + (t + 1) * length + 1.0)
-        return cars, goal, mouth, aisle, keep, {"kind": kind, "slot_m": length}
+        return cars, goal, mouth, aisle, keep
     width = W + rng.uniform(*level.bay_extra_m)
     depth = L + 0.7
     if kind == "bay":
@@ -115,13 +120,11 @@ def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
         x0 = 0.5 * (X - n * width)
         t = int(rng.integers(1, n - 1))
         cy = H - 0.3 - 0.5 * L
-        for i in range(n):
-            if i != t and (abs(i - t) == 1 or rng.random() < level.occupied_prob):
-                cars.append(_noisy_car(rng, x0 + (i + 0.5) * width, cy, math.pi / 2, vehicle, level))
+        cars = _parked_row(rng, n, t, lambda i: (x0 + (i + 0.5) * width, cy), math.pi / 2, vehicle, level)
         heading = float(rng.choice([math.pi / 2, -math.pi / 2]))
         goal = _goal_from_centre(x0 + (t + 0.5) * width, cy, heading, vehicle)
         keep = (x0 + (t - 1) * width, x0 + (t + 2) * width)
-        return cars, goal, H - depth, level.bay_aisle_m, keep, {"kind": kind, "slot_m": width}
+        return cars, goal, H - depth, level.bay_aisle_m, keep
     # angled bays: slot axes at alpha to the aisle, leaning one way or the other
     alpha = math.radians(rng.uniform(*level.angled_deg))
     lean = float(rng.choice([1.0, -1.0]))
@@ -134,16 +137,14 @@ def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
     x0 = 0.5 * (X - n * pitch) - lean * 0.5 * depth * math.cos(alpha)
     t = int(rng.integers(1, n - 1))
     u = np.array([math.cos(axis), math.sin(axis)])
-    for i in range(n):
-        c = np.array([x0 + (i + 0.5) * pitch, mouth]) + u * (0.5 * L + 0.4)
-        if i != t and (abs(i - t) == 1 or rng.random() < level.occupied_prob):
-            cars.append(_noisy_car(rng, c[0], c[1], axis, vehicle, level))
-    c = np.array([x0 + (t + 0.5) * pitch, mouth]) + u * (0.5 * L + 0.4)
+
+    def centre(i):
+        return np.array([x0 + (i + 0.5) * pitch, mouth]) + u * (0.5 * L + 0.4)
+    cars = _parked_row(rng, n, t, centre, axis, vehicle, level)
     heading = axis if rng.random() < 0.5 else axis - math.pi
-    goal = _goal_from_centre(c[0], c[1], heading, vehicle)
+    goal = _goal_from_centre(*centre(t), heading, vehicle)
     keep = (x0 + (t - 1) * pitch - 1.0, x0 + (t + 2) * pitch + 1.0)
-    return cars, goal, mouth, level.bay_aisle_m, keep, {"kind": kind, "slot_m": width,
-                                                         "angle_deg": math.degrees(alpha)}
+    return cars, goal, mouth, level.bay_aisle_m, keep
 
 
 def _longest_free_run(col_blocked: np.ndarray) -> np.ndarray:
@@ -226,7 +227,7 @@ def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle:
     m = level.start_margin_m
     for _ in range(50):                        # layouts; a layout without a start is redrawn
         kind = str(rng.choice(list(level.kinds)))
-        cars, goal, mouth, aisle, keep, info = _slots(rng, kind, level, vehicle)
+        cars, goal, mouth, aisle, keep = _slots(rng, kind, level, vehicle)
         y_wall = max(0.0, mouth - aisle)
         obs = list(cars)
         if y_wall > 0:

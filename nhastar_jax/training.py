@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import nnx
+from jax.sharding import NamedSharding, PartitionSpec
 
 from nhastar_jax import checkpoint, cvae, files, schema
 from nhastar_jax import dataset as dataset_lib
@@ -53,13 +54,11 @@ def data_mesh(devices=None) -> jax.sharding.Mesh:
 def shard_batch(mesh: jax.sharding.Mesh, x):
     """Put a host batch on the mesh, split along its first axis (whole on every device if the
     batch does not divide evenly)."""
-    from jax.sharding import NamedSharding, PartitionSpec
     spec = PartitionSpec(DATA_AXIS) if x.shape[0] % mesh.size == 0 else PartitionSpec()
     return jax.device_put(x, NamedSharding(mesh, spec))
 
 
 def replicate(mesh: jax.sharding.Mesh, tree):
-    from jax.sharding import NamedSharding, PartitionSpec
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
 
 
@@ -107,7 +106,6 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation,
 
     if mesh is None:
         return jax.jit(train_step)
-    from jax.sharding import NamedSharding, PartitionSpec
     repl = NamedSharding(mesh, PartitionSpec())
     return jax.jit(train_step, out_shardings=(repl, repl))
 
@@ -149,10 +147,12 @@ def make_eval_step(graphdef, exp: Experiment):
 EVAL_METRICS = ("val_loss", "val_rec", "val_kl", "val_prior_rec", "val_z_spread")
 
 
-def evaluate_split(graphdef, params, stats, exp: Experiment, cond, target, idx, key) -> dict:
+def evaluate_split(graphdef, params, stats, exp: Experiment, cond, target, idx, key,
+                   eval_step=None) -> dict:
     """Mean validation metrics over examples `idx` (batched like training); `target` holds
-    the traces to compare with (the conventional planner's path, trajectory 0)."""
-    eval_step = make_eval_step(graphdef, exp)
+    the traces to compare with (the conventional planner's path, trajectory 0). Pass the
+    `make_eval_step` of a training run as `eval_step` to compile it once, not every epoch."""
+    eval_step = eval_step or make_eval_step(graphdef, exp)
     tot = np.zeros(len(EVAL_METRICS))
     bs = exp.train.batch_size
     for j in range(0, len(idx), bs):
@@ -299,6 +299,7 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
     os.makedirs(workdir, exist_ok=True)
     jstate = replicate(mesh, jstate)
     train_step = make_train_step(graphdef, exp, tx, mesh)
+    eval_step = make_eval_step(graphdef, exp)
     bs = t.batch_size
     steps_per_epoch = max(1, len(tr) // bs)
     for epoch in range(start_epoch, t.epochs):
@@ -323,7 +324,7 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
         train_m = sums / steps_per_epoch
         if len(va):
             val = evaluate_split(graphdef, jstate["params"], jstate["stats"], exp, cond, val_targets, va,
-                                 jax.random.fold_in(base_key, 10 ** 6))
+                                 jax.random.fold_in(base_key, 10 ** 6), eval_step)
         else:
             val = {"val_loss": train_m[0], "val_rec": train_m[1], "val_kl": train_m[2],
                    "val_prior_rec": math.nan, "val_z_spread": math.nan}

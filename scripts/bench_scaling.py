@@ -27,7 +27,7 @@ STEP_CHILD = textwrap.dedent("""
     import json, sys, time
     import jax, jax.numpy as jnp, numpy as np, optax
     from nhastar_jax import checkpoint, config, cvae, training
-    exp = config.load(sys.argv[1])
+    exp = config.from_dict(json.loads(sys.argv[1]), "bench_scaling experiment")
     steps = int(sys.argv[2])
     mesh = training.data_mesh()
     gd, params, stats = checkpoint.split_model(cvae.make_model(exp.model))
@@ -51,10 +51,10 @@ STEP_CHILD = textwrap.dedent("""
 """)
 
 
-def train_step_time(config: str, devices: int, steps: int) -> dict:
+def train_step_time(exp, devices: int, steps: int) -> dict:
     env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
            "JAX_PLATFORMS": "cpu"}
-    out = subprocess.run([sys.executable, "-c", STEP_CHILD, config, str(steps)], env=env,
+    out = subprocess.run([sys.executable, "-c", STEP_CHILD, json.dumps(exp.to_dict()), str(steps)], env=env,
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -89,11 +89,9 @@ def main(argv=None):
             with open(outs["local"], "rb") as f1, open(outs["ray"], "rb") as f2:
                 res["dataset_same_bytes"] = f1.read() == f2.read()
             print(f"merged files byte-identical: {res['dataset_same_bytes']}")
-    config = a.config or os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                                      "configs", "default.json")
     res["train"] = {}
     for n in a.devices:
-        r = train_step_time(config, n, a.steps)
+        r = train_step_time(exp, n, a.steps)
         r["epoch_s_800"] = 25 * r["step_s"]
         res["train"][str(n)] = r
         print(f"training, {n} forced host device(s): {r['step_s']:.2f} s per step of "
