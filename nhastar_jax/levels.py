@@ -8,7 +8,10 @@ The map is always 25 m x 15 m at 0.1 m (the model's 150 x 250 grid). Slots line 
 Extra obstacles (pillars and boxes) stand in the aisle, never in front of the target slot, and
 keep passages at least `passage_m` wide between each other and the aisle's sides, so the slot
 stays reachable along the aisle. Starts are anywhere in the aisle with any heading, with
-`start_clearance_m` of room around the car (not wedged against an obstacle).
+`start_clearance_m` of room around the car (not wedged against an obstacle), at least
+`start_distance_m` from the goal. A parallel slot is parked in the direction of travel (the
+goal's heading within 90 deg of the start's), as drivers do: a lane narrower than the car is
+long leaves no room to turn around.
 """
 from __future__ import annotations
 
@@ -50,6 +53,7 @@ class LevelConfig:
     pose_noise_deg: float = 3.0
     start_margin_m: float = 0.3
     start_clearance_m: float = 0.5      # the start's footprint grown by this is clear
+    start_distance_m: float = 4.0       # least distance between the start's and the goal's body centres
 
     def problems(self) -> list[tuple[str, str]]:
         out = []
@@ -85,6 +89,20 @@ def _goal_from_centre(cx, cy, heading, vehicle: Vehicle) -> np.ndarray:
     """Rear-axle pose of a car whose body centre is (cx, cy)."""
     back = 0.5 * vehicle.length_m - vehicle.rear_overhang_m
     return np.array([cx - back * math.cos(heading), cy - back * math.sin(heading), heading])
+
+
+def _body_centre(pose, vehicle: Vehicle) -> np.ndarray:
+    back = 0.5 * vehicle.length_m - vehicle.rear_overhang_m
+    return np.asarray(pose[:2], np.float64) + back * np.array([math.cos(pose[2]), math.sin(pose[2])])
+
+
+def _parallel_goal_for(start, goal, vehicle: Vehicle) -> np.ndarray:
+    """The parallel slot's goal in the direction of travel: a driver parks along the lane in the
+    direction they were driving (heading within 90 deg of the start's), never turning around in
+    an aisle narrower than the car is long; same footprint, the other rear-axle pose if needed."""
+    if math.cos(start[2] - goal[2]) >= 0:
+        return goal
+    return _goal_from_centre(*_body_centre(goal, vehicle), float(np.mod(goal[2], 2 * math.pi) - math.pi), vehicle)
 
 
 def _parked_row(rng, n: int, target: int, centre, heading: float, vehicle: Vehicle,
@@ -243,8 +261,9 @@ def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle:
         for _ in range(max_tries // 10):
             heading = start_heading if start_heading is not None else float(rng.uniform(-math.pi, math.pi))
             start = np.array([rng.uniform(m, level.width_m - m), rng.uniform(y_wall + m, mouth - m), heading])
-            if (np.hypot(*(start[:2] - goal[:2])) > 4.0 and footprint_clear(sc, start, level.start_clearance_m)
-                    and pose_ok(sc, start)):
-                return dataclasses.replace(sc, start=start)
+            far = np.hypot(*(_body_centre(start, vehicle) - _body_centre(goal, vehicle))) > level.start_distance_m
+            if far and footprint_clear(sc, start, level.start_clearance_m) and pose_ok(sc, start):
+                g = _parallel_goal_for(start, goal, vehicle) if kind == "parallel" else goal
+                return dataclasses.replace(sc, start=start, goal=g)
     raise ScenarioError(f"level {level.name}: no layout with a collision-free goal and start in 50 draws"
                         + ("" if start_heading is None else f" (start heading fixed at {start_heading:.3f} rad)"))

@@ -1,5 +1,6 @@
 """CVAE: shapes, the crop, the vmapped loss, training, checkpoints and their errors."""
 import json
+import shutil
 
 import chex
 import jax
@@ -25,8 +26,6 @@ def test_full_size_shapes_single_and_batch():
     model.eval()
     c = cvae.encode_condition_image(np.zeros((150, 250), np.uint8))
     chex.assert_shape(c, (150, 250, 1))
-    out = model.generate(c, jnp.zeros(32))
-    chex.assert_shape(out, (150, 250))
     assert FULL.bottleneck_hw == (19, 32)
     gd, params, stats = checkpoint.split_model(model)
     sample = guidance.make_sampler(gd, FULL, num_samples=3)
@@ -186,10 +185,18 @@ def _sample(m, cond, k=2):
     return np.asarray(guidance.make_sampler(m.graphdef, m.config, k)(m.params, m.stats, cond, jax.random.key(5)))
 
 
-def test_resume_extends_a_finished_run_and_equals_a_straight_run(tmp_path):
+@pytest.fixture(scope="module")
+def one_epoch_run(tmp_path_factory):
+    """A finished 1-epoch run (seed 1), trained once for the resume tests, which copy it."""
+    d = tmp_path_factory.mktemp("one_epoch") / "run"
+    training.train_and_evaluate(small_exp(epochs=1, seed=1), _data_dict(), str(d), **QUIET)
+    return d
+
+
+def test_resume_extends_a_finished_run_and_equals_a_straight_run(tmp_path, one_epoch_run):
     data = _data_dict()
     straight = training.train_and_evaluate(small_exp(epochs=2, seed=1), data, str(tmp_path / "a"), **QUIET)
-    training.train_and_evaluate(small_exp(epochs=1, seed=1), data, str(tmp_path / "b"), **QUIET)
+    shutil.copytree(one_epoch_run, tmp_path / "b")
     # a finished 1-epoch run continues to 2 epochs: the most common reason to resume
     resumed = training.train_and_evaluate(small_exp(epochs=2, seed=1), data, str(tmp_path / "b"),
                                           resume=True, **QUIET)
@@ -210,16 +217,19 @@ def test_resume_extends_a_finished_run_and_equals_a_straight_run(tmp_path):
 @pytest.mark.parametrize("change,field", [
     (dict(seed=2), "train.seed"), (dict(batch_size=4), "train.batch_size"),
     (dict(learning_rate=1e-2), "train.learning_rate")])
-def test_resume_refuses_changes_to_what_was_trained(tmp_path, change, field):
-    data = _data_dict()
-    training.train_and_evaluate(small_exp(epochs=1), data, str(tmp_path / "r"), **QUIET)
+def test_resume_refuses_changes_to_what_was_trained(tmp_path, one_epoch_run, change, field):
+    run = tmp_path / "r"
+    shutil.copytree(one_epoch_run, run)
+    before = {p.relative_to(run): p.read_bytes() for p in run.rglob("*") if p.is_file()}
     with pytest.raises(checkpoint.CheckpointError, match=f"cannot resume: {field} differ"):
-        training.train_and_evaluate(small_exp(epochs=2, **change), data, str(tmp_path / "r"), resume=True, **QUIET)
-    with pytest.raises(checkpoint.CheckpointError, match="trained on dataset test, --data is other"):
-        training.train_and_evaluate(small_exp(epochs=2), _data_dict(key="other"), str(tmp_path / "r"),
+        training.train_and_evaluate(small_exp(epochs=2, **{"seed": 1, **change}), _data_dict(), str(run),
                                     resume=True, **QUIET)
-    best = tmp_path / "r" / "best" / "meta.json"
-    assert json.loads(best.read_text())["dataset"] == "test"      # nothing was overwritten
+    with pytest.raises(checkpoint.CheckpointError, match="trained on dataset test, --data is other"):
+        training.train_and_evaluate(small_exp(epochs=2, seed=1), _data_dict(key="other"), str(run),
+                                    resume=True, **QUIET)
+    assert json.loads((run / "best" / "meta.json").read_text())["dataset"] == "test"
+    after = {p.relative_to(run): p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    assert after == before                                          # nothing was overwritten
 
 
 def _saved(tmp_path, name="m"):

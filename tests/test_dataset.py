@@ -90,15 +90,22 @@ def test_same_bytes_with_one_and_two_workers(tiny, tmp_path):
 
 def test_ray_backend_gives_the_same_bytes_and_resumes(tiny, tmp_path):
     """A local 2-CPU Ray instance, one task per chunk; then a resume that skips finished chunks."""
-    pytest.importorskip("ray", reason="the cluster extra: pip install -e '.[cluster]'")
+    ray = pytest.importorskip("ray", reason="the cluster extra: pip install -e '.[cluster]'")
     out, work = tmp_path / "ray.npz", tmp_path / "ray.chunks"
-    meta = dataset.generate(EXP, str(out), workers=2, backend="ray", workdir=str(work))
-    assert meta["chunks_generated_this_run"] == 2
-    assert open(tiny[0], "rb").read() == open(out, "rb").read()
-    os.remove(dataset.chunk_path(str(work), 1))                 # as if interrupted after chunk 0
-    again = dataset.generate(EXP, str(out), workers=2, backend="ray", workdir=str(work))
-    assert again["chunks_generated_this_run"] == 1
-    assert open(tiny[0], "rb").read() == open(out, "rb").read()
+    # one Ray instance for both runs, as on a cluster that outlives one job (generate joins an
+    # initialised Ray instead of starting its own; starting one is ~10 s of the suite)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    try:
+        meta = dataset.generate(EXP, str(out), workers=2, backend="ray", workdir=str(work))
+        assert meta["chunks_generated_this_run"] == 2
+        assert open(tiny[0], "rb").read() == open(out, "rb").read()
+        os.remove(dataset.chunk_path(str(work), 1))                 # as if interrupted after chunk 0
+        again = dataset.generate(EXP, str(out), workers=2, backend="ray", workdir=str(work))
+        assert again["chunks_generated_this_run"] == 1
+        assert open(tiny[0], "rb").read() == open(out, "rb").read()
+        assert ray.is_initialized()                                  # a Ray it did not start is left running
+    finally:
+        ray.shutdown()
 
 
 def test_ray_backend_without_ray_says_how_to_install(tmp_path, monkeypatch):

@@ -48,7 +48,26 @@ def test_samples_keep_their_promises(level):
         n_cars = sum(1 for p in sc.obstacles if len(p) == 4 and np.isclose(
             np.linalg.norm(p[1] - p[0]), level.vehicle.length_m, atol=1e-6))
         assert len(sc.obstacles) - n_cars - 1 <= lv.n_obstacles          # minus the lower wall
+        gap = levels._body_centre(sc.start, level.vehicle) - levels._body_centre(sc.goal, level.vehicle)
+        assert np.hypot(*gap) > lv.start_distance_m
     assert np.ptp(headings) > 0.5                                          # not only 0 / 180 deg
+
+
+def test_parallel_slots_are_parked_in_the_direction_of_travel():
+    """Starts face either way along the lane; the goal in a parallel slot always faces within
+    90 deg of the start, with the slot's footprint whichever way it faces."""
+    exp = config.load(config.level_config("extreme"))
+    faces = []
+    for i in range(8):
+        sc = levels.sample(np.random.default_rng([12, i]), exp)
+        assert np.cos(sc.start[2] - sc.goal[2]) >= 0
+        assert world.footprint_clear(sc, sc.goal, exp.motion.margin_m)
+        faces.append(np.cos(sc.start[2]) > 0)
+    assert 0 < sum(faces) < len(faces)                                      # both directions occur
+    goal = np.array([10.0, 13.0, 0.0])
+    flipped = levels._parallel_goal_for(np.array([5.0, 10.0, np.pi]), goal, exp.vehicle)
+    np.testing.assert_allclose(levels._body_centre(flipped, exp.vehicle), levels._body_centre(goal, exp.vehicle))
+    assert np.cos(flipped[2]) == pytest.approx(-1.0)
 
 
 def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
@@ -82,7 +101,7 @@ def test_conventional_planner_on_a_tiny_sample_of_each_level(name):
     """Every path found passes the independent checker; a failure names its reason and ends
     within its budget."""
     exp = config.load(config.level_config(name))
-    cfg = dataclasses.replace(exp.planner, search=dataclasses.replace(exp.planner.search, time_limit_s=3.0))
+    cfg = dataclasses.replace(exp.planner, search=dataclasses.replace(exp.planner.search, time_limit_s=2.0))
     check = problem.make_pose_check(cfg)
     solved = 0
     for i in range(2):
@@ -92,6 +111,6 @@ def test_conventional_planner_on_a_tiny_sample_of_each_level(name):
             solved += 1
             assert checker.check_path(sc, r.path).ok
         else:
-            assert r.reason and r.time_s <= 3.0 + 0.5
+            assert r.reason and r.time_s <= 2.0 + 0.5
     if name != "extreme":
         assert solved >= 1

@@ -111,7 +111,7 @@ TPCAP_CFG = config_lib.load(config_lib.TPCAP_CONFIG).planner
 
 
 @pytest.mark.skipif(not TPCAP_FILES, reason="../shared/tpcap not present")
-@pytest.mark.parametrize("path", TPCAP_FILES[:6], ids=os.path.basename)
+@pytest.mark.parametrize("path", TPCAP_FILES[:3], ids=os.path.basename)   # all ten: benchmark.py
 def test_tpcap_paths_are_valid_when_found(path):
     cfg = TPCAP_CFG
     sc = tpcap.load_tpcap(path)
