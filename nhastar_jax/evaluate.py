@@ -158,13 +158,15 @@ def oracle_map(pr: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarra
 ABLATIONS = ("oracle", "constant", "neural_p0.5", "neural_p1.0", "hybrid_weak", "neural_weak")
 
 
-def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablations: bool = True,
+def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablations=True,
             progress: bool = True) -> dict:
-    """Paired comparison on held-out scenarios, with the ablations.
+    """Paired comparison on held-out scenarios, with the ablations (True: all of ABLATIONS;
+    False: none; or a sequence of their names).
 
     The oracle (the scenario's own expert paths as the map) and the constant map (pruning at
     random) carry no inference: they bound what a map can do, they are not planners one could run.
     """
+    which = _ablations(ablations)
     from tqdm.auto import tqdm
     cfg = exp.planner
     weak = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, use_holonomic=False))
@@ -178,15 +180,32 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
                "hybrid": strip(conv), "neural": strip(neur)}
         row["recall_of_hybrid_path"] = pose_recall(conv["result"].path, neur["dmap"], tau) \
             if conv["success"] and neur["dmap"] is not None else math.nan
-        if ablations:
+        if "oracle" in which:
             row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p), seed))
+        if "constant" in which:
             row["constant"] = strip(run(pr, cfg, Guidance(np.zeros(sc.shape_hw, np.float32), tau, p), seed))
-            for q in (0.5, 1.0):
+        for q in (0.5, 1.0):
+            if f"neural_p{q}" in which:
                 row[f"neural_p{q}"] = strip(neural_run(pr, cfg, guide, seed, prob=q))
+        if "hybrid_weak" in which:        # the weak pair goes together
             row["hybrid_weak"] = strip(run(pr, weak, None, seed))
             row["neural_weak"] = strip(neural_run(pr, weak, guide, seed))
         rows.append(row)
-    return {"rows": rows, "summary": summarise(rows, ablations)}
+    return {"rows": rows, "summary": summarise(rows, which)}
+
+
+def _ablations(ablations) -> tuple:
+    if ablations is True:
+        return ABLATIONS
+    which = tuple(ablations or ())
+    bad = [a for a in which if a not in ABLATIONS]
+    if bad:
+        raise ValueError(f"unknown ablations {bad}; known: {', '.join(ABLATIONS)}")
+    if "neural_weak" in which and "hybrid_weak" not in which:
+        which += ("hybrid_weak",)
+    if "hybrid_weak" in which and "neural_weak" not in which:
+        which += ("neural_weak",)
+    return which
 
 
 def conventional_study(exp: Experiment, n: int = 200, progress: bool = True) -> dict:
@@ -207,11 +226,12 @@ def conventional_study(exp: Experiment, n: int = 200, progress: bool = True) -> 
             "rows": rows, "kinds": kinds}
 
 
-def summarise(rows: list[dict], ablations: bool = True) -> dict:
-    keys = ["hybrid", "neural"] + (list(ABLATIONS) if ablations else [])
+def summarise(rows: list[dict], ablations=True) -> dict:
+    which = _ablations(ablations)
+    keys = ["hybrid", "neural"] + [a for a in ABLATIONS if a in which]
     s = {"n": len(rows), "planners": {k: aggregate([r[k] for r in rows]) for k in keys},
          "paired_vs_hybrid": {k: paired(rows, k) for k in keys if k not in ("hybrid", "hybrid_weak")}}
-    if ablations:
+    if "neural_weak" in which:
         s["paired_vs_hybrid"]["neural_weak"] = paired(rows, "neural_weak", "hybrid_weak")
     s["median_recall_of_hybrid_path"] = _median([r["recall_of_hybrid_path"] for r in rows])
     hard = [r for r in rows if r["hybrid"]["expanded"] >= HARD_EXPANSIONS]
@@ -273,6 +293,39 @@ def choose_guidance(sweep: list[dict]) -> dict:
 
 # ----------------------------------------------------------------------------- figures
 
+def nodes_figure(pr: problem.Problem, cfg, g, title: str, path: str) -> str:
+    """Neural (with the guidance `g`) beside conventional on one problem: the distribution map,
+    the expanded nodes and the paths (Figs. 5-8's top rows)."""
+    import matplotlib.pyplot as plt
+
+    from nhastar_jax import plot
+    sc = pr.scenario
+    neural = search.plan(pr, cfg, guidance=g, seed=0)
+    conv = search.plan(pr, cfg, seed=0)
+    fig, axes = plt.subplots(1, 2, figsize=(15, 4.9) if sc.width_m > 1.2 * sc.height_m else (12, 6.5))
+    for ax, r, name in ((axes[0], neural, "Neural Hybrid A*"), (axes[1], conv, "Hybrid A*")):
+        plot.draw_dmap(ax, sc, g.dmap, g.threshold)
+        plot.draw_scenario(ax, sc)
+        plot.draw_result(ax, sc, r, outlines=False)
+        ax.set_title(f"{name}: {r.expanded_nodes} expanded, {r.open_list_nodes} open-list nodes, "
+                     f"{1e3 * r.time_s:.1f} ms" + ("" if r.success else " (failed)"), fontsize=9)
+    fig.suptitle(f"{title}: distribution map (blue), expanded nodes (yellow), path")
+    return files.save_figure(fig, path)
+
+
+def level_figure(guide: Guide, exp: Experiment, outdir: str, index: int = 0) -> str:
+    """`nodes_figure` for held-out sample `index` of the experiment's level (chosen before any
+    run: the first one by default)."""
+    cfg = exp.planner
+    sc = heldout_scenario(index, exp, problem.make_pose_check(cfg))
+    pr = problem.prepare(sc, cfg)
+    g = guide.guidance_for(sc, seed=0, problem=pr)
+    if g is None:
+        raise ValueError(f"the model cannot guide the {exp.level.name} level: {guide.why_unsupported(sc)}")
+    return nodes_figure(pr, cfg, g, f"{exp.level.name} level, held-out sample {index}",
+                        os.path.join(outdir, f"level_{exp.level.name}_nodes.png"))
+
+
 def figures(guide: Guide, exp: Experiment, outdir: str, runs: int = 5) -> list[str]:
     """Figs. 4-8 of the paper for our scenarios; returns the written paths."""
     import matplotlib.pyplot as plt
@@ -285,17 +338,7 @@ def figures(guide: Guide, exp: Experiment, outdir: str, runs: int = 5) -> list[s
         sc = world.load_fixed_scenario(n)
         pr = problem.prepare(sc, cfg)
         g = guide.guidance_for(sc, seed=0)
-        neural = search.plan(pr, cfg, guidance=g, seed=0)
-        conv = search.plan(pr, cfg, seed=0)
-        fig, axes = plt.subplots(1, 2, figsize=(15, 4.9))
-        for ax, r, name in ((axes[0], neural, "Neural Hybrid A*"), (axes[1], conv, "Hybrid A*")):
-            plot.draw_dmap(ax, sc, g.dmap, g.threshold)
-            plot.draw_scenario(ax, sc)
-            plot.draw_result(ax, sc, r, outlines=False)
-            ax.set_title(f"{name}: {r.expanded_nodes} expanded, {r.open_list_nodes} open-list nodes, "
-                         f"{1e3 * r.time_s:.1f} ms")
-        fig.suptitle(f"Scenario {n}: distribution map (blue), expanded nodes (yellow), path")
-        written.append(files.save_figure(fig, os.path.join(outdir, f"scenario{n}_nodes.png")))
+        written.append(nodes_figure(pr, cfg, g, f"Scenario {n}", os.path.join(outdir, f"scenario{n}_nodes.png")))
         fig, axes = plt.subplots(1, 2, figsize=(15, 4.9))
         colors = plt.get_cmap("tab10").colors
         for ax, neural_flag, name in ((axes[0], True, "Neural Hybrid A*"), (axes[1], False, "Hybrid A*")):

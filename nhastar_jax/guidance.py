@@ -98,9 +98,10 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: floa
 class Guide:
     """A loaded model with its sampler; makes `Guidance` for the scenarios it was trained for."""
 
-    def __init__(self, model, cfg: GuidanceConfig):
+    def __init__(self, model, cfg: GuidanceConfig, level=None):
         self.model, self.cfg = model, cfg
         self.experiment: Experiment | None = model.experiment
+        self.level = level          # the level the caller plans on (a LevelConfig), if known
         self._sample = make_sampler(model.graphdef, model.config, cfg.num_samples, cfg.temperature)
         self._warm = False
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
@@ -113,6 +114,10 @@ class Guide:
                     f"{sc.shape_hw[1]} x {sc.shape_hw[0]}")
         exp = self.experiment
         if exp is not None:
+            if self.level is not None and self.level != exp.level:
+                return (f"the model was trained for the {exp.level.name} level"
+                        + (" (another config of it)" if self.level.name == exp.level.name else
+                           f", not {self.level.name}"))
             if abs(sc.resolution_m - exp.lot.resolution_m) > 1e-9 or tuple(sc.origin) != (0.0, 0.0):
                 return f"the model knows {exp.lot.resolution_m} m pixels from origin (0, 0)"
             if sc.vehicle_or_default != exp.vehicle:
@@ -169,9 +174,17 @@ class Guide:
         return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t)
 
 
-def load_guide(path: str | None = None, cfg: GuidanceConfig | None = None) -> Guide:
+def checkpoint_for(level_name: str = "paper") -> str:
+    """The shipped model of a level: checkpoints/cvae for the paper's lot, checkpoints/cvae_LEVEL
+    for a hard level when it ships (else the default, which then refuses the level)."""
+    path = os.path.join(REPO, "checkpoints", f"cvae_{level_name}")
+    return path if level_name != "paper" and os.path.isdir(path) else DEFAULT_CHECKPOINT
+
+
+def load_guide(path: str | None = None, cfg: GuidanceConfig | None = None, level=None) -> Guide:
     """Load the shipped (or given) checkpoint; guidance knobs from `cfg`, else the ones tuned
-    for the model on its validation split (stored with it).
+    for the model on its validation split (stored with it). With `level` (the LevelConfig the
+    caller plans on), a model trained for another level refuses every scenario (plan unguided).
 
     Raises:
       checkpoint.CheckpointError: missing, corrupt or mismatched checkpoint.
@@ -180,7 +193,7 @@ def load_guide(path: str | None = None, cfg: GuidanceConfig | None = None) -> Gu
     model = checkpoint.load_model(path or DEFAULT_CHECKPOINT)
     if cfg is None:
         cfg = model.guidance
-    return Guide(model, cfg)
+    return Guide(model, cfg, level)
 
 
 def map_quality(dmap: np.ndarray, path: np.ndarray, condition: np.ndarray, thresholds,

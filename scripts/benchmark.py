@@ -30,7 +30,7 @@ def main(argv=None):
     guide = None
     if a.planner == "neural":
         from nhastar_jax import guidance
-        guide = guidance.load_guide()
+        guide = guidance.load_guide(guidance.checkpoint_for(exp.level.name))
     groups = evaluate.benchmark_groups(exp, config.load(config.TPCAP_CONFIG), a.random, a.seed, a.tpcap_dir)
     res = evaluate.run_benchmark(groups, guide, a.seed)
     for name in ("fixed", "tpcap"):

@@ -10,7 +10,8 @@ dataset (--data): the recall of the conventional planner's path by the map above
 free space above tau, on its test split.
 
 By default both shipped models are evaluated: `default` (checkpoints/cvae, what plan.py uses)
-and `paper` (checkpoints/cvae_paper, the paper's loss as written).
+and `paper` (checkpoints/cvae_paper, the paper's loss as written); with --level LEVEL, the
+level's own model (checkpoints/cvae_LEVEL) where one ships.
 
 Example: python scripts/evaluate.py --update-readme            # everything, both models
          python scripts/evaluate.py --num 20 --no-ablations --no-figures --model default
@@ -50,6 +51,8 @@ def main(argv=None):
                    help="only the conventional planner on --num held-out scenarios of the level "
                         "(success, expansions, time, failure reasons)")
     p.add_argument("--no-ablations", action="store_true")
+    p.add_argument("--ablations", nargs="+", choices=evaluate.ABLATIONS,
+                   help="only these ablations (default: all; the weak pair runs together)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--figdir", default=os.path.join(REPO, "docs", "figures"))
     p.add_argument("--json", default=None, help="write all numbers here")
@@ -66,11 +69,14 @@ def main(argv=None):
         print(text)
         _write(a, st, text)
         return
+    level_model = guidance.checkpoint_for(exp.level.name)
     if a.checkpoint:
         chosen = {os.path.basename(a.checkpoint.rstrip("/")): (a.checkpoint, a.checkpoint)}
+    elif exp.level.name != "paper" and not a.model and level_model != guidance.DEFAULT_CHECKPOINT:
+        chosen = {exp.level.name: (level_model, f"the {exp.level.name} level's model")}
     else:
         chosen = {k: MODELS[k] for k in (a.model or MODELS)}
-    guides = {name: guidance.load_guide(path) for name, (path, _) in chosen.items()}
+    guides = {name: guidance.load_guide(path, level=exp.level) for name, (path, _) in chosen.items()}
     paper = exp.level.name == "paper"
     data = dataset.load(a.data) if os.path.isfile(a.data) else None
     if data is None:
@@ -90,7 +96,8 @@ def main(argv=None):
         if paper:                      # Table I is the paper's four scenarios of its own lot
             t1s[name] = res["table1"] = evaluate.table1(guide, exp.planner, a.runs)
         if a.num > 0:
-            h = evaluate.heldout(guide, exp, a.num, a.seed, ablations=not a.no_ablations)
+            h = evaluate.heldout(guide, exp, a.num, a.seed,
+                                 ablations=False if a.no_ablations else (a.ablations or True))
             m["summary"] = h["summary"]
             res["heldout"] = {"summary": h["summary"], "rows": h["rows"]}
         if data is not None:
@@ -101,6 +108,10 @@ def main(argv=None):
         models[name], out[name] = m, res
     text = report.results_block(models, t1s)
     print(text)
+    if not a.no_figures and not paper:
+        for name, guide in guides.items():
+            if guide.experiment is not None and guide.experiment.level == exp.level:
+                print("wrote " + evaluate.level_figure(guide, exp, a.figdir))
     if not a.no_figures and paper:
         name = "default" if "default" in guides else next(iter(guides))
         print("wrote " + ", ".join(evaluate.figures(guides[name], exp, a.figdir, a.runs)))

@@ -21,7 +21,8 @@ def main(argv=None):
     cli.add_scenario_args(p)
     p.add_argument("--planner", choices=["hybrid", "neural"], default="hybrid")
     p.add_argument("--seed", type=cli.nonneg_int, default=0, help="seed of the pruning draws and decoder samples")
-    p.add_argument("--checkpoint", default=None, help="model for --planner neural (default: the shipped one)")
+    p.add_argument("--checkpoint", default=None, help="model for --planner neural (default: the shipped one "
+                   "of the level, checkpoints/cvae_LEVEL, or checkpoints/cvae)")
     p.add_argument("--plot", help="write a figure of the result (.png, .pdf or .svg)")
     p.add_argument("--json", help="write the result as JSON to this file")
     a = p.parse_args(argv)
@@ -36,7 +37,8 @@ def main(argv=None):
     guidance = None
     if a.planner == "neural":
         from nhastar_jax import guidance as guidance_lib
-        guide = guidance_lib.load_guide(a.checkpoint)
+        guide = guidance_lib.load_guide(a.checkpoint or guidance_lib.checkpoint_for(exp.level.name),
+                                        level=exp.level)
         why = guide.why_unsupported(sc)
         if why:
             print(f"note: guidance unavailable for this map ({why}); planning unguided", file=sys.stderr)

@@ -172,6 +172,22 @@ def test_guidance_unavailable_for_other_map_sizes():
     assert guide.guidance_for(big) is None
 
 
+@needs_model
+def test_a_model_refuses_a_level_it_was_not_trained_for():
+    """The paper-lot model on the paper level guides; told the caller plans on another level
+    (or another config of its own), it says which and the query plans unguided."""
+    sc = world.load_fixed_scenario(1)
+    paper = config_lib.load()
+    assert guidance.load_guide(level=paper.level).why_unsupported(sc) is None
+    extreme = config_lib.load(config_lib.level_config("extreme")).level
+    guide = guidance.load_guide(level=extreme)
+    assert guide.why_unsupported(sc) == "the model was trained for the paper level, not extreme"
+    assert guide.guidance_for(sc) is None
+    other = dataclasses.replace(paper.level, width_m=30.0)
+    assert "another config of it" in guidance.load_guide(level=other).why_unsupported(sc)
+    assert guidance.checkpoint_for("paper") == guidance.DEFAULT_CHECKPOINT
+
+
 def test_missing_and_mismatched_checkpoint(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="no checkpoint there"):
         guidance.load_guide(str(tmp_path / "nope"))
@@ -203,6 +219,15 @@ def test_table1_aggregates_real_runs_and_figures_run(tmp_path, config):
 
 
 @needs_model
+def test_ablation_subsets_are_named_and_the_weak_pair_goes_together():
+    from nhastar_jax import evaluate
+    assert evaluate._ablations(True) == evaluate.ABLATIONS and evaluate._ablations(False) == ()
+    assert evaluate._ablations(["oracle", "constant"]) == ("oracle", "constant")
+    assert set(evaluate._ablations(["neural_weak"])) == {"neural_weak", "hybrid_weak"}
+    with pytest.raises(ValueError, match="unknown ablations"):
+        evaluate._ablations(["magic"])
+
+
 def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
     from nhastar_jax import evaluate, report
     guide = guidance.load_guide()
