@@ -247,12 +247,19 @@ class GuidanceConfig:
       True waits for the map at the first expansion that prunes (Algorithm 2 exactly);
       False never waits: expansions made before the map is ready prune nothing. Faster where
       a plan takes about as long as the inference, but its result then depends on timing.
+    refine_guided: when the guided search exhausts its open list and `search.refine_cells` is
+      on, search the refined cells still guided and fall back to the unguided search there
+      (guided coarse -> guided fine -> unguided fine), instead of falling back at once
+      (guided coarse -> unguided coarse -> unguided fine, the default). For levels where the
+      coarse cells rarely suffice: on `extreme` 112 of the conventional planner's 177
+      solutions needed the refined cells, so falling back first ran both unguided searches.
     """
     threshold: float = 0.4
     prob: float = 0.8
     num_samples: int = 4
     temperature: float = 1.0
     wait_for_map: bool = True
+    refine_guided: bool = False
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]

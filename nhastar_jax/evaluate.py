@@ -442,7 +442,7 @@ THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 
 def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True,
-                   temperatures=(1.0,)) -> dict:
+                   temperatures=(1.0,), guidance_base=None) -> dict:
     """Map quality, inference latency and a planner sweep over (K, temperature, tau) on the
     validation split.
 
@@ -454,29 +454,29 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     from tqdm.auto import tqdm
 
     from nhastar_jax.benchmarking import median_of
-    from nhastar_jax.config import GuidanceConfig
     val = np.flatnonzero(data["split"] == 1)
     if len(val) == 0:
         raise ValueError("the dataset has no validation scenarios")
     cfg = exp.planner
+    base = guidance_base or exp.guidance      # the knobs not swept (wait_for_map, refine_guided)
     # at temperature 0 every sample is the prior's mode: K = 1 says it all
     settings = [(k, temp) for temp in temperatures for k in samples if temp > 0 or k == min(samples)]
     quality, maps = {}, {}
     for k, temp in settings:
-        quality[(k, temp)], m = split_map_quality(Guide(model, GuidanceConfig(num_samples=k, temperature=temp)),
+        quality[(k, temp)], m = split_map_quality(Guide(model, dataclasses.replace(base, num_samples=k, temperature=temp)),
                                                   data, val, thresholds, progress, f"maps K={k} T={temp}")
         maps.update({(k, temp, i): v for i, v in m.items()})
     sc0 = dataset.scenario_at(data, int(val[0]))
     pr0 = problem.prepare(sc0, cfg)
     latency = {}
     for k in sorted(set(samples) | {1}):
-        g = Guide(model, GuidanceConfig(num_samples=k))
+        g = Guide(model, dataclasses.replace(base, num_samples=k))
         latency[k] = {"median_ms": 1e3 * median_of(lambda: g.distribution_map(sc0, 0, problem=pr0), 20)}
     problems = [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
     sweep = []
     with tqdm(total=len(settings) * len(thresholds) * len(problems), desc="tau sweep", disable=not progress) as bar:
         for k, temp in settings:
-            guide = Guide(model, GuidanceConfig(threshold=0.5, prob=prob, num_samples=k, temperature=temp))
+            guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=prob, num_samples=k, temperature=temp))
             for t in thresholds:
                 rows = []
                 for pr in problems:
@@ -493,7 +493,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                               "fallback_rate": float(np.mean([r["neural"]["fallback"] for r in rows])),
                               **quality[(k, temp)][t]})
     best = choose_guidance(sweep)
-    chosen = GuidanceConfig(threshold=best["tau"], prob=prob, num_samples=best["K"],
-                            temperature=best["temperature"])
+    chosen = dataclasses.replace(base, threshold=best["tau"], prob=prob, num_samples=best["K"],
+                                 temperature=best["temperature"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
             "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}

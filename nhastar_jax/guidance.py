@@ -42,6 +42,8 @@ class Guidance:
     t_query: float | None = None
     # overlapped only: False lets the search expand, unpruned, until the map is there
     wait_for_map: bool = True
+    # GuidanceConfig.refine_guided: on an exhausted open list, refine the cells still guided
+    refine_guided: bool = False
 
 
 def map_ready(dmap) -> bool:
@@ -169,9 +171,9 @@ class Guide:
             t0 = time.perf_counter()
             fut = self._pool().submit(lambda: np.asarray(self._dispatch(sc, problem, seed)))
             return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0,
-                            wait_for_map=self.cfg.wait_for_map)
+                            wait_for_map=self.cfg.wait_for_map, refine_guided=self.cfg.refine_guided)
         dmap, t = self.distribution_map(sc, seed, problem)
-        return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t)
+        return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t, refine_guided=self.cfg.refine_guided)
 
 
 def checkpoint_for(level_name: str = "paper") -> str:

@@ -30,11 +30,14 @@ from nhastar_jax.config import REPO
 
 def main(argv=None):
     p = cli.parser(__doc__)
+    cli.add_config_arg(p)
     p.add_argument("--data", default="data/train.npz")
     p.add_argument("--checkpoint", default=guidance.DEFAULT_CHECKPOINT)
     p.add_argument("--samples", type=cli.pos_int, nargs="+", default=[1, 2, 4])
     p.add_argument("--temperatures", type=float, nargs="+", default=[1.0, 0.5, 0.0],
                    help="z ~ N(0, T^2 I): 1 is the prior (the paper's sampling), 0 its mode")
+    p.add_argument("--thresholds", type=float, nargs="+", default=list(evaluate.THRESHOLDS),
+                   help="tau values swept (default: %(default)s)")
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
     p.add_argument("--results", help="sweep JSON (default: docs/results/guidance_sweep_NAME.json, "
                                      "NAME the checkpoint's folder name)")
@@ -50,8 +53,12 @@ def main(argv=None):
     model = checkpoint.load_model(a.checkpoint)
     if any(not t >= 0 for t in a.temperatures):
         cli.fail("--temperatures must be >= 0")
-    out = evaluate.guidance_sweep(model, data, model.experiment, a.samples, n_plan=a.plan_scenarios,
-                                  temperatures=a.temperatures)
+    if any(not 0 <= t <= 1 for t in a.thresholds):
+        cli.fail("--thresholds must lie in [0, 1]")
+    # the knobs not swept come from --config / --level when given, else from the checkpoint
+    base = cli.experiment_from_args(a).guidance if (a.config or a.level) else None
+    out = evaluate.guidance_sweep(model, data, model.experiment, a.samples, thresholds=tuple(a.thresholds),
+                                  n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base)
     rows = [{"K": k, "temperature": temp, "tau": t, **q} for (k, temp), qs in out["quality"].items()
             for t, q in qs.items()]
     print("Map quality on the validation split (mean over scenarios; recall of the conventional "

@@ -188,6 +188,28 @@ def test_a_model_refuses_a_level_it_was_not_trained_for():
     assert guidance.checkpoint_for("paper") == guidance.DEFAULT_CHECKPOINT
 
 
+LEVEL_MODEL = os.path.join(os.path.dirname(SHIPPED), "cvae_extreme")
+
+
+@pytest.mark.skipif(not os.path.isdir(LEVEL_MODEL), reason="no shipped extreme-level checkpoint")
+def test_the_extreme_level_model_guides_its_level_and_refuses_the_paper_lot(tmp_path):
+    from nhastar_jax import evaluate, problem
+    exp = config_lib.load(config_lib.level_config("extreme"))
+    assert guidance.checkpoint_for("extreme") == LEVEL_MODEL
+    guide = guidance.load_guide(LEVEL_MODEL, level=exp.level)
+    assert guide.experiment.level == exp.level and guide.experiment.vehicle == exp.vehicle
+    sc = evaluate.heldout_scenario(0, exp, problem.make_pose_check(exp.planner))
+    pr = problem.prepare(sc, exp.planner)
+    g = guide.guidance_for(sc, seed=0, problem=pr)
+    assert g is not None and g.dmap.shape == (150, 250)
+    assert g.refine_guided and guide.cfg.refine_guided     # the level's knob, stored with the tuned ones
+    r = search.plan(pr, exp.planner, guidance=g, seed=0)
+    assert r.success and checker.check_path(sc, r.path).ok
+    paper = config_lib.load()
+    assert "trained for the extreme level, not paper" in guidance.load_guide(
+        LEVEL_MODEL, level=paper.level).why_unsupported(world.load_fixed_scenario(1))
+
+
 def test_missing_and_mismatched_checkpoint(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="no checkpoint there"):
         guidance.load_guide(str(tmp_path / "nope"))

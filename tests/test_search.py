@@ -72,6 +72,18 @@ def test_enclosed_goal_ends_with_open_list_exhausted(config):
     once = dataclasses.replace(blind, search=dataclasses.replace(blind.search, refine_cells=False))
     r1 = search.plan(pr, once)
     assert r1.reason == "open list exhausted" and r.expanded_nodes > r1.expanded_nodes
+    # guided: falls back at once by default; with refine_guided, refines the cells still guided
+    from nhastar_jax.guidance import Guidance
+    ones = np.ones(sealed.shape_hw, np.float32)
+    g = search.plan(pr, config, guidance=Guidance(ones, 0.5, 0.8))
+    assert g.fallback and g.reason == (
+        "no path with 2 m cells (guided search failed (open list exhausted); unguided: open list "
+        "exhausted); with 1 m cells and the exact footprint test: open list exhausted")
+    g = search.plan(pr, config, guidance=Guidance(ones, 0.5, 0.8, refine_guided=True))
+    assert g.fallback and g.reason == (
+        "guided search failed (no path with 2 m cells (open list exhausted); guided with 1 m cells "
+        "and the exact footprint test: open list exhausted); unguided: open list exhausted")
+    assert g.expanded_nodes == 3                      # guided 2 m, guided 1 m, unguided 1 m
 
 
 def test_budget_is_respected(config):
