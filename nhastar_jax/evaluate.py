@@ -180,10 +180,12 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
                "hybrid": strip(conv), "neural": strip(neur)}
         row["recall_of_hybrid_path"] = pose_recall(conv["result"].path, neur["dmap"], tau) \
             if conv["success"] and neur["dmap"] is not None else math.nan
+        refine = guide.cfg.refine_guided           # the same search around the map as the model's
         if "oracle" in which:
-            row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p), seed))
+            row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p, refine_guided=refine), seed))
         if "constant" in which:
-            row["constant"] = strip(run(pr, cfg, Guidance(np.zeros(sc.shape_hw, np.float32), tau, p), seed))
+            row["constant"] = strip(run(pr, cfg, Guidance(np.zeros(sc.shape_hw, np.float32), tau, p,
+                                                          refine_guided=refine), seed))
         for q in (0.5, 1.0):
             if f"neural_p{q}" in which:
                 row[f"neural_p{q}"] = strip(neural_run(pr, cfg, guide, seed, prob=q))
