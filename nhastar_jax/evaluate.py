@@ -171,6 +171,7 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
     cfg = exp.planner
     weak = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, use_holonomic=False))
     tau, p = guide.cfg.threshold, guide.cfg.prob
+    refine = guide.cfg.refine_guided           # the ablation maps get the model's fallback order
     rows = []
     for i, sc in enumerate(tqdm(heldout_scenarios(n, exp), desc="held-out", disable=not progress)):
         pr = problem.prepare(sc, cfg)
@@ -180,7 +181,6 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
                "hybrid": strip(conv), "neural": strip(neur)}
         row["recall_of_hybrid_path"] = pose_recall(conv["result"].path, neur["dmap"], tau) \
             if conv["success"] and neur["dmap"] is not None else math.nan
-        refine = guide.cfg.refine_guided           # the same search around the map as the model's
         if "oracle" in which:
             row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p, refine_guided=refine), seed))
         if "constant" in which:

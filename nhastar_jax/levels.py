@@ -85,15 +85,21 @@ def _box(x0, y0, x1, y1) -> np.ndarray:
     return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
 
 
+def _axle_to_centre_m(vehicle: Vehicle) -> float:
+    """How far the body centre lies ahead of the rear axle."""
+    return 0.5 * vehicle.length_m - vehicle.rear_overhang_m
+
+
 def _goal_from_centre(cx, cy, heading, vehicle: Vehicle) -> np.ndarray:
     """Rear-axle pose of a car whose body centre is (cx, cy)."""
-    back = 0.5 * vehicle.length_m - vehicle.rear_overhang_m
+    back = _axle_to_centre_m(vehicle)
     return np.array([cx - back * math.cos(heading), cy - back * math.sin(heading), heading])
 
 
 def _body_centre(pose, vehicle: Vehicle) -> np.ndarray:
-    back = 0.5 * vehicle.length_m - vehicle.rear_overhang_m
-    return np.asarray(pose[:2], np.float64) + back * np.array([math.cos(pose[2]), math.sin(pose[2])])
+    """Body centre (x, y) of a car at rear-axle pose `pose`: `_goal_from_centre` inverted."""
+    return np.asarray(pose[:2], np.float64) + _axle_to_centre_m(vehicle) * np.array([math.cos(pose[2]),
+                                                                                     math.sin(pose[2])])
 
 
 def _parallel_goal_for(start, goal, vehicle: Vehicle) -> np.ndarray:
@@ -258,10 +264,11 @@ def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle:
         # disc cover's conservative band with the exact footprint test (a tight slot)
         if not footprint_clear(sc, goal, goal_clearance_m):
             continue
+        goal_centre = _body_centre(goal, vehicle)
         for _ in range(max_tries // 10):
             heading = start_heading if start_heading is not None else float(rng.uniform(-math.pi, math.pi))
             start = np.array([rng.uniform(m, level.width_m - m), rng.uniform(y_wall + m, mouth - m), heading])
-            far = np.hypot(*(_body_centre(start, vehicle) - _body_centre(goal, vehicle))) > level.start_distance_m
+            far = np.hypot(*(_body_centre(start, vehicle) - goal_centre)) > level.start_distance_m
             if far and footprint_clear(sc, start, level.start_clearance_m) and pose_ok(sc, start):
                 g = _parallel_goal_for(start, goal, vehicle) if kind == "parallel" else goal
                 return dataclasses.replace(sc, start=start, goal=g)

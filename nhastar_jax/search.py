@@ -293,23 +293,22 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
     s = config.search
     result = _search(problem, config, guidance, seed, order, s.max_expansions, s.time_limit_s, tight)
     exhausted = lambda r: not r.success and r.reason.endswith("open list exhausted")  # noqa: E731
-    coarse = f"no path with {s.xy_cell_m:g} m cells" + (" and the exact test" if tight else "")
-    if guidance is not None and guidance.refine_guided and exhausted(result) and s.refine_cells:
-        # guided coarse -> guided fine -> unguided fine (GuidanceConfig.refine_guided)
-        fine = refined(problem, config)
-        label = f"guided with {fine.cells.xy_cell_m:g} m cells and the exact footprint test"
-        result = _then(result, fine, config, guidance, seed, order, coarse, label, True)
-        if not result.success and fallback:
-            result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
-            result.fallback = True
-        return result
-    if guidance is not None and not result.success and fallback:
+    # GuidanceConfig.refine_guided: an exhausted guided search refines its cells before it
+    # falls back (guided coarse -> guided fine -> unguided fine)
+    refine_first = guidance is not None and guidance.refine_guided and s.refine_cells
+    if guidance is not None and not result.success and fallback and not (refine_first and exhausted(result)):
         result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided", tight)
         result.fallback = True
     if exhausted(result) and s.refine_cells:
         fine = refined(problem, config)
-        result = _then(result, fine, config, None if result.fallback else guidance, seed, order, coarse,
-                       f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test", True)
+        guided = guidance is not None and not result.fallback
+        result = _then(result, fine, config, guidance if guided else None, seed, order,
+                       f"no path with {s.xy_cell_m:g} m cells" + (" and the exact test" if tight else ""),
+                       ("guided " if guided and refine_first else "")
+                       + f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test", True)
+        if guided and refine_first and not result.success and fallback:
+            result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
+            result.fallback = True
     return result
 
 

@@ -72,7 +72,7 @@ def main(argv=None):
     level_model = guidance.checkpoint_for(exp.level.name)
     if a.checkpoint:
         chosen = {os.path.basename(a.checkpoint.rstrip("/")): (a.checkpoint, a.checkpoint)}
-    elif exp.level.name != "paper" and not a.model and level_model != guidance.DEFAULT_CHECKPOINT:
+    elif not a.model and level_model != guidance.DEFAULT_CHECKPOINT:       # a hard level's own model
         chosen = {exp.level.name: (level_model, f"the {exp.level.name} level's model")}
     else:
         chosen = {k: MODELS[k] for k in (a.model or MODELS)}

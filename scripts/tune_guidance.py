@@ -49,14 +49,14 @@ def main(argv=None):
     a.figure = a.figure or os.path.join(REPO, "docs", "figures", f"map_quality_{name}.png")
     files.check_output(a.results)
     files.check_output(a.figure, "--figure", files.FIGURE_FORMATS)
-    data = dataset.load(a.data)
-    model = checkpoint.load_model(a.checkpoint)
     if any(not t >= 0 for t in a.temperatures):
         cli.fail("--temperatures must be >= 0")
     if any(not 0 <= t <= 1 for t in a.thresholds):
         cli.fail("--thresholds must lie in [0, 1]")
     # the knobs not swept come from --config / --level when given, else from the checkpoint
     base = cli.experiment_from_args(a).guidance if (a.config or a.level) else None
+    data = dataset.load(a.data)
+    model = checkpoint.load_model(a.checkpoint)
     out = evaluate.guidance_sweep(model, data, model.experiment, a.samples, thresholds=tuple(a.thresholds),
                                   n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base)
     rows = [{"K": k, "temperature": temp, "tau": t, **q} for (k, temp), qs in out["quality"].items()
