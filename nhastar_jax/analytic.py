@@ -159,7 +159,7 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
 
     All 44 Reeds-Shepp words from the pose to the goal are solved at once; the `n_words`
     shortest distinct ones are priced with the search's costs, sampled every `substep_m` along
-    their length (up to `max_length_m`; a longer word is not tried) and collision-checked
+    their length and at their segment ends (up to `max_length_m`; a longer word is not tried) and collision-checked
     with the planner's model (with `tight`, a sample the disc cover rejects passes if the exact
     footprint test clears it); the cheapest free one is chosen. A word whose float32 end pose
     misses the goal by more than 1 cm / 0.6 deg is refused, never patched. Shapes are fixed, so
@@ -193,6 +193,9 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
             cost = cost + jnp.where(used, c, 0.0)
             pd, ps = jnp.where(used, d, pd), jnp.where(used, st, ps)
         s = jnp.minimum(jnp.arange(1, n_samples + 1) * substep_m, len_k[:, None])   # (n, N)
+        # Segment ends (cusps among them) are checked too, so that between two checked samples
+        # the body follows one arc: what motion.substep_clearance_m assumes.
+        s = jnp.concatenate([s, jnp.cumsum(jnp.abs(seg_k), axis=-1)], axis=-1)     # (n, N + 5)
         poses, ends = jax.vmap(_word_poses, in_axes=(None, 0, 0, 0, None))(pose, seg_k, kinds_k, s, turn_radius_m)
         free = many_poses_free(k.prims, k.grid, poses)
         if tight:

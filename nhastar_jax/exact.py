@@ -8,8 +8,9 @@ test per edge on the rectangle's two axes and the edge's normal) and is not insi
 centre pixel; with no edge crossed, the rectangle is wholly inside or wholly outside each polygon,
 and a centre pixel that straddled an edge would put that edge within the rectangle).
 
-`clearance_m` = the motion config's margin plus half the largest distance a body corner travels
-between two checked sub-poses, so a path whose sub-poses pass is clear in between as well.
+`clearance_m` = the motion config's margin plus half the longest path a body corner travels
+between two checked sub-poses (`motion.sweep_bound_m`), so a path whose sub-poses pass is clear
+in between as well.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ import numpy as np
 from flax import struct
 
 from nhastar_jax import geometry
-from nhastar_jax.motion import MotionConfig, Primitives, Vehicle
+from nhastar_jax.motion import MotionConfig, Vehicle, sweep_bound_m
 
 #: Padding edges sit here (far outside any map): they never touch a rectangle.
 _FAR = 1.0e7
@@ -42,21 +43,16 @@ class Footprint:
     clearance_m: float = struct.field(pytree_node=False)
 
 
-def corner_travel_m(vehicle: Vehicle, prims: Primitives) -> float:
-    """Largest distance a body corner moves between two consecutive checked sub-poses [m]."""
-    lp = np.asarray(prims.local_poses, np.float64)                       # (A, K, 3)
-    lp = np.concatenate([np.zeros((lp.shape[0], 1, 3)), lp], axis=1)    # the node itself first
+def corner_travel_m(vehicle: Vehicle, motion: MotionConfig) -> float:
+    """Longest path a body corner travels between two consecutive checked sub-poses [m]."""
     front = vehicle.length_m - vehicle.rear_overhang_m
     corners = np.array([[-vehicle.rear_overhang_m, -vehicle.width_m / 2], [front, -vehicle.width_m / 2],
                         [front, vehicle.width_m / 2], [-vehicle.rear_overhang_m, vehicle.width_m / 2]])
-    c, s = np.cos(lp[..., 2])[..., None], np.sin(lp[..., 2])[..., None]
-    x = lp[..., 0, None] + c * corners[:, 0] - s * corners[:, 1]
-    y = lp[..., 1, None] + s * corners[:, 0] + c * corners[:, 1]
-    return float(np.hypot(np.diff(x, axis=1), np.diff(y, axis=1)).max())
+    return sweep_bound_m(vehicle, motion, corners)
 
 
 def make_footprint(obstacles, polylines, inside: np.ndarray, origin_xy, size_xy, resolution_m: float,
-                   vehicle: Vehicle, prims: Primitives, motion: MotionConfig) -> Footprint:
+                   vehicle: Vehicle, motion: MotionConfig) -> Footprint:
     """The exact model of a map: its obstacle edges, polygon interiors and bounds."""
     edges = []
     for poly in obstacles:
@@ -78,7 +74,7 @@ def make_footprint(obstacles, polylines, inside: np.ndarray, origin_xy, size_xy,
                      resolution_m=float(resolution_m), rear_m=float(vehicle.rear_overhang_m),
                      front_m=float(vehicle.length_m - vehicle.rear_overhang_m),
                      half_width_m=0.5 * float(vehicle.width_m),
-                     clearance_m=float(motion.margin_m + 0.5 * corner_travel_m(vehicle, prims)))
+                     clearance_m=float(motion.margin_m + 0.5 * corner_travel_m(vehicle, motion)))
 
 
 def poses_clear(fp: Footprint, poses: jax.Array, clearance_m: float | None = None) -> jax.Array:

@@ -14,6 +14,15 @@ rectangle touches an obstacle has a disc centre within `r` of it and is always r
 What the cover costs is conservatism: a pose is rejected when an obstacle comes closer than
 the disc overhang (`lateral_overhang_m` sideways, `end_overhang_m` at the bumpers) plus
 `res*sqrt(2) + margin`.
+
+Between checked sub-poses (`substep_clearance_m`). Sub-poses, of a primitive or of an analytic
+shot, are at most `substep_m` apart in rear-axle arc length, so a disc centre travels a path of
+length at most L = `sweep_bound_m` between two of them, bulging at most `sag` off their chord.
+The discs of radius r + margin at the two checked centres contain every disc of radius
+sqrt((r + margin)^2 - (L/2)^2) - sag about a point of that path, so the body keeps clearance
+`margin - (r + margin - sqrt((r + margin)^2 - (L/2)^2) + sag)` in between: a few millimetres
+less than `margin`, because the discs are wide. `make_primitives` refuses a vehicle and motion
+config for which that clearance would be negative (the body could touch between sub-poses).
 """
 from __future__ import annotations
 
@@ -27,6 +36,7 @@ import numpy as np
 from flax import struct
 
 from nhastar_jax import geometry
+from nhastar_jax.schema import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +85,8 @@ class MotionConfig:
       n_steer: steering angles, evenly spaced over [-max, max] (9 gives -40..40 deg by 10).
       disc_rows, disc_cols: lattice of covering discs across and along the body. 1 x 4 is
         fast; tight cases (TPCAP) want a finer cover such as 4 x 12 on a 0.05 m grid.
-      margin_m: guaranteed clearance of every accepted pose.
+      margin_m: guaranteed clearance of every checked sub-pose; in between, the clearance is
+        a few millimetres less (`substep_clearance_m`, never negative: checked on use).
       short_step_m: near obstacles each action is cut to its longest free prefix of a
         multiple of this length; 0 turns it off.
       short_when: "all_blocked" cuts only at a node none of whose full arcs is free (a dead
@@ -188,6 +199,8 @@ class Primitives:
     step_m: float = struct.field(pytree_node=False)
     max_steer_rad: float = struct.field(pytree_node=False)
     disc_radius_m: float = struct.field(pytree_node=False)
+    # The body's guaranteed clearance between checked sub-poses [m] (`substep_clearance_m`).
+    between_clearance_m: float = struct.field(pytree_node=False, default=0.0)
 
 
 def arc_poses(steer: np.ndarray, direction: np.ndarray, s: np.ndarray,
@@ -224,8 +237,50 @@ def steering_angles(vehicle: Vehicle, motion: MotionConfig) -> np.ndarray:
     return np.linspace(-vehicle.max_steer_rad, vehicle.max_steer_rad, motion.n_steer)
 
 
+def sweep_bound_m(vehicle: Vehicle, motion: MotionConfig, points_m: np.ndarray) -> float:
+    """Longest path any of `points_m` (P, 2; vehicle frame) travels between checked sub-poses.
+
+    Sub-poses are at most `substep_m` apart in rear-axle arc length (primitives and analytic
+    shots alike). At curvature k the body turns about (0, 1/k), so a point p moves
+    |(k p_x, k p_y - 1)| times as far as the rear axle; that norm is convex in k, so over
+    |k| <= k_max its maximum sits at full lock to one side or the other (1 when straight).
+    """
+    p = np.asarray(points_m, np.float64).reshape(-1, 2)
+    k = math.tan(vehicle.max_steer_rad) / vehicle.wheelbase_m
+    ratio = max(1.0, float(np.max(np.hypot(k * p[:, 0], np.abs(k * p[:, 1]) + 1.0))))
+    return motion.substep_m * ratio
+
+
+def substep_clearance_m(vehicle: Vehicle, motion: MotionConfig) -> float:
+    """Clearance of the body between two checked sub-poses that the disc cover passed [m].
+
+    See the module docstring: with L the disc centres' longest path between sub-poses and the
+    path's sag off its chord at most L * dtheta / 8 (an arc turning by dtheta), the two checked
+    discs of radius r + margin cover a disc of radius sqrt((r + margin)^2 - (L/2)^2) - sag about
+    every point in between. Negative means the body could touch an obstacle in between.
+    """
+    discs = disc_cover(vehicle, motion)
+    length = sweep_bound_m(vehicle, motion, discs.centers_m)
+    dtheta = motion.substep_m * math.tan(vehicle.max_steer_rad) / vehicle.wheelbase_m
+    outer = discs.radius_m + motion.margin_m
+    if length / 2 >= outer:
+        return -math.inf
+    return math.sqrt(outer ** 2 - (length / 2) ** 2) - length * dtheta / 8 - discs.radius_m
+
+
 def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionConfig()) -> Primitives:
-    """Tabulate the action set: n_steer steering angles x {forward, reverse}."""
+    """Tabulate the action set: n_steer steering angles x {forward, reverse}.
+
+    Raises:
+      ConfigError: checking at sub-poses would not keep the body clear between them
+        (`substep_clearance_m` < 0): a smaller `substep_m` or a larger `margin_m` is needed.
+    """
+    between = substep_clearance_m(vehicle, motion)
+    if not between >= 0:
+        raise ConfigError(f"motion: field 'substep_m' {motion.substep_m:g} m is too coarse for margin_m "
+                          f"{motion.margin_m:g} m and the {motion.disc_rows} x {motion.disc_cols} disc cover: "
+                          f"the body could touch an obstacle between checked poses (clearance "
+                          f"{between:.3f} m); lower substep_m or raise margin_m")
     steer = steering_angles(vehicle, motion)
     steer = np.concatenate([steer, steer])
     direction = np.concatenate([np.ones(motion.n_steer), -np.ones(motion.n_steer)])
@@ -238,6 +293,12 @@ def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionC
     dx = poses[..., None, 0] + c * cx - sn * cy
     dy = poses[..., None, 1] + sn * cx + c * cy
     body = discs.centers_m
+    # The tabulated primitives obey the travel bound behind `between` (a chord is never
+    # longer than its arc; the node itself comes before the first sub-pose).
+    centres = np.concatenate([np.broadcast_to(body, (len(steer), 1) + body.shape),
+                              np.stack([dx, dy], axis=-1)], axis=1)           # (A, K + 1, D, 2)
+    travel = float(np.linalg.norm(np.diff(centres, axis=1), axis=-1).max())
+    assert travel <= sweep_bound_m(vehicle, motion, body) + 1e-9, travel
     return Primitives(
         local_poses=jnp.asarray(poses, jnp.float32),
         local_discs=jnp.asarray(np.stack([dx, dy], axis=-1), jnp.float32),
@@ -246,7 +307,8 @@ def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionC
         body_discs=jnp.asarray(body, jnp.float32),
         step_m=float(motion.step_m),
         max_steer_rad=float(vehicle.max_steer_rad),
-        disc_radius_m=float(discs.radius_m))
+        disc_radius_m=float(discs.radius_m),
+        between_clearance_m=float(between))
 
 
 @struct.dataclass

@@ -89,7 +89,7 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     grid = make_grid(dist, scenario.origin, scenario.resolution_m, prims, config.motion)
     fp = exact.make_footprint(scenario.obstacles, scenario.polylines, dist <= 0.0, scenario.origin,
                               (scenario.width_m, scenario.height_m), scenario.resolution_m, vehicle,
-                              prims, config.motion)
+                              config.motion)
     cell = config.search.holo_cell_m
     coarse_hw = (math.ceil(scenario.height_m / cell), math.ceil(scenario.width_m / cell))
     cdist = geometry.distance_field(coarse_hw, scenario.origin, cell, list(scenario.obstacles),

@@ -1,5 +1,7 @@
 """Transition model, collision grid and the jitted expand: shapes, parity, kinematics, conservatism."""
+import dataclasses
 import math
+import os
 
 import chex
 import jax
@@ -8,7 +10,9 @@ import numpy as np
 import pytest
 import shapely.geometry as sg
 
+from nhastar_jax import config as config_lib
 from nhastar_jax import geometry, motion, reference, world
+from nhastar_jax.schema import ConfigError
 
 VEH = motion.Vehicle()
 MOT = motion.MotionConfig()
@@ -100,16 +104,19 @@ def test_batched_reference_matches_batched_jax():
 
 def test_successor_validity_against_exact_shapely_sweep():
     """The collision model of `expand`, checked without discs or grids: every sub-pose of an
-    accepted action clears every polygon by the margin (exact footprints, shapely), and every
-    rejected action has a sub-pose within the cover's conservative band of an obstacle."""
+    accepted action clears every polygon by the margin (exact footprints, shapely), the motion
+    between sub-poses (sampled every centimetre) keeps the clearance `make_primitives` states,
+    and every rejected action has a sub-pose within the cover's conservative band of an
+    obstacle."""
     rng = np.random.default_rng(11)
     polys = [sg.Polygon(p) for p in LOT.obstacles]
     bounds = sg.box(0, 0, LOT.width_m, LOT.height_m).exterior
     discs = motion.disc_cover(VEH, MOT)
     band = max(discs.lateral_overhang_m, discs.end_overhang_m) + 0.1 * math.sqrt(2) + MOT.margin_m
-    # checking at substeps: a disc centre moves at most this far between two checked poses
-    travel = MOT.substep_m * 1.6
+    assert 0 <= PRIMS.between_clearance_m < MOT.margin_m
+    s_dense = np.linspace(0.0, MOT.step_m, 251)[1:]
     seen = {True: 0, False: 0}
+    closest = math.inf
     for _ in range(25):
         pose = np.array([rng.uniform(2, 23), rng.uniform(2.5, 12), rng.uniform(-math.pi, math.pi)])
         out = motion.expand_jit(PRIMS, LOT_GRID, jnp.asarray(pose, jnp.float32), 1.0, 0.0)
@@ -120,11 +127,40 @@ def test_successor_validity_against_exact_shapely_sweep():
             inside = all(sg.box(0, 0, LOT.width_m, LOT.height_m).contains(r) for r in rects)
             if bool(out.valid[a]):
                 assert inside and clear >= MOT.margin_m - 1e-6, (pose, a, clear)
+                if clear < 0.3:        # near an obstacle: the sweep between sub-poses as well
+                    local = motion.arc_poses(float(PRIMS.steer[a]), float(PRIMS.direction[a]), s_dense,
+                                             VEH.wheelbase_m)
+                    c, sn = math.cos(pose[2]), math.sin(pose[2])
+                    dense = np.c_[pose[0] + c * local[:, 0] - sn * local[:, 1],
+                                  pose[1] + sn * local[:, 0] + c * local[:, 1], pose[2] + local[:, 2]]
+                    swept = min(min(sg.Polygon(r).distance(p) for p in polys) for r in
+                                geometry.footprint_corners(dense, VEH.length_m, VEH.width_m, VEH.rear_overhang_m))
+                    assert swept >= PRIMS.between_clearance_m - 1e-6, (pose, a, swept)
+                    closest = min(closest, swept)
             else:
                 wall = min(r.distance(bounds) for r in rects)
-                assert not inside or min(clear, wall) < band + travel, (pose, a, clear)
+                assert not inside or min(clear, wall) < band, (pose, a, clear)
             seen[bool(out.valid[a])] += 1
     assert seen[True] > 50 and seen[False] > 50
+    assert closest < 0.2          # the sweep check saw motions close to an obstacle
+
+
+def test_checking_at_substeps_is_refused_when_the_body_could_touch_in_between():
+    """The inequality behind checking only at sub-poses, on the shipped configs and a coarse one."""
+    for name in ("default", "tpcap", "level_normal", "level_complex", "level_extreme"):
+        exp = config_lib.load(os.path.join(config_lib.CONFIG_DIR, f"{name}.json"))
+        assert 0 < motion.substep_clearance_m(exp.vehicle, exp.motion) < exp.motion.margin_m, name
+    tpcap_car = motion.Vehicle(2.8, 4.689, 1.942, 0.929, 0.75)
+    fine = motion.MotionConfig(disc_rows=4, disc_cols=12)
+    assert motion.make_primitives(tpcap_car, fine).between_clearance_m > 0
+    coarse = motion.MotionConfig(substep_m=0.5, disc_rows=4, disc_cols=12)
+    with pytest.raises(ConfigError, match="'substep_m'.*lower substep_m or raise margin_m"):
+        motion.make_primitives(tpcap_car, coarse)
+    with pytest.raises(ConfigError, match=r"x\.json: field 'motion\.substep_m' 0\.5 m is too coarse"):
+        config_lib.from_dict({"vehicle": tpcap_car.to_dict(), "motion": {"substep_m": 0.5, "disc_rows": 4,
+                                                                          "disc_cols": 12}}, "x.json")
+    # a larger margin makes the same spacing safe again
+    assert motion.make_primitives(tpcap_car, dataclasses.replace(coarse, margin_m=0.3)).between_clearance_m > 0
 
 
 def test_straight_action_moves_arc_length_along_heading():
@@ -261,7 +297,7 @@ def test_exact_footprint_test_agrees_with_shapely():
     rng = np.random.default_rng(21)
     polys = [sg.Polygon(p) for p in LOT.obstacles]
     inside = np.asarray(geometry.distance_field((150, 250), (0, 0), 0.1, list(LOT.obstacles))) <= 0
-    fp = exact.make_footprint(LOT.obstacles, (), inside, (0, 0), (25, 15), 0.1, VEH, PRIMS, MOT)
+    fp = exact.make_footprint(LOT.obstacles, (), inside, (0, 0), (25, 15), 0.1, VEH, MOT)
     poses = np.c_[rng.uniform(0, 25, 3000), rng.uniform(0, 15, 3000), rng.uniform(-math.pi, math.pi, 3000)]
     d = 0.05
     got = np.asarray(exact.poses_clear(fp, jnp.asarray(poses, jnp.float32), d))
