@@ -321,16 +321,18 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
     planner = schema.to_dict(exp.planner)
     # Fields added after datasets were made count only when set away from the behaviour
     # those datasets had, so that data made before them keeps its key (it is the same data).
+    parts = {**planner, "level": schema.to_dict(exp.level)}
     for (section, field), old in LATER_FIELDS.items():
-        if planner[section][field] == old:
-            del planner[section][field]
-    level = () if exp.level.name == "paper" else (exp.level,)
-    return schema.digest(generator_version, ds, exp.vehicle, exp.lot, planner, *level)
+        if parts[section][field] == old:
+            del parts[section][field]
+    level = () if exp.level.name == "paper" else (parts["level"],)
+    return schema.digest(generator_version, ds, exp.vehicle, exp.lot,
+                         {k: parts[k] for k in planner}, *level)
 
 
-#: Planner fields that did not exist when the shipped dataset was generated, with the value
-#: that reproduces the behaviour of before.
-LATER_FIELDS = {("motion", "short_when"): "all_blocked"}
+#: Planner and level fields that did not exist when a shipped dataset was generated, with the
+#: value that reproduces the behaviour of before.
+LATER_FIELDS = {("motion", "short_when"): "all_blocked", ("level", "start_slot_prob"): 0.0}
 
 
 def level_config(name: str) -> str:

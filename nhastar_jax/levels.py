@@ -9,7 +9,8 @@ Extra obstacles (pillars and boxes) stand in the aisle, never in front of the ta
 keep passages at least `passage_m` wide between each other and the aisle's sides, so the slot
 stays reachable along the aisle. Starts are anywhere in the aisle with any heading, with
 `start_clearance_m` of room around the car (not wedged against an obstacle), at least
-`start_distance_m` from the goal. A parallel slot is parked in the direction of travel (the
+`start_distance_m` from the goal; or, with `start_slot_prob`, parked in another slot of the row
+(re-parking: leave it, then park). A parallel slot is parked in the direction of travel (the
 goal's heading within 90 deg of the start's), as drivers do: a lane narrower than the car is
 long leaves no room to turn around.
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -54,6 +56,9 @@ class LevelConfig:
     start_margin_m: float = 0.3
     start_clearance_m: float = 0.5      # the start's footprint grown by this is clear
     start_distance_m: float = 4.0       # least distance between the start's and the goal's body centres
+    # chance that the car starts parked in another slot of the row (nose or tail in, with the
+    # parked cars' pose noise) and must leave it first: re-parking, where search is expensive
+    start_slot_prob: float = 0.0
 
     def problems(self) -> list[tuple[str, str]]:
         out = []
@@ -70,8 +75,9 @@ class LevelConfig:
                 out.append((k, "must be positive"))
         if self.n_obstacles < 0:
             out.append(("n_obstacles", "must be >= 0"))
-        if not 0 <= self.occupied_prob <= 1:
-            out.append(("occupied_prob", "must lie in [0, 1]"))
+        for k in ("occupied_prob", "start_slot_prob"):
+            if not 0 <= getattr(self, k) <= 1:
+                out.append((k, "must lie in [0, 1]"))
         return out
 
 
@@ -112,11 +118,25 @@ def _parallel_goal_for(start, goal, vehicle: Vehicle) -> np.ndarray:
 
 
 def _parked_row(rng, n: int, target: int, centre, heading: float, vehicle: Vehicle,
-                level: LevelConfig) -> list[np.ndarray]:
-    """Parked cars in a row of `n` slots (`centre(i)` -> (x, y)): always beside the target,
-    elsewhere with p = occupied_prob, none in the target."""
-    return [_noisy_car(rng, *centre(i), heading, vehicle, level) for i in range(n)
-            if i != target and (abs(i - target) == 1 or rng.random() < level.occupied_prob)]
+                level: LevelConfig) -> dict[int, np.ndarray]:
+    """Parked cars in a row of `n` slots (`centre(i)` -> (x, y)), by slot: always beside the
+    target, elsewhere with p = occupied_prob, none in the target."""
+    return {i: _noisy_car(rng, *centre(i), heading, vehicle, level) for i in range(n)
+            if i != target and (abs(i - target) == 1 or rng.random() < level.occupied_prob)}
+
+
+class _Row(NamedTuple):
+    """One slot row along the top edge: its parked cars by slot, the target's goal pose, the
+    aisle's top (slot mouths) and width, the keep-out span in front of the target, and every
+    slot's centre and axis heading (for a start parked in another slot)."""
+    cars: dict
+    goal: np.ndarray
+    mouth: float
+    aisle: float
+    keep: tuple
+    target: int
+    slots: list          # [(cx, cy, axis heading)] per slot
+    pitch: float         # slot spacing along the row [m]
 
 
 def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
@@ -136,7 +156,8 @@ def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
         mouth = H - depth
         aisle = level.parallel_aisle_m
         keep = (x0 + t * length - 1.0, x0 + (t + 1) * length + 1.0)
-        return cars, goal, mouth, aisle, keep
+        return _Row(cars, goal, mouth, aisle, keep, t, [(x0 + (i + 0.5) * length, cy, 0.0) for i in range(n)],
+                    length)
     width = W + rng.uniform(*level.bay_extra_m)
     depth = L + 0.7
     if kind == "bay":
@@ -148,7 +169,8 @@ def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
         heading = float(rng.choice([math.pi / 2, -math.pi / 2]))
         goal = _goal_from_centre(x0 + (t + 0.5) * width, cy, heading, vehicle)
         keep = (x0 + (t - 1) * width, x0 + (t + 2) * width)
-        return cars, goal, H - depth, level.bay_aisle_m, keep
+        return _Row(cars, goal, H - depth, level.bay_aisle_m, keep, t,
+                    [(x0 + (i + 0.5) * width, cy, math.pi / 2) for i in range(n)], width)
     # angled bays: slot axes at alpha to the aisle, leaning one way or the other
     alpha = math.radians(rng.uniform(*level.angled_deg))
     lean = float(rng.choice([1.0, -1.0]))
@@ -168,7 +190,7 @@ def _slots(rng, kind: str, level: LevelConfig, vehicle: Vehicle):
     heading = axis if rng.random() < 0.5 else axis - math.pi
     goal = _goal_from_centre(*centre(t), heading, vehicle)
     keep = (x0 + (t - 1) * pitch - 1.0, x0 + (t + 2) * pitch + 1.0)
-    return cars, goal, mouth, level.bay_aisle_m, keep
+    return _Row(cars, goal, mouth, level.bay_aisle_m, keep, t, [(*centre(i), axis) for i in range(n)], pitch)
 
 
 def _longest_free_run(col_blocked: np.ndarray) -> np.ndarray:
@@ -182,9 +204,9 @@ def _longest_free_run(col_blocked: np.ndarray) -> np.ndarray:
     return best
 
 
-def _aisle_obstacles(rng, level: LevelConfig, y_lo: float, y_hi: float, keep) -> list[np.ndarray]:
-    """Pillars and boxes in the aisle, out of the target's keep-out span [keep[0], keep[1]],
-    placed only while every cross-section of the aisle keeps a free passage of `passage_m`
+def _aisle_obstacles(rng, level: LevelConfig, y_lo: float, y_hi: float, keeps) -> list[np.ndarray]:
+    """Pillars and boxes in the aisle, out of the keep-out spans [(x0, x1), ...] (in front of
+    the target, and of a start parked in a slot), placed only while every cross-section of the aisle keeps a free passage of `passage_m`
     (tested on the obstacles' bounding boxes at 0.1 m)."""
     res = 0.1
     rows, cols = max(1, int(round((y_hi - y_lo) / res))), int(round(level.width_m / res))
@@ -211,7 +233,7 @@ def _aisle_obstacles(rng, level: LevelConfig, y_lo: float, y_hi: float, keep) ->
         else:
             cy = rng.uniform(y_lo + hh, y_hi - hh) if y_hi - y_lo > 2 * hh else y_lo + hh
         cx = rng.uniform(0.3 + hw, level.width_m - 0.3 - hw)
-        if keep[0] - hw < cx < keep[1] + hw:
+        if any(k0 - hw < cx < k1 + hw for k0, k1 in keeps):
             continue
         c0, c1 = max(0, int((cx - hw) / res)), min(cols, int(math.ceil((cx + hw) / res)))
         r0, r1 = max(0, int((cy - hh - y_lo) / res)), min(rows, int(math.ceil((cy + hh - y_lo) / res)))
@@ -251,12 +273,21 @@ def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle:
     m = level.start_margin_m
     for _ in range(50):                        # layouts; a layout without a start is redrawn
         kind = str(rng.choice(list(level.kinds)))
-        cars, goal, mouth, aisle, keep = _slots(rng, kind, level, vehicle)
-        y_wall = max(0.0, mouth - aisle)
-        obs = list(cars)
+        row = _slots(rng, kind, level, vehicle)
+        goal, mouth = row.goal, row.mouth
+        y_wall = max(0.0, mouth - row.aisle)
+        keeps = [row.keep]
+        in_slot = None                 # a start parked in another slot (drawn only if enabled)
+        if start_heading is None and level.start_slot_prob > 0 and rng.random() < level.start_slot_prob:
+            far = [i for i in range(len(row.slots)) if abs(i - row.target) >= 2]
+            if far:
+                in_slot = int(rng.choice(far))
+                cx = row.slots[in_slot][0]
+                keeps.append((cx - row.pitch - 1.0, cx + row.pitch + 1.0))
+        obs = [car for i, car in row.cars.items() if i != in_slot]
         if y_wall > 0:
             obs.append(_box(0.0, 0.0, level.width_m, y_wall))
-        obs += _aisle_obstacles(rng, level, y_wall, mouth, keep)
+        obs += _aisle_obstacles(rng, level, y_wall, mouth, keeps)
         sc = Scenario(width_m=level.width_m, height_m=level.height_m, resolution_m=level.resolution_m,
                       obstacles=tuple(obs), start=np.zeros(3), goal=goal, vehicle=vehicle,
                       name=f"{name or level.name}-{kind}")
@@ -265,6 +296,16 @@ def sample_level_scenario(rng: np.random.Generator, level: LevelConfig, vehicle:
         if not footprint_clear(sc, goal, goal_clearance_m):
             continue
         goal_centre = _body_centre(goal, vehicle)
+        if in_slot is not None:
+            cx, cy, axis = row.slots[in_slot]
+            n, d = level.pose_noise_m, math.radians(level.pose_noise_deg)
+            heading = axis + (0.0 if rng.random() < 0.5 else math.pi) + rng.uniform(-d, d)
+            heading = float(np.mod(heading + math.pi, 2 * math.pi) - math.pi)
+            start = _goal_from_centre(cx + rng.uniform(-n, n), cy + rng.uniform(-n, n), heading, vehicle)
+            if footprint_clear(sc, start, goal_clearance_m) and pose_ok(sc, start):
+                g = _parallel_goal_for(start, goal, vehicle) if kind == "parallel" else goal
+                return dataclasses.replace(sc, start=start, goal=g)
+            continue                   # the parked start does not fit: redraw the layout
         for _ in range(max_tries // 10):
             heading = start_heading if start_heading is not None else float(rng.uniform(-math.pi, math.pi))
             start = np.array([rng.uniform(m, level.width_m - m), rng.uniform(y_wall + m, mouth - m), heading])

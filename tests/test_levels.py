@@ -1,5 +1,7 @@
 """Hard parking levels: configs, the pure generator, its guarantees, and planning on them."""
 import dataclasses
+import json
+import os
 
 import numpy as np
 import pytest
@@ -42,7 +44,10 @@ def test_samples_keep_their_promises(level):
     for i in range(6):
         sc = levels.sample(np.random.default_rng([11, i]), level, pose_ok=check)
         assert sc.shape_hw == (150, 250) and sc.vehicle == level.vehicle
-        assert world.footprint_clear(sc, sc.goal) and world.footprint_clear(sc, sc.start, lv.start_clearance_m)
+        parked = abs(levels._body_centre(sc.start, level.vehicle)[1] -
+                     levels._body_centre(sc.goal, level.vehicle)[1]) < 0.5      # starts in a slot of the row
+        room = level.motion.margin_m if parked else lv.start_clearance_m
+        assert world.footprint_clear(sc, sc.goal) and world.footprint_clear(sc, sc.start, room)
         assert check(sc, sc.start)
         headings.append(sc.start[2])
         n_cars = sum(1 for p in sc.obstacles if len(p) == 4 and np.isclose(
@@ -68,6 +73,34 @@ def test_parallel_slots_are_parked_in_the_direction_of_travel():
     flipped = levels._parallel_goal_for(np.array([5.0, 10.0, np.pi]), goal, exp.vehicle)
     np.testing.assert_allclose(levels._body_centre(flipped, exp.vehicle), levels._body_centre(goal, exp.vehicle))
     assert np.cos(flipped[2]) == pytest.approx(-1.0)
+
+
+def test_a_start_parked_in_another_slot_leaves_it_first():
+    """start_slot_prob = 1: the car starts in a slot of the target's row (not the target or its
+    neighbours), along the slot's axis either way, clear by the margin; off (the normal and
+    extreme levels) it adds no random draw, so their scenarios and dataset keys are unchanged."""
+    exp = config.load(config.level_config("complex"))
+    assert exp.level.start_slot_prob == 0.5
+    exp = dataclasses.replace(exp, level=dataclasses.replace(exp.level, start_slot_prob=1.0))
+    check = problem.make_pose_check(exp.planner)
+    noise = np.radians(exp.level.pose_noise_deg) + 1e-6
+    for i in range(6):
+        sc = levels.sample(np.random.default_rng([13, i]), exp, pose_ok=check)
+        start_c = levels._body_centre(sc.start, exp.vehicle)
+        goal_c = levels._body_centre(sc.goal, exp.vehicle)
+        assert abs(start_c[1] - goal_c[1]) <= exp.level.pose_noise_m + 1e-6       # in the row
+        assert abs(start_c[0] - goal_c[0]) > 1.5 * exp.vehicle.width_m            # not the target or beside it
+        along = abs(np.sin(sc.start[2] - sc.goal[2])) if sc.name.endswith("parallel") else \
+            abs(np.sin(sc.start[2] - np.pi / 2))
+        assert along <= np.sin(noise), sc.start                                   # along the slot's axis
+        assert world.footprint_clear(sc, sc.start, exp.motion.margin_m) and check(sc, sc.start)
+    key = dataset.dataset_key(config.load(config.level_config("extreme")))
+    with open(os.path.join(config.REPO, "checkpoints", "cvae_extreme", "meta.json")) as f:
+        assert json.load(f)["dataset"] == key            # the shipped model's data keeps its key
+    off = config.load(config.level_config("extreme"))
+    assert off.level.start_slot_prob == 0.0
+    on = dataclasses.replace(off, level=dataclasses.replace(off.level, start_slot_prob=0.5))
+    assert dataset.dataset_key(on) != key
 
 
 def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
