@@ -193,13 +193,23 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
             cost = cost + jnp.where(used, c, 0.0)
             pd, ps = jnp.where(used, d, pd), jnp.where(used, st, ps)
         s = jnp.minimum(jnp.arange(1, n_samples + 1) * substep_m, len_k[:, None])   # (n, N)
-        # Segment ends (cusps among them) are checked too, so that between two checked samples
-        # the body follows one arc: what motion.substep_clearance_m assumes.
-        s = jnp.concatenate([s, jnp.cumsum(jnp.abs(seg_k), axis=-1)], axis=-1)     # (n, N + 5)
+        # The segment ends (cusps among them) are sampled too: the disc cover is safe between
+        # two checked samples when the body follows one arc between them
+        # (motion.substep_clearance_m), which a cusp between them would break.
+        seg_end = jnp.cumsum(jnp.abs(seg_k), axis=-1)                                  # (n, 5)
+        s = jnp.concatenate([s, seg_end], axis=-1)                                    # (n, N + 5)
         poses, ends = jax.vmap(_word_poses, in_axes=(None, 0, 0, 0, None))(pose, seg_k, kinds_k, s, turn_radius_m)
         free = many_poses_free(k.prims, k.grid, poses)
         if tight:
-            free = free | exact.poses_clear(k.footprint, poses)
+            # The exact test's clearance covers any motion of one substep of arc length, cusps
+            # included (exact.corner_travel_m), so a segment end also passes when the exact test
+            # clears the two uniform samples around it (the node itself counts as clear).
+            ex = exact.poses_clear(k.footprint, poses[:, :n_samples])                   # (n, N)
+            ex0 = jnp.concatenate([jnp.ones_like(ex[:, :1]), ex], axis=-1)            # index 0: the node
+            lo = jnp.clip(jnp.floor(seg_end / substep_m).astype(jnp.int32), 0, n_samples)
+            hi = jnp.clip(lo + 1, 0, n_samples)
+            around = jnp.take_along_axis(ex0, lo, -1) & jnp.take_along_axis(ex0, hi, -1)
+            free = free | jnp.concatenate([ex, around], axis=-1)
         free = free.all(-1)
         end_err = jnp.hypot(ends[0] - k.goal[0], ends[1] - k.goal[1])
         end_yaw = jnp.abs(jnp.mod(ends[2] - k.goal[2] + jnp.pi, 2 * jnp.pi) - jnp.pi)
