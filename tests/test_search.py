@@ -3,13 +3,15 @@ import dataclasses
 import math
 import os
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import SHARED_TPCAP
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from nhastar_jax import checker, problem, search, tpcap, world
+from nhastar_jax import analytic, checker, geometry, motion, problem, reeds_shepp, search, tpcap, world
 from nhastar_jax import config as config_lib
 
 
@@ -227,3 +229,66 @@ def test_short_arcs_where_every_full_arc_collides(config):
     off = dataclasses.replace(config, motion=dataclasses.replace(config.motion, short_step_m=0.0))
     r0 = search.plan(search.prepare(sc, off), off)
     assert not r0.success and r0.reason.endswith("open list exhausted")
+
+
+def test_a_shot_is_refused_when_only_its_cusp_comes_too_close():
+    """The jitted shot checks a word's segment ends as well as its uniform samples. An obstacle
+    point that only the body at a cusp comes within the margin of (the cusp lies half-way
+    between two uniform samples, which clear the point with room to spare) makes the shot take
+    another word or none; whatever it returns keeps the guaranteed clearance all along."""
+    cfg = config_lib.load().planner
+    veh, res, sub = motion.Vehicle(), 0.01, cfg.motion.substep_m
+    rho = veh.min_turn_radius_m
+    disc = motion.disc_cover(veh, cfg.motion)
+    start, goal = np.array([12.0, 4.65, 0.0]), np.array([12.0, 7.0, 0.0])     # sideways: a cusp
+
+    def shoot(obstacles):
+        sc = world.Scenario(25.0, 15.0, tuple(obstacles), start, goal, resolution_m=res)
+        pr = problem.prepare(sc, cfg)
+        fn = analytic.make_shot(rho, veh.max_steer_rad, sub, cfg.search.analytic_paths,
+                                cfg.search.analytic_max_m)
+        k = analytic.ShotConsts(pr.prims, pr.grid, jnp.asarray(goal, jnp.float32),
+                                jax.tree_util.tree_map(jnp.float32, cfg.costs), None)
+        return fn(k, jnp.asarray(start, jnp.float32), jnp.float32(0.0), jnp.float32(0.0))
+
+    def dense(out):
+        poses, dirs, _ = reeds_shepp.sample_path(start, np.asarray(out.segments, np.float64),
+                                                 np.asarray(out.kinds), rho, 0.001)
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.vstack([start, poses])[:, :2], axis=0).T))])
+        return np.vstack([start, poses]), np.concatenate([[dirs[0]], dirs]), s
+
+    def corners(p):
+        return geometry.footprint_corners(np.atleast_2d(p), veh.length_m, veh.width_m, veh.rear_overhang_m)
+
+    free = shoot([])
+    assert bool(free.found)
+    poses, dirs, s = dense(free)
+    i = int(np.flatnonzero(dirs[1:] != dirs[:-1])[0])             # the first cusp
+    assert 0.35 < (s[i] / sub) % 1.0 < 0.65                       # half-way between two samples
+    uniform = poses[[int(np.argmin(np.abs(s - v))) for v in np.arange(1, int(s[-1] / sub) + 1) * sub]]
+    # the obstacle: 4 mm inside the cover's guaranteed clearance (margin) of the front disc at the
+    # cusp, straight ahead of it along its motion into the cusp
+    rot = lambda p: np.array([[math.cos(p[2]), -math.sin(p[2])], [math.sin(p[2]), math.cos(p[2])]])  # noqa: E731
+    discs_at = lambda p: (p[:2, None] + rot(p) @ disc.centers_m.T).T                              # noqa: E731
+    # the point, over the cusp's discs and directions, that the uniform samples' discs clear best
+    best = (-np.inf, None)
+    for centre in discs_at(poses[i]):
+        for ang in np.linspace(-math.pi, math.pi, 361):
+            q_try = centre + (disc.radius_m + cfg.motion.margin_m - 0.002) * np.array([math.cos(ang), math.sin(ang)])
+            if np.min(np.linalg.norm(discs_at(poses[i]) - q_try, axis=1)) < disc.radius_m + cfg.motion.margin_m - 0.0021:
+                continue                 # another disc of the cusp pose is nearer: not its extreme
+            gap = min(np.min(np.linalg.norm(discs_at(p) - q_try, axis=1)) for p in uniform) - disc.radius_m
+            best = max(best, (gap, tuple(q_try)))
+    clear, q = best[0], np.array(best[1])
+    # every uniform sample passes the cover for sure (its pixel test has res/sqrt(2) of slack)
+    assert clear >= cfg.motion.margin_m + 2 * res / math.sqrt(2) + 0.002, clear
+    box = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * 0.002 + q
+    out = shoot([box])
+    # the word with that cusp is refused (checking only the uniform samples accepted it)
+    assert not (bool(out.found) and np.allclose(np.asarray(out.segments), np.asarray(free.segments)))
+    if bool(out.found):                          # another word: its discs keep the cover's clearance
+        poses2, _, _ = dense(out)
+        ends = [int(np.argmin(np.abs(s2 - e))) for s2 in [dense(out)[2]]
+                for e in np.cumsum(np.abs(np.asarray(out.segments)))]
+        got = min(np.min(np.linalg.norm(discs_at(p) - q, axis=1)) for p in poses2[ends]) - disc.radius_m
+        assert got >= cfg.motion.margin_m - 1e-3, got
