@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nhastar_jax import checker, checkpoint, guidance, search, world
+from nhastar_jax import checker, checkpoint, guidance, levels, search, world
 from nhastar_jax import config as config_lib
 
 SHIPPED = guidance.DEFAULT_CHECKPOINT
@@ -189,6 +189,22 @@ def test_a_model_refuses_a_level_it_was_not_trained_for():
 
 
 LEVEL_MODEL = os.path.join(os.path.dirname(SHIPPED), "cvae_extreme")
+COMPLEX_MODEL = os.path.join(os.path.dirname(SHIPPED), "cvae_complex")
+
+
+@pytest.mark.skipif(not os.path.isdir(COMPLEX_MODEL), reason="no shipped complex-level checkpoint")
+def test_the_complex_level_model_is_picked_for_its_level_and_refuses_the_others():
+    exp = config_lib.load(config_lib.level_config("complex"))
+    assert guidance.checkpoint_for("complex") == COMPLEX_MODEL
+    guide = guidance.load_guide(COMPLEX_MODEL, level=exp.level)
+    assert guide.experiment.level == exp.level and guide.experiment.train.target_sigma_m == 0.25
+    sc = levels.sample(np.random.default_rng([21, 0]), exp)
+    assert guide.why_unsupported(sc) is None
+    extreme = config_lib.load(config_lib.level_config("extreme"))
+    assert "trained for the complex level, not extreme" in guidance.load_guide(
+        COMPLEX_MODEL, level=extreme.level).why_unsupported(sc)
+    assert "trained for the extreme level, not complex" in guidance.load_guide(
+        LEVEL_MODEL, level=exp.level).why_unsupported(sc)
 
 
 @pytest.mark.skipif(not os.path.isdir(LEVEL_MODEL), reason="no shipped extreme-level checkpoint")
