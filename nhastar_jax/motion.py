@@ -16,8 +16,10 @@ the disc overhang (`lateral_overhang_m` sideways, `end_overhang_m` at the bumper
 `res*sqrt(2) + margin`.
 
 Between checked sub-poses (`substep_clearance_m`). Sub-poses, of a primitive or of an analytic
-shot, are at most `substep_m` apart in rear-axle arc length, so a disc centre travels a path of
-length at most L = `sweep_bound_m` between two of them, bulging at most `sag` off their chord.
+shot, are at most `substep_m` apart in rear-axle arc length, and the path between two of them is
+one arc (a shot's segment ends, its cusps among them, are checked sub-poses too), so a disc
+centre travels at most L = `sweep_bound_m` between two of them, bulging at most
+sag <= L * dtheta / 8 off their chord (dtheta the heading change over one substep).
 The discs of radius r + margin at the two checked centres contain every disc of radius
 sqrt((r + margin)^2 - (L/2)^2) - sag about a point of that path, so the body keeps clearance
 `margin - (r + margin - sqrt((r + margin)^2 - (L/2)^2) + sag)` in between: a few millimetres
