@@ -14,7 +14,7 @@ import math
 import os
 
 from nhastar_jax import schema
-from nhastar_jax.motion import Costs, MotionConfig, Vehicle, substep_clearance_m
+from nhastar_jax.motion import Costs, MotionConfig, Vehicle, substep_problem
 from nhastar_jax.schema import ConfigError
 from nhastar_jax.levels import LEVELS, LevelConfig
 from nhastar_jax.world import LotConfig
@@ -291,13 +291,8 @@ class Experiment:
         return PlannerConfig(self.motion, self.search, self.costs)
 
     def problems(self):
-        between = substep_clearance_m(self.vehicle, self.motion)
-        if not between >= 0:
-            return [("motion.substep_m", f"{self.motion.substep_m:g} m is too coarse for margin_m "
-                                         f"{self.motion.margin_m:g} m with this vehicle and disc cover: "
-                                         f"the body could touch an obstacle between checked poses "
-                                         f"(clearance {between:.3f} m); lower substep_m or raise margin_m")]
-        return []
+        why = substep_problem(self.vehicle, self.motion)
+        return [("motion.substep_m", why)] if why else []
 
     def to_dict(self) -> dict:
         return schema.to_dict(self)

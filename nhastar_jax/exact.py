@@ -45,9 +45,8 @@ class Footprint:
 
 def corner_travel_m(vehicle: Vehicle, motion: MotionConfig) -> float:
     """Longest path a body corner travels between two consecutive checked sub-poses [m]."""
-    front = vehicle.length_m - vehicle.rear_overhang_m
-    corners = np.array([[-vehicle.rear_overhang_m, -vehicle.width_m / 2], [front, -vehicle.width_m / 2],
-                        [front, vehicle.width_m / 2], [-vehicle.rear_overhang_m, vehicle.width_m / 2]])
+    corners = geometry.footprint_corners(np.zeros(3), vehicle.length_m, vehicle.width_m,
+                                         vehicle.rear_overhang_m)[0]              # vehicle frame
     return sweep_bound_m(vehicle, motion, corners)
 
 

@@ -270,6 +270,19 @@ def substep_clearance_m(vehicle: Vehicle, motion: MotionConfig) -> float:
     return math.sqrt(outer ** 2 - (length / 2) ** 2) - length * dtheta / 8 - discs.radius_m
 
 
+def substep_problem(vehicle: Vehicle, motion: MotionConfig) -> str | None:
+    """Why checking at sub-poses would not keep the body clear between them (the message of
+    field `substep_m`), or None when `substep_clearance_m` is >= 0."""
+    between = substep_clearance_m(vehicle, motion)
+    if between >= 0:
+        return None
+    gap = (f"clearance {between:.3f} m" if math.isfinite(between) else
+           "the discs of two checked poses do not even meet half-way")
+    return (f"{motion.substep_m:g} m is too coarse for margin_m {motion.margin_m:g} m and the "
+            f"{motion.disc_rows} x {motion.disc_cols} disc cover: the body could touch an obstacle "
+            f"between checked poses ({gap}); lower substep_m or raise margin_m")
+
+
 def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionConfig()) -> Primitives:
     """Tabulate the action set: n_steer steering angles x {forward, reverse}.
 
@@ -277,12 +290,10 @@ def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionC
       ConfigError: checking at sub-poses would not keep the body clear between them
         (`substep_clearance_m` < 0): a smaller `substep_m` or a larger `margin_m` is needed.
     """
+    why = substep_problem(vehicle, motion)
+    if why:
+        raise ConfigError(f"motion: field 'substep_m' {why}")
     between = substep_clearance_m(vehicle, motion)
-    if not between >= 0:
-        raise ConfigError(f"motion: field 'substep_m' {motion.substep_m:g} m is too coarse for margin_m "
-                          f"{motion.margin_m:g} m and the {motion.disc_rows} x {motion.disc_cols} disc cover: "
-                          f"the body could touch an obstacle between checked poses (clearance "
-                          f"{between:.3f} m); lower substep_m or raise margin_m")
     steer = steering_angles(vehicle, motion)
     steer = np.concatenate([steer, steer])
     direction = np.concatenate([np.ones(motion.n_steer), -np.ones(motion.n_steer)])
