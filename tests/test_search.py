@@ -11,7 +11,7 @@ from conftest import SHARED_TPCAP
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from nhastar_jax import analytic, checker, geometry, motion, problem, reeds_shepp, search, tpcap, world
+from nhastar_jax import analytic, checker, motion, problem, reeds_shepp, search, tpcap, world
 from nhastar_jax import config as config_lib
 
 
@@ -233,9 +233,9 @@ def test_short_arcs_where_every_full_arc_collides(config):
 
 def test_a_shot_is_refused_when_only_its_cusp_comes_too_close():
     """The jitted shot checks a word's segment ends as well as its uniform samples. An obstacle
-    point that only the body at a cusp comes within the margin of (the cusp lies half-way
-    between two uniform samples, which clear the point with room to spare) makes the shot take
-    another word or none; whatever it returns keeps the guaranteed clearance all along."""
+    point that only the discs of the cover at a cusp come within the margin of (the cusp lies
+    half-way between two uniform samples, whose discs clear the point with room to spare) makes
+    the shot take another word or none; whatever it returns keeps the margin at its segment ends."""
     cfg = config_lib.load().planner
     veh, res, sub = motion.Vehicle(), 0.01, cfg.motion.substep_m
     rho = veh.min_turn_radius_m
@@ -257,20 +257,16 @@ def test_a_shot_is_refused_when_only_its_cusp_comes_too_close():
         s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.vstack([start, poses])[:, :2], axis=0).T))])
         return np.vstack([start, poses]), np.concatenate([[dirs[0]], dirs]), s
 
-    def corners(p):
-        return geometry.footprint_corners(np.atleast_2d(p), veh.length_m, veh.width_m, veh.rear_overhang_m)
-
     free = shoot([])
     assert bool(free.found)
     poses, dirs, s = dense(free)
     i = int(np.flatnonzero(dirs[1:] != dirs[:-1])[0])             # the first cusp
     assert 0.35 < (s[i] / sub) % 1.0 < 0.65                       # half-way between two samples
     uniform = poses[[int(np.argmin(np.abs(s - v))) for v in np.arange(1, int(s[-1] / sub) + 1) * sub]]
-    # the obstacle: 4 mm inside the cover's guaranteed clearance (margin) of the front disc at the
-    # cusp, straight ahead of it along its motion into the cusp
     rot = lambda p: np.array([[math.cos(p[2]), -math.sin(p[2])], [math.sin(p[2]), math.cos(p[2])]])  # noqa: E731
     discs_at = lambda p: (p[:2, None] + rot(p) @ disc.centers_m.T).T                              # noqa: E731
-    # the point, over the cusp's discs and directions, that the uniform samples' discs clear best
+    # the obstacle: 2 mm inside the margin of one of the cusp's discs, at the point (over its
+    # discs and directions) that the uniform samples' discs clear best
     best = (-np.inf, None)
     for centre in discs_at(poses[i]):
         for ang in np.linspace(-math.pi, math.pi, 361):
@@ -287,8 +283,7 @@ def test_a_shot_is_refused_when_only_its_cusp_comes_too_close():
     # the word with that cusp is refused (checking only the uniform samples accepted it)
     assert not (bool(out.found) and np.allclose(np.asarray(out.segments), np.asarray(free.segments)))
     if bool(out.found):                          # another word: its discs keep the cover's clearance
-        poses2, _, _ = dense(out)
-        ends = [int(np.argmin(np.abs(s2 - e))) for s2 in [dense(out)[2]]
-                for e in np.cumsum(np.abs(np.asarray(out.segments)))]
+        poses2, _, s2 = dense(out)
+        ends = [int(np.argmin(np.abs(s2 - e))) for e in np.cumsum(np.abs(np.asarray(out.segments)))]
         got = min(np.min(np.linalg.norm(discs_at(p) - q, axis=1)) for p in poses2[ends]) - disc.radius_m
         assert got >= cfg.motion.margin_m - 1e-3, got
