@@ -203,13 +203,16 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
         if tight:
             # The exact test's clearance covers any motion of one substep of arc length, cusps
             # included (exact.corner_travel_m), so a segment end also passes when the exact test
-            # clears the two uniform samples around it (the node itself counts as clear).
-            ex = exact.poses_clear(k.footprint, poses[:, :n_samples])                   # (n, N)
-            ex0 = jnp.concatenate([jnp.ones_like(ex[:, :1]), ex], axis=-1)            # index 0: the node
-            lo = jnp.clip(jnp.floor(seg_end / substep_m).astype(jnp.int32), 0, n_samples)
-            hi = jnp.clip(lo + 1, 0, n_samples)
-            around = jnp.take_along_axis(ex0, lo, -1) & jnp.take_along_axis(ex0, hi, -1)
-            free = free | jnp.concatenate([ex, around], axis=-1)
+            # clears the two uniform samples around it (the node itself counts as clear). It
+            # runs only when the cover rejects some sample.
+            def with_exact():
+                ex = exact.poses_clear(k.footprint, poses[:, :n_samples])               # (n, N)
+                ex0 = jnp.concatenate([jnp.ones_like(ex[:, :1]), ex], axis=-1)        # index 0: the node
+                lo = jnp.clip(jnp.floor(seg_end / substep_m).astype(jnp.int32), 0, n_samples)
+                hi = jnp.clip(lo + 1, 0, n_samples)
+                around = jnp.take_along_axis(ex0, lo, -1) & jnp.take_along_axis(ex0, hi, -1)
+                return free | jnp.concatenate([ex, around], axis=-1)
+            free = jax.lax.cond(jnp.all(free), lambda: free, with_exact)
         free = free.all(-1)
         end_err = jnp.hypot(ends[0] - k.goal[0], ends[1] - k.goal[1])
         end_yaw = jnp.abs(jnp.mod(ends[2] - k.goal[2] + jnp.pi, 2 * jnp.pi) - jnp.pi)

@@ -47,6 +47,9 @@ class SearchConfig:
         are pushed: a bounded reordering, measured in the README.
       refine_cells: when the open list runs dry, search once more with closed-list cells of
         half the size (what is left of the budget): the 2 m cells are only resolution-complete.
+      refine_gears: the refined cells are also split by the gear that reached a pose, so a
+        car that drove past a parallel slot forwards may come back through the same cells in
+        reverse, the textbook parallel manoeuvre that one cell per (x, y, heading) closes off.
       max_expansions, time_limit_s: search budget.
     """
     xy_cell_m: float = 2.0
@@ -60,6 +63,7 @@ class SearchConfig:
     analytic_max_m: float = 20.0
     pop_batch: int = 1
     refine_cells: bool = True
+    refine_gears: bool = False
     max_expansions: int = 20000
     time_limit_s: float = 20.0
 
@@ -327,7 +331,8 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
 
 #: Planner and level fields that did not exist when a shipped dataset was generated, with the
 #: value that reproduces the behaviour of before.
-LATER_FIELDS = {("motion", "short_when"): "all_blocked", ("level", "start_slot_prob"): 0.0}
+LATER_FIELDS = {("motion", "short_when"): "all_blocked", ("level", "start_slot_prob"): 0.0,
+                ("search", "refine_gears"): False}
 
 
 def level_config(name: str) -> str:

@@ -109,3 +109,32 @@ def poses_clear(fp: Footprint, poses: jax.Array, clearance_m: float | None = Non
     outside_obstacles = ~fp.inside[row, col]
     finite = jnp.all(jnp.isfinite(poses), axis=-1)
     return no_edge & in_map & outside_obstacles & finite
+
+
+#: Edges the local exact test keeps (the nearest ones to a node); a multiple of 16.
+LOCAL_EDGES = 32
+
+
+def reach_m(fp: Footprint, arc_m: float) -> float:
+    """How far from a node's rear axle [m] the grown rectangle of any pose within `arc_m` of
+    arc length can reach: edges farther away cannot touch it."""
+    d = fp.clearance_m
+    return arc_m + math.hypot(max(fp.front_m, fp.rear_m) + d, fp.half_width_m + d)
+
+
+def poses_clear_near(fp: Footprint, poses: jax.Array, centre_xy: jax.Array, radius_m: float,
+                     n_edges: int = LOCAL_EDGES) -> jax.Array:
+    """`poses_clear` for poses whose rectangles lie within `radius_m` of `centre_xy`
+    (`reach_m`), testing only the `n_edges` edges nearest to it: the same result, since every
+    edge that could touch them is among those, or else (more edges that near) all of them are
+    tested."""
+    if fp.a.shape[0] <= n_edges:
+        return poses_clear(fp, poses)
+    ab = fp.b - fp.a
+    t = jnp.clip(jnp.sum((centre_xy - fp.a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab, -1), 1e-12), 0.0, 1.0)
+    dist = jnp.hypot(*(fp.a + t[:, None] * ab - centre_xy).T)                # (E,) point-segment distance
+    neg, idx = jax.lax.top_k(-dist, n_edges + 1)
+    near = fp.replace(a=fp.a[idx[:n_edges]], b=fp.b[idx[:n_edges]])
+    # the (n + 1)-th nearest edge is out of reach: the n nearest hold every edge in reach
+    return jax.lax.cond(-neg[n_edges] > radius_m, lambda: poses_clear(near, poses),
+                        lambda: poses_clear(fp, poses))

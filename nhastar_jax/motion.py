@@ -394,6 +394,7 @@ class Successors(NamedTuple):
     path: jax.Array    # (A, K, 3) intermediate poses, last one equal to `pose`
     cost: jax.Array    # (A,) step cost
     valid: jax.Array   # (A,) bool: every sub-pose inside the map and collision-free
+    sub_free: jax.Array  # (A, K) bool: that sub-pose inside the map and collision-free
 
 
 def step_costs(prims: Primitives, costs: Costs, prev_dir: jax.Array,
@@ -429,10 +430,9 @@ def expand(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: jax.Array,
     th = jnp.mod(pose[2] + lp[..., 2] + jnp.pi, 2.0 * jnp.pi) - jnp.pi
     path = jnp.stack([x, y, th], axis=-1)
     discs = _to_world(pose, prims.local_discs)                       # (A, K, D, 2)
-    ok = points_free(grid, discs).reshape(discs.shape[0], -1).all(axis=-1)
-    ok = ok & jnp.all(jnp.isfinite(pose))
+    sub = points_free(grid, discs).all(axis=-1) & jnp.all(jnp.isfinite(pose))   # (A, K)
     cost = step_costs(prims, costs, prev_dir, prev_steer)
-    return Successors(pose=path[:, -1], path=path, cost=cost, valid=ok)
+    return Successors(pose=path[:, -1], path=path, cost=cost, valid=sub.all(axis=-1), sub_free=sub)
 
 
 expand_jit = jax.jit(expand)

@@ -37,18 +37,23 @@ class PlanningError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class CellLayout:
     """Closed-list cells of xy_cell_m x xy_cell_m x (360 / n_yaw) deg over the map (the
-    paper's 2 m x 2 m x 15 deg); heading bins centred on multiples of 360 / n_yaw deg."""
+    paper's 2 m x 2 m x 15 deg); heading bins centred on multiples of 360 / n_yaw deg. With
+    `gears` = 2 every cell is split by the gear of the action that reached the pose (forward,
+    start included / reverse)."""
     xy_cell_m: float
     nx: int
     ny: int
     n_yaw: int
+    gears: int = 1
 
     @property
     def n_cells(self) -> int:
-        return self.nx * self.ny * self.n_yaw
+        return self.nx * self.ny * self.n_yaw * self.gears
 
-    def cell_of(self, pose, origin_xy, xp=np):
-        """(..., 3) poses -> (...) cell ids; the jitted step and the start node both use this."""
+    def cell_of(self, pose, origin_xy, xp=np, direction=0.0):
+        """(..., 3) poses -> (...) cell ids; the jitted step and the start node both use this.
+        `direction` (broadcast against the poses' leading shape) is the gear that reached
+        them (+1, -1, 0 at the start); it counts only with `gears` = 2."""
         ix = xp.floor((pose[..., 0] - origin_xy[0]) / self.xy_cell_m)
         iy = xp.floor((pose[..., 1] - origin_xy[1]) / self.xy_cell_m)
         ix, iy = xp.clip(ix, 0, self.nx - 1), xp.clip(iy, 0, self.ny - 1)
@@ -58,7 +63,10 @@ class CellLayout:
         width = 2 * math.pi / self.n_yaw
         yaw = xp.floor(xp.mod(pose[..., 2] + 0.5 * width, 2 * math.pi) / width)
         yaw = xp.clip(yaw, 0, self.n_yaw - 1)
-        return (iy * self.nx + ix) * self.n_yaw + yaw
+        cell = (iy * self.nx + ix) * self.n_yaw + yaw
+        if self.gears == 1:
+            return cell
+        return cell * 2 + (xp.asarray(direction) < 0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -100,8 +108,11 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     layout = CellLayout(s.xy_cell_m,
                         math.ceil(scenario.width_m / s.xy_cell_m) + 1,
                         math.ceil(scenario.height_m / s.xy_cell_m) + 1, s.n_yaw)
-    if layout.n_cells > MAX_CLOSED_CELLS:
-        raise PlanningError(f"{layout.n_cells:,} closed-list cells exceed {MAX_CLOSED_CELLS:,}: "
+    # the refined search (half the cell size, maybe split by gear) must fit as well: cell ids
+    # travel as float32, exact below 2 ** 24
+    most = layout.n_cells * ((4 * (2 if s.refine_gears else 1)) if s.refine_cells else 1)
+    if most > MAX_CLOSED_CELLS:
+        raise PlanningError(f"{most:,} closed-list cells exceed {MAX_CLOSED_CELLS:,}: "
                             f"use larger search.xy_cell_m or yaw_cell_deg")
     return Problem(scenario, vehicle, config.motion, prims, grid, fp, blocked, layout, occupancy,
                    time.perf_counter() - t0)

@@ -26,7 +26,6 @@ from nhastar_jax.motion import (
     Grid,
     Primitives,
     expand,
-    many_poses_free,
     segment_cost,
 )
 from nhastar_jax.problem import (
@@ -149,13 +148,21 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
     """
     def step(k: StepConsts, node: NodeInput) -> Expansion:
         succ = expand(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
+        sub_free = succ.sub_free                                             # (A, K) by the cover
         if tight:
-            succ = succ._replace(valid=succ.valid | exact.poses_clear(k.footprint, succ.path).all(-1))
+            # The exact test, computed once for the full arcs and their prefixes, and only at
+            # nodes where the cover rejects some sub-pose. A full arc passes when one test
+            # clears all its sub-poses; a prefix takes each sub-pose by either (README: the gap).
+            reach = exact.reach_m(k.footprint, float(k.prims.step_m))
+            ex = jax.lax.cond(jnp.all(sub_free), lambda: sub_free,
+                              lambda: exact.poses_clear_near(k.footprint, succ.path, node.pose[:2], reach))
+            succ = succ._replace(valid=succ.valid | ex.all(-1))
+            sub_free = sub_free | ex
         length = jnp.full(succ.cost.shape, k.prims.step_m, jnp.float32)
         if short_substeps:
             done = jnp.all(succ.valid) if short_any else jnp.any(succ.valid)
             succ, length = jax.lax.cond(done, lambda: (succ, length),
-                                        lambda: _prefixes(k, node, succ, short_substeps, tight))
+                                        lambda: _prefixes(k, node, succ, sub_free, short_substeps))
         p = succ.pose
         h_rs = heuristics.rs_lookup(k.rs_table, p, k.goal, turn_radius_m)
         h = jnp.zeros(p.shape[0], jnp.float32)
@@ -169,8 +176,8 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
             pruned = keep & prune_mask(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2],
                                        k.tau, k.prob, node.uniform)
             keep = keep & ~pruned
-        return Expansion(p, succ.cost, k.weight * h, h_rs, cells.cell_of(p, k.grid.origin_xy, jnp), keep, pruned,
-                         length)
+        cell = cells.cell_of(p, k.grid.origin_xy, jnp, k.prims.direction)
+        return Expansion(p, succ.cost, k.weight * h, h_rs, cell, keep, pruned, length)
 
     def one(k: StepConsts, packed: jax.Array) -> jax.Array:
         return _pack_expansion(step(k, _unpack_node(packed)))
@@ -181,11 +188,9 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
     return jax.jit(hybrid_astar_step)
 
 
-def _prefixes(k: StepConsts, node: NodeInput, succ, m: int, tight: bool):
-    """Each action's longest free prefix of a multiple of `m` sub-poses, as a successor."""
-    free = many_poses_free(k.prims, k.grid, succ.path)                    # (A, K)
-    if tight:
-        free = free | exact.poses_clear(k.footprint, succ.path)
+def _prefixes(k: StepConsts, node: NodeInput, succ, free, m: int):
+    """Each action's longest free prefix of a multiple of `m` sub-poses, as a successor
+    (`free` (A, K): the sub-poses the step's tests cleared)."""
     n_free = jnp.sum(jnp.cumprod(free, axis=1), axis=1)                  # free sub-poses from the start
     n_use = (n_free // m) * m                                            # (A,) multiple of m
     n_sub = succ.path.shape[1]
@@ -313,9 +318,11 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
 
 
 def refined(problem: Problem, config: PlannerConfig) -> Problem:
-    """The problem with closed-list cells of half the size in x and y (compiled before use)."""
+    """The problem with closed-list cells of half the size in x and y, split by gear with
+    `search.refine_gears` (compiled before use)."""
     c = problem.cells
-    cells = dataclasses.replace(c, xy_cell_m=0.5 * c.xy_cell_m, nx=2 * c.nx, ny=2 * c.ny)
+    cells = dataclasses.replace(c, xy_cell_m=0.5 * c.xy_cell_m, nx=2 * c.nx, ny=2 * c.ny,
+                                gears=2 if config.search.refine_gears else c.gears)
     return dataclasses.replace(problem, cells=cells)
 
 

@@ -94,11 +94,16 @@ def test_a_start_parked_in_another_slot_leaves_it_first():
             abs(np.sin(sc.start[2] - np.pi / 2))
         assert along <= np.sin(noise), sc.start                                   # along the slot's axis
         assert world.footprint_clear(sc, sc.start, exp.motion.margin_m) and check(sc, sc.start)
-    key = dataset.dataset_key(config.load(config.level_config("extreme")))
+    # The shipped extreme model's data was made before search.refine_gears (which the level now
+    # plans with): with that one field back at its old value, the key is the data's
+    off = config.load(config.level_config("extreme"))
+    assert off.level.start_slot_prob == 0.0 and off.search.refine_gears
+    before = dataclasses.replace(off, search=dataclasses.replace(off.search, refine_gears=False))
+    assert dataset.dataset_key(off) != dataset.dataset_key(before)
+    off = before
+    key = dataset.dataset_key(off)
     with open(os.path.join(config.REPO, "checkpoints", "cvae_extreme", "meta.json")) as f:
         assert json.load(f)["dataset"] == key            # the shipped model's data keeps its key
-    off = config.load(config.level_config("extreme"))
-    assert off.level.start_slot_prob == 0.0
     on = dataclasses.replace(off, level=dataclasses.replace(off.level, start_slot_prob=0.5))
     assert dataset.dataset_key(on) != key
 
@@ -108,6 +113,7 @@ def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
     assert exp.level.name == "paper"
     planner = schema.to_dict(exp.planner)
     del planner["motion"]["short_when"]                   # added with the levels
+    del planner["search"]["refine_gears"]                 # added for the extreme level
     old = schema.digest(dataset.GENERATOR_VERSION, dataclasses.replace(exp.dataset, num_scenarios=0),
                         exp.vehicle, exp.lot, planner)
     assert dataset.dataset_key(exp) == old

@@ -312,3 +312,38 @@ def test_exact_footprint_test_agrees_with_shapely():
             assert gap < 1e-3, (pose, ok, truth, gap)
             disagree += 1
     assert got.sum() > 300 and disagree <= 3
+
+
+def test_the_local_exact_test_equals_the_full_one():
+    """poses_clear_near tests only the edges nearest to the node: the same verdicts as testing
+    every edge, where those hold every edge in reach and where they do not (then all edges are
+    tested); a reach 3 m too short makes this test fail."""
+    from nhastar_jax import exact
+    rng = np.random.default_rng(5)
+    exp = config_lib.load(config_lib.level_config("complex"))
+
+    def clutter(n):                                                           # n squares of 0.3 m
+        return [np.array([[x, y], [x + 0.3, y], [x + 0.3, y + 0.3], [x, y + 0.3]])
+                for x, y in rng.uniform(2, 23, (n, 2))]
+    branches = set()
+    for obstacles in (clutter(15), clutter(60)):                              # 60 and 240 edges
+        inside = np.asarray(geometry.distance_field((150, 250), (0, 0), 0.1, obstacles)) <= 0
+        fp = exact.make_footprint(obstacles, (), inside, (0, 0), (25, 15), 0.1, exp.vehicle, exp.motion)
+        assert fp.a.shape[0] > exact.LOCAL_EDGES
+        reach = exact.reach_m(fp, exp.motion.step_m)
+        near = jax.jit(lambda p, c: exact.poses_clear_near(fp, p, c, reach))
+        seen = set()
+        for _ in range(40):
+            centre = rng.uniform([1, 1], [24, 14])
+            in_reach = sum(sg.LineString([a, b]).distance(sg.Point(centre)) <= reach
+                           for a, b in zip(np.asarray(fp.a), np.asarray(fp.b)))
+            branches.add(in_reach > exact.LOCAL_EDGES)
+            r = rng.uniform(0, exp.motion.step_m, 64)
+            a = rng.uniform(-math.pi, math.pi, 64)
+            poses = np.c_[centre[0] + r * np.cos(a), centre[1] + r * np.sin(a), rng.uniform(-math.pi, math.pi, 64)]
+            poses = jnp.asarray(poses, jnp.float32)
+            full = np.asarray(exact.poses_clear(fp, poses))
+            np.testing.assert_array_equal(np.asarray(near(poses, jnp.asarray(centre, jnp.float32))), full)
+            seen.update(full.tolist())
+        assert seen == {True, False}
+    assert branches == {True, False}                  # both ways of the test were taken

@@ -287,3 +287,39 @@ def test_a_shot_is_refused_when_only_its_cusp_comes_too_close():
         ends = [int(np.argmin(np.abs(s2 - e))) for e in np.cumsum(np.abs(np.asarray(out.segments)))]
         got = min(np.min(np.linalg.norm(discs_at(p) - q, axis=1)) for p in poses2[ends]) - disc.radius_m
         assert got >= cfg.motion.margin_m - 1e-3, got
+
+
+def test_cells_split_by_gear_only_when_asked():
+    layout = problem.CellLayout(1.0, 10, 10, 72)
+    split = dataclasses.replace(layout, gears=2)
+    pose = np.array([[3.4, 5.6, 0.3]] * 3)
+    gear = np.array([1.0, -1.0, 0.0])
+    np.testing.assert_array_equal(layout.cell_of(pose, (0.0, 0.0), np, gear), layout.cell_of(pose, (0.0, 0.0)))
+    fwd, rev, start = split.cell_of(pose, (0.0, 0.0), np, gear)
+    assert fwd == start == 2 * layout.cell_of(pose[0], (0.0, 0.0)) and rev == fwd + 1
+    assert split.n_cells == 2 * layout.n_cells
+    cfg = config_lib.load(config_lib.level_config("extreme"))
+    assert cfg.search.refine_gears and not config_lib.load().search.refine_gears
+    sc = world.load_fixed_scenario(1)
+    pr = search.prepare(sc, cfg.planner)
+    assert pr.cells.gears == 1 and search.refined(pr, cfg.planner).cells.gears == 2
+
+
+def test_refined_cells_split_by_gear_find_the_reverse_into_a_parallel_slot():
+    # held-out extreme sample 29: the car must drive past the slot and come back in reverse
+    # through cells its forward run closed; with one cell per (x, y, heading) the refined search
+    # exhausts its open list
+    from nhastar_jax import evaluate
+    exp = config_lib.load(config_lib.level_config("extreme"))
+    sc = evaluate.heldout_scenario(29, exp)
+    shared = dataclasses.replace(exp.planner, search=dataclasses.replace(exp.planner.search, refine_gears=False))
+    fine = search.refined(search.prepare(sc, exp.planner), exp.planner)
+    for cfg, gears in ((shared, 1), (exp.planner, 2)):
+        pr = dataclasses.replace(fine, cells=dataclasses.replace(fine.cells, gears=gears), warmed=set())
+        search.warmup(pr, cfg, None, True)
+        r = search._search(pr, cfg, None, 0, None, 20000, 60.0, tight=True)
+        if gears == 1:
+            assert not r.success and r.reason == "open list exhausted"
+        else:
+            assert r.success and checker.check_path(sc, r.path).ok
+            assert np.any(np.diff(r.path[:, 3]) != 0)                 # it does switch gear
