@@ -257,6 +257,9 @@ class GuidanceConfig:
       (guided coarse -> unguided coarse -> unguided fine, the default). For levels where the
       coarse cells rarely suffice: on `extreme` 112 of the conventional planner's 177
       solutions needed the refined cells, so falling back first ran both unguided searches.
+    resume_fallback: when the guided search exhausts its open list (where it would fall back),
+      it restores the successors it pruned and goes on unguided from the same tree, instead of
+      starting the unguided search from scratch (the default, which repeats the guided work).
     """
     threshold: float = 0.4
     prob: float = 0.8
@@ -264,6 +267,7 @@ class GuidanceConfig:
     temperature: float = 1.0
     wait_for_map: bool = True
     refine_guided: bool = False
+    resume_fallback: bool = False
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]

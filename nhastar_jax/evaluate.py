@@ -171,7 +171,8 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
     cfg = exp.planner
     weak = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, use_holonomic=False))
     tau, p = guide.cfg.threshold, guide.cfg.prob
-    refine = guide.cfg.refine_guided           # the ablation maps get the model's fallback order
+    # the ablation maps get the model's fallback order and kind
+    order = dict(refine_guided=guide.cfg.refine_guided, resume_fallback=guide.cfg.resume_fallback)
     rows = []
     for i, sc in enumerate(tqdm(heldout_scenarios(n, exp), desc="held-out", disable=not progress)):
         pr = problem.prepare(sc, cfg)
@@ -182,10 +183,10 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
         row["recall_of_hybrid_path"] = pose_recall(conv["result"].path, neur["dmap"], tau) \
             if conv["success"] and neur["dmap"] is not None else math.nan
         if "oracle" in which:
-            row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p, refine_guided=refine), seed))
+            row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p, **order), seed))
         if "constant" in which:
             row["constant"] = strip(run(pr, cfg, Guidance(np.zeros(sc.shape_hw, np.float32), tau, p,
-                                                          refine_guided=refine), seed))
+                                                          **order), seed))
         for q in (0.5, 1.0):
             if f"neural_p{q}" in which:
                 row[f"neural_p{q}"] = strip(neural_run(pr, cfg, guide, seed, prob=q))

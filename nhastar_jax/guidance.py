@@ -44,6 +44,9 @@ class Guidance:
     wait_for_map: bool = True
     # GuidanceConfig.refine_guided: on an exhausted open list, refine the cells still guided
     refine_guided: bool = False
+    # GuidanceConfig.resume_fallback: on an exhausted open list, restore the pruned successors
+    # and go on unguided in the same tree instead of searching again from the start
+    resume_fallback: bool = False
 
 
 def map_ready(dmap) -> bool:
@@ -171,9 +174,11 @@ class Guide:
             t0 = time.perf_counter()
             fut = self._pool().submit(lambda: np.asarray(self._dispatch(sc, problem, seed)))
             return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0,
-                            wait_for_map=self.cfg.wait_for_map, refine_guided=self.cfg.refine_guided)
+                            wait_for_map=self.cfg.wait_for_map, refine_guided=self.cfg.refine_guided,
+                            resume_fallback=self.cfg.resume_fallback)
         dmap, t = self.distribution_map(sc, seed, problem)
-        return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t, refine_guided=self.cfg.refine_guided)
+        return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t, refine_guided=self.cfg.refine_guided,
+                        resume_fallback=self.cfg.resume_fallback)
 
 
 def checkpoint_for(level_name: str = "paper") -> str:

@@ -296,12 +296,17 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
         raise ValueError(f"action_order must be a permutation of 0..{n_act - 1}")
     warmup(problem, config, guidance, tight)
     s = config.search
-    result = _search(problem, config, guidance, seed, order, s.max_expansions, s.time_limit_s, tight)
-    exhausted = lambda r: not r.success and r.reason.endswith("open list exhausted")  # noqa: E731
     # GuidanceConfig.refine_guided: an exhausted guided search refines its cells before it
     # falls back (guided coarse -> guided fine -> unguided fine)
     refine_first = guidance is not None and guidance.refine_guided and s.refine_cells
-    if guidance is not None and not result.success and fallback and not (refine_first and exhausted(result)):
+    # GuidanceConfig.resume_fallback: where it would fall back on an exhausted open list, the
+    # guided search goes on unguided in its own tree instead
+    resume = guidance is not None and guidance.resume_fallback and fallback
+    result = _search(problem, config, guidance, seed, order, s.max_expansions, s.time_limit_s, tight,
+                     resume and not refine_first)
+    exhausted = lambda r: not r.success and r.reason.endswith("open list exhausted")  # noqa: E731
+    if guidance is not None and not result.success and fallback and not result.fallback \
+            and not (refine_first and exhausted(result)):
         result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided", tight)
         result.fallback = True
     if exhausted(result) and s.refine_cells:
@@ -310,8 +315,9 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
         result = _then(result, fine, config, guidance if guided else None, seed, order,
                        f"no path with {s.xy_cell_m:g} m cells" + (" and the exact test" if tight else ""),
                        ("guided " if guided and refine_first else "")
-                       + f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test", True)
-        if guided and refine_first and not result.success and fallback:
+                       + f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test", True,
+                       resume and guided)
+        if guided and refine_first and not result.success and fallback and not result.fallback:
             result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
             result.fallback = True
     return result
@@ -327,7 +333,7 @@ def refined(problem: Problem, config: PlannerConfig) -> Problem:
 
 
 def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, seed, order,
-          why: str, label: str, tight: bool) -> PlanResult:
+          why: str, label: str, tight: bool, resume: bool = False) -> PlanResult:
     """A second search with what is left of the budget, reported together with the first."""
     s = config.search
     spent = first.time_s             # inference included: a fallback gets no extra budget
@@ -337,7 +343,7 @@ def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, 
                                        inference_time_s=first.inference_time_s)
     warmup(problem, config, guidance, tight)
     second = _search(problem, config, guidance, seed, order, max(0, s.max_expansions - first.expanded_nodes),
-                     max(0.0, s.time_limit_s - spent), tight)
+                     max(0.0, s.time_limit_s - spent), tight, resume)
     second.reason = f"{why} ({first.reason}); {label}: {second.reason}"
     for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
               "heuristic_time_s", "search_time_s", "pruned_successors", "inference_wait_s",
@@ -346,7 +352,7 @@ def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, 
     if first.inference_time_s is not None:
         second.time_s -= first.inference_time_s if second.inference_time_s is not None else 0.0
         second.inference_time_s = first.inference_time_s
-    second.fallback = first.fallback
+    second.fallback = first.fallback or second.fallback
     second.expanded_xy = np.concatenate([first.expanded_xy, second.expanded_xy])
     return second
 
@@ -380,9 +386,11 @@ class _Nodes:
 
 def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, seed: int,
             order: np.ndarray | None, max_expansions: int, time_limit_s: float,
-            tight: bool = False) -> PlanResult:
+            tight: bool = False, resume: bool = False) -> PlanResult:
     """One run of Algorithm 1 (with Algorithm 2's pruning when `guidance` is given); `tight`
-    adds the exact footprint test where the disc cover rejects a motion."""
+    adds the exact footprint test where the disc cover rejects a motion. With `resume` (and
+    guidance), an exhausted open list is refilled with the successors pruning removed, and the
+    search goes on from there unguided (reported as a fallback)."""
     sc, s = problem.scenario, config.search
     goal = np.asarray(sc.goal, np.float64)
     t0 = time.perf_counter()
@@ -423,7 +431,25 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     expanded_xy = []
     reason, found = "open list exhausted", None
     k_pop = s.pop_batch
-    while open_list:
+    keep_pruned = resume and guidance is not None
+    deferred = []              # with resume: the pruned successors, as they would have been pushed
+    restored = -1
+    while True:
+        if not open_list and keep_pruned and restored < 0 and deferred and found is None \
+                and reason == "open list exhausted":
+            # go on unguided: prune nothing from now on (tau 0, same shapes, no recompile)
+            # and push what pruning removed, where it is still the cheapest way into its cell
+            consts = consts._replace(tau=jnp.float32(0.0))
+            early, restored = False, 0
+            for f, pose, g2, parent, d, st, c, hr, ln in deferred:
+                if closed[c] or g2 >= best_g[c]:
+                    continue
+                best_g[c] = g2
+                heapq.heappush(open_list, (f, nodes.add(pose, g2, parent, d, st, c, hr, ln)))
+                restored += 1
+            deferred = []
+        if not open_list:
+            break
         if expanded >= max_expansions:
             reason = f"expansion budget reached ({s.max_expansions})"
             break
@@ -489,8 +515,16 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 best_g[c] = g2
                 cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a], lengths[a])
                 heapq.heappush(open_list, (g2 + f_h[a], cid))
+            if keep_pruned and restored < 0 and e.pruned.any():
+                for a in np.flatnonzero(e.pruned).tolist():
+                    g2 = g + costs[a]
+                    deferred.append((g2 + f_h[a], tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a],
+                                     cells[a], h_rs[a], lengths[a]))
 
     t_total = time.perf_counter() - t0
+    if restored >= 0:
+        reason = (f"guided search failed (open list exhausted); unguided from its tree "
+                  f"({restored} pruned successors restored): {reason}")
     if pending:     # the wall time from the query; inference = what the search did not hide
         inf_t = before + wait
         t_all, t_search = before + t_total, t_total - t_heur - wait
@@ -501,7 +535,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                   time_s=t_all, heuristic_time_s=t_heur, inference_wait_s=wait,
                   unpruned_before_map=unguided_early,
                   search_time_s=t_search, inference_time_s=inf_t, pruned_successors=pruned,
-                  expanded_xy=np.asarray(expanded_xy).reshape(-1, 2))
+                  expanded_xy=np.asarray(expanded_xy).reshape(-1, 2), fallback=restored >= 0)
     if found is None:
         return PlanResult(success=False, reason=reason, path=np.zeros((0, 4)), path_length_m=0.0,
                           gear_switches=0, cost=math.inf, **common)

@@ -75,6 +75,27 @@ def test_fallback_when_guidance_blocks_everything(fixed_problems, config):
     assert checker.check_path(pr.scenario, r.path).ok
 
 
+def test_a_resumed_fallback_goes_on_in_the_guided_tree(fixed_problems, config):
+    """resume_fallback: where the guided search exhausts its open list, the successors it pruned
+    are pushed back and the search goes on unguided. With every successor pruned at the start,
+    that is the unguided search minus its first expansion (the start's, already made): the same
+    path, one expansion fewer than restarting, which repeats it."""
+    pr = fixed_problems[4]
+    block = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
+                              inference_time_s=0.01)
+    restart = search.plan(pr, config, guidance=block)
+    resumed = search.plan(pr, config, guidance=dataclasses.replace(block, resume_fallback=True))
+    base = search.plan(pr, config)
+    assert resumed.success and resumed.fallback and "pruned successors restored" in resumed.reason
+    np.testing.assert_array_equal(resumed.path, base.path)
+    assert resumed.expanded_nodes == base.expanded_nodes == restart.expanded_nodes - 1
+    assert resumed.pruned_successors == restart.pruned_successors > 0
+    assert checker.check_path(pr.scenario, resumed.path).ok
+    # without fallback nothing is restored
+    off = search.plan(pr, config, guidance=dataclasses.replace(block, resume_fallback=True), fallback=False)
+    assert not off.success and not off.fallback
+
+
 def test_fallback_gets_no_budget_beyond_the_conventional_planners(fixed_problems, config):
     """An inference that took most of the time limit leaves the fallback only the rest."""
     pr = fixed_problems[4]
