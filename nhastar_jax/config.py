@@ -260,6 +260,9 @@ class GuidanceConfig:
     resume_fallback: when the guided search exhausts its open list (where it would fall back),
       it restores the successors it pruned and goes on unguided from the same tree, instead of
       starting the unguided search from scratch (the default, which repeats the guided work).
+    heuristic_boost: a successor below tau that pruning keeps (the 1 - p that survive) gets its
+      heuristic term w * h multiplied by 1 + this: kept, but searched later (0: Algorithm 2 as
+      written). It makes the heuristic inadmissible off the map; the cost ratio measures it.
     """
     threshold: float = 0.4
     prob: float = 0.8
@@ -268,9 +271,12 @@ class GuidanceConfig:
     wait_for_map: bool = True
     refine_guided: bool = False
     resume_fallback: bool = False
+    heuristic_boost: float = 0.0
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]
+        if not self.heuristic_boost >= 0:
+            out.append(("heuristic_boost", "must be >= 0"))
         if self.num_samples < 1:
             out.append(("num_samples", "must be at least 1"))
         if not self.temperature >= 0:

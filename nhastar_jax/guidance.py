@@ -47,6 +47,9 @@ class Guidance:
     # GuidanceConfig.resume_fallback: on an exhausted open list, restore the pruned successors
     # and go on unguided in the same tree instead of searching again from the start
     resume_fallback: bool = False
+    # GuidanceConfig.heuristic_boost: a below-threshold successor that survives pruning gets
+    # its heuristic term multiplied by 1 + this
+    heuristic_boost: float = 0.0
 
 
 def map_ready(dmap) -> bool:
@@ -72,8 +75,14 @@ def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: j
     Returns:
       (A,) bool, True for successors skipped: map value below `threshold` and uniform < prob.
     """
+    return map_low(dmap, origin_xy, resolution_m, xy, threshold) & (uniform < prob)
+
+
+def map_low(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array,
+            threshold) -> jax.Array:
+    """(A,) bool: the map value at each successor position is below the threshold."""
     row, col, _ = geometry.pixel_index(xy, origin_xy, resolution_m, dmap.shape, jnp)
-    return (dmap[row, col] < threshold) & (uniform < prob)
+    return dmap[row, col] < threshold
 
 
 def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
@@ -175,10 +184,10 @@ class Guide:
             fut = self._pool().submit(lambda: np.asarray(self._dispatch(sc, problem, seed)))
             return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0,
                             wait_for_map=self.cfg.wait_for_map, refine_guided=self.cfg.refine_guided,
-                            resume_fallback=self.cfg.resume_fallback)
+                            resume_fallback=self.cfg.resume_fallback, heuristic_boost=self.cfg.heuristic_boost)
         dmap, t = self.distribution_map(sc, seed, problem)
         return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t, refine_guided=self.cfg.refine_guided,
-                        resume_fallback=self.cfg.resume_fallback)
+                        resume_fallback=self.cfg.resume_fallback, heuristic_boost=self.cfg.heuristic_boost)
 
 
 def checkpoint_for(level_name: str = "paper") -> str:

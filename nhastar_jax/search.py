@@ -20,7 +20,7 @@ import numpy as np
 
 from nhastar_jax import analytic, exact, heuristics, reeds_shepp
 from nhastar_jax.config import PlannerConfig, SearchConfig
-from nhastar_jax.guidance import Guidance, map_ready, prune_mask, ready_map
+from nhastar_jax.guidance import Guidance, map_low, map_ready, ready_map
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -99,6 +99,7 @@ class StepConsts(NamedTuple):
     dmap: jax.Array        # (H, W) distribution map (ones when unguided)
     tau: jax.Array
     prob: jax.Array
+    boost: jax.Array       # () GuidanceConfig.heuristic_boost (0: Algorithm 2 as written)
     footprint: exact.Footprint | None   # the exact test of tight mode (None otherwise)
 
 
@@ -172,12 +173,14 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
             h = jnp.maximum(h, heuristics.holonomic_lookup(k.hmap, p[:, :2]))
         keep = succ.valid & jnp.isfinite(h)
         pruned = jnp.zeros_like(keep)
+        f_h = k.weight * h
         if guided:
-            pruned = keep & prune_mask(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2],
-                                       k.tau, k.prob, node.uniform)
+            low = map_low(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2], k.tau)
+            pruned = keep & low & (node.uniform < k.prob)
             keep = keep & ~pruned
+            f_h = f_h * jnp.where(low, 1.0 + k.boost, 1.0)     # the low successors kept: later
         cell = cells.cell_of(p, k.grid.origin_xy, jnp, k.prims.direction)
-        return Expansion(p, succ.cost, k.weight * h, h_rs, cell, keep, pruned, length)
+        return Expansion(p, succ.cost, f_h, h_rs, cell, keep, pruned, length)
 
     def one(k: StepConsts, packed: jax.Array) -> jax.Array:
         return _pack_expansion(step(k, _unpack_node(packed)))
@@ -208,12 +211,13 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
     if guidance is not None:
         dmap = jnp.asarray(guidance.dmap, jnp.float32)
         tau, prob = jnp.float32(guidance.threshold), jnp.float32(guidance.prob)
+        boost = jnp.float32(guidance.heuristic_boost)
     else:
         dmap = jnp.ones((1, 1), jnp.float32)
-        tau, prob = jnp.float32(0.0), jnp.float32(0.0)
+        tau, prob, boost = jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0)
     return StepConsts(problem.prims, problem.grid, hmap, rs_table(), jnp.asarray(sc.goal, jnp.float32),
                       jax.tree_util.tree_map(jnp.float32, config.costs),
-                      jnp.float32(config.search.heuristic_weight), dmap, tau, prob,
+                      jnp.float32(config.search.heuristic_weight), dmap, tau, prob, boost,
                       problem.footprint if tight else None)    # its shapes vary by map: only when used
 
 
@@ -433,6 +437,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     k_pop = s.pop_batch
     keep_pruned = resume and guidance is not None
     deferred = []              # with resume: the pruned successors, as they would have been pushed
+    unboost = 1.0 + (guidance.heuristic_boost if guidance is not None else 0.0)
     restored = -1
     while True:
         if not open_list and keep_pruned and restored < 0 and deferred and found is None \
@@ -516,10 +521,10 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a], lengths[a])
                 heapq.heappush(open_list, (g2 + f_h[a], cid))
             if keep_pruned and restored < 0 and e.pruned.any():
-                for a in np.flatnonzero(e.pruned).tolist():
+                for a in np.flatnonzero(e.pruned).tolist():   # all below tau: unboost their f
                     g2 = g + costs[a]
-                    deferred.append((g2 + f_h[a], tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a],
-                                     cells[a], h_rs[a], lengths[a]))
+                    deferred.append((g2 + f_h[a] / unboost, tuple(poses[a]), g2, nid, dir_tab[a],
+                                     steer_tab[a], cells[a], h_rs[a], lengths[a]))
 
     t_total = time.perf_counter() - t0
     if restored >= 0:

@@ -1,12 +1,15 @@
 #!/usr/bin/env python
-"""Choose tau and K on the validation split (never the test scenarios) and report map quality.
+"""Choose tau, K (and the heuristic boost) on the validation split (never the test scenarios)
+and report map quality.
 
 For every validation scenario of the dataset it decodes the distribution map and measures, per
 threshold, the recall of the conventional planner's path poses and the fraction of free space
 above it, and the inference latency for each K; then it
-runs conventional and neural Hybrid A* on a subset for each (K, tau) and picks the setting with
+runs conventional and neural Hybrid A* on a subset for each (K, tau, boost) and picks the setting with
 the fewest median open-list nodes (within 0.02 of the best, the fastest, inference included)
 whose success rate matches the baseline and whose median path-cost ratio is at most 1.05.
+With --level or --config the planner (and the knobs not swept) are that experiment's, the
+planner the knobs will serve; else the checkpoint's training experiment's.
 The chosen knobs are stored with the checkpoint (its meta.json); the sweep goes to
 docs/results/guidance_sweep_NAME.json and the figure to docs/figures/map_quality_NAME.png.
 
@@ -38,6 +41,8 @@ def main(argv=None):
                    help="z ~ N(0, T^2 I): 1 is the prior (the paper's sampling), 0 its mode")
     p.add_argument("--thresholds", type=float, nargs="+", default=list(evaluate.THRESHOLDS),
                    help="tau values swept (default: %(default)s)")
+    p.add_argument("--boosts", type=float, nargs="+",
+                   help="guidance.heuristic_boost values swept (default: the base config's alone)")
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
     p.add_argument("--results", help="sweep JSON (default: docs/results/guidance_sweep_NAME.json, "
                                      "NAME the checkpoint's folder name)")
@@ -53,12 +58,18 @@ def main(argv=None):
         cli.fail("--temperatures must be >= 0")
     if any(not 0 <= t <= 1 for t in a.thresholds):
         cli.fail("--thresholds must lie in [0, 1]")
-    # the knobs not swept come from --config / --level when given, else from the checkpoint
-    base = cli.experiment_from_args(a).guidance if (a.config or a.level) else None
+    if a.boosts and any(not b >= 0 for b in a.boosts):
+        cli.fail("--boosts must be >= 0")
+    # the planner and the knobs not swept come from --config / --level when given (the planner
+    # the knobs will be used with), else from the checkpoint's training experiment
+    exp = cli.experiment_from_args(a) if (a.config or a.level) else None
     data = dataset.load(a.data)
     model = checkpoint.load_model(a.checkpoint)
-    out = evaluate.guidance_sweep(model, data, model.experiment, a.samples, thresholds=tuple(a.thresholds),
-                                  n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base)
+    base = exp.guidance if exp is not None else None
+    exp = exp or model.experiment
+    out = evaluate.guidance_sweep(model, data, exp, a.samples, thresholds=tuple(a.thresholds),
+                                  n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base,
+                                  boosts=a.boosts)
     rows = [{"K": k, "temperature": temp, "tau": t, **q} for (k, temp), qs in out["quality"].items()
             for t, q in qs.items()]
     print("Map quality on the validation split (mean over scenarios; recall of the conventional "
@@ -77,7 +88,7 @@ def main(argv=None):
         meta = checkpoint.read_meta(a.checkpoint)
         checkpoint.write_meta(a.checkpoint, {**meta, "guidance": schema.to_dict(chosen)})
     print(f"\nchosen: tau={chosen.threshold}, p={chosen.prob}, K={chosen.num_samples}, "
-          f"temperature={chosen.temperature}"
+          f"temperature={chosen.temperature}, heuristic boost={chosen.heuristic_boost}"
           + ("" if a.dry_run else f" -> stored in {a.checkpoint}/meta.json") + f"; wrote {a.results}")
     maps = {(k, i): m for (k, temp, i), m in out["maps"].items() if temp == chosen.temperature}
     plot.map_quality_figure(data, maps, chosen.num_samples, chosen.threshold, a.figure)

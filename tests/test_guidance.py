@@ -47,6 +47,25 @@ def test_step_prunes_exactly_the_low_successors(fixed_problems, config):
         np.testing.assert_array_equal(e.keep, valid & ~low if expect_pruning else valid)
 
 
+def test_the_heuristic_boost_defers_only_the_low_successors_pruning_kept(fixed_problems, config):
+    pr = fixed_problems[1]
+    hmap = search.holonomic_map(pr, config)
+    step = search._step_for(pr, config, guided=True)
+    node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.full(18, 0.5, np.float32))
+    plain = guidance.Guidance(dmap=_half_map(), threshold=0.5, prob=0.4)       # a draw of 0.5 keeps all
+    boosted = dataclasses.replace(plain, heuristic_boost=2.0)
+    e0, e2 = (search._unpack_expansion(np.asarray(step(search._consts(pr, config, hmap, g), search._pack_node(node))))
+              for g in (plain, boosted))
+    low = e0.pose[:, 0] < 12.5
+    assert (e0.keep & low).any() and (e0.keep & ~low).any()
+    np.testing.assert_array_equal(e2.keep, e0.keep)
+    np.testing.assert_allclose(e2.f_h, np.where(low, 3.0, 1.0) * e0.f_h, rtol=1e-6)
+    fp = search.plan(pr, config, guidance=boosted)
+    assert fp.success and checker.check_path(pr.scenario, fp.path).ok
+    with pytest.raises(config_lib.ConfigError, match="x.json: guidance: field 'heuristic_boost' must be >= 0"):
+        config_lib.from_dict({"guidance": {"heuristic_boost": -1.0}}, "x.json")
+
+
 def test_guided_search_expands_only_high_cells_at_p1(fixed_problems, config):
     pr = fixed_problems[2]                               # starts at x = 20 m heading 170 deg
     g = guidance.Guidance(dmap=_half_map(18.5), threshold=0.5, prob=1.0)
