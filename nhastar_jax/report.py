@@ -102,7 +102,11 @@ def results_block(models: dict, t1s: dict | None) -> str:
     for name, m in models.items():
         g = m["guidance"]
         md.append(f"* `{name}`: {m['about']}; tau = {g.threshold}, p = {g.prob}, K = {g.num_samples}, "
-                  f"z temperature {g.temperature} (chosen on the validation split).")
+                  f"z temperature {g.temperature}"
+                  + (f", heuristic boost {g.heuristic_boost:g}" if g.heuristic_boost else "")
+                  + " (chosen on the validation split)"
+                  + ("; an exhausted guided search resumes unguided in its own tree" if g.resume_fallback else "")
+                  + ".")
     if t1s:
         runs = next(iter(next(iter(t1s.values())).values()))["runs"]
         md += ["", f"**Table I** (four fixed scenarios, mean of {runs} runs; neural time includes "

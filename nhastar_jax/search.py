@@ -309,7 +309,10 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
     result = _search(problem, config, guidance, seed, order, s.max_expansions, s.time_limit_s, tight,
                      resume and not refine_first)
     exhausted = lambda r: not r.success and r.reason.endswith("open list exhausted")  # noqa: E731
-    if guidance is not None and not result.success and fallback and not result.fallback \
+    # A resumed search keeps the cells its guided part closed, so it can exhaust where a fresh
+    # unguided search would not: then that runs too, with what is left of the budget.
+    restart = lambda r: not r.fallback or exhausted(r)                                 # noqa: E731
+    if guidance is not None and not result.success and fallback and restart(result) \
             and not (refine_first and exhausted(result)):
         result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided", tight)
         result.fallback = True
@@ -321,7 +324,7 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
                        ("guided " if guided and refine_first else "")
                        + f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test", True,
                        resume and guided)
-        if guided and refine_first and not result.success and fallback and not result.fallback:
+        if guided and refine_first and not result.success and fallback and restart(result):
             result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
             result.fallback = True
     return result

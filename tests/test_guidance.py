@@ -115,6 +115,35 @@ def test_a_resumed_fallback_goes_on_in_the_guided_tree(fixed_problems, config):
     assert not off.success and not off.fallback
 
 
+def test_a_resumed_search_that_exhausts_is_followed_by_a_fresh_unguided_one(fixed_problems, config, monkeypatch):
+    """A resumed search keeps the cells its guided part closed, so it can run dry where a fresh
+    unguided search would not (7 of 200 held-out extreme samples did): plan then runs that
+    search too, with what is left of the budget; a resumed search that ran out of budget does not."""
+    pr = fixed_problems[4]
+    g = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
+                          inference_time_s=0.0, resume_fallback=True)
+    once = dataclasses.replace(config, search=dataclasses.replace(config.search, refine_cells=False))
+    real, calls = search._search, []
+
+    def fake_first(problem, cfg, guide, *args):
+        calls.append(guide is not None)
+        r = real(problem, cfg, guide, *args)
+        if guide is not None:              # as if the resumed search had run dry (or out of budget)
+            r.success, r.fallback, r.reason = False, True, why
+        return r
+    monkeypatch.setattr(search, "_search", fake_first)
+    for why, restarts in (("guided search failed (open list exhausted); unguided from its tree "
+                           "(3 pruned successors restored): open list exhausted", True),
+                          ("guided search failed (open list exhausted); unguided from its tree "
+                           "(3 pruned successors restored): time limit reached (20 s)", False)):
+        calls.clear()
+        r = search.plan(pr, once, guidance=g)
+        assert calls == ([True, False] if restarts else [True])
+        assert r.fallback and r.success == restarts
+        if restarts:
+            assert r.reason.endswith("unguided: reached goal") and checker.check_path(pr.scenario, r.path).ok
+
+
 def test_fallback_gets_no_budget_beyond_the_conventional_planners(fixed_problems, config):
     """An inference that took most of the time limit leaves the fallback only the rest."""
     pr = fixed_problems[4]
