@@ -394,7 +394,6 @@ class Successors(NamedTuple):
     path: jax.Array    # (A, K, 3) intermediate poses, last one equal to `pose`
     cost: jax.Array    # (A,) step cost
     valid: jax.Array   # (A,) bool: every sub-pose inside the map and collision-free
-    sub_free: jax.Array  # (A, K) bool: that sub-pose inside the map and collision-free
 
 
 def step_costs(prims: Primitives, costs: Costs, prev_dir: jax.Array,
@@ -409,6 +408,13 @@ def step_costs(prims: Primitives, costs: Costs, prev_dir: jax.Array,
 
 def expand(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: jax.Array,
            prev_steer: jax.Array, costs: Costs = Costs()) -> Successors:
+    """Evaluate every action of one node (see `expand_subposes`, which also returns each
+    sub-pose's verdict)."""
+    return expand_subposes(prims, grid, pose, prev_dir, prev_steer, costs)[0]
+
+
+def expand_subposes(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: jax.Array,
+                    prev_steer: jax.Array, costs: Costs = Costs()) -> tuple[Successors, jax.Array]:
     """Evaluate every action of one node.
 
     Args:
@@ -420,7 +426,8 @@ def expand(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: jax.Array,
       costs: step-cost weights.
 
     Returns:
-      Successors with fixed shapes; NaN/inf poses and poses off the map are invalid.
+      Successors with fixed shapes (NaN/inf poses and poses off the map are invalid), and the
+      (A, K) bool verdict of every sub-pose (inside the map and collision-free).
     """
     pose = jnp.asarray(pose, jnp.float32)
     c, s = _cos_sin(pose[2])
@@ -432,7 +439,7 @@ def expand(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: jax.Array,
     discs = _to_world(pose, prims.local_discs)                       # (A, K, D, 2)
     sub = points_free(grid, discs).all(axis=-1) & jnp.all(jnp.isfinite(pose))   # (A, K)
     cost = step_costs(prims, costs, prev_dir, prev_steer)
-    return Successors(pose=path[:, -1], path=path, cost=cost, valid=sub.all(axis=-1), sub_free=sub)
+    return Successors(pose=path[:, -1], path=path, cost=cost, valid=sub.all(axis=-1)), sub
 
 
 expand_jit = jax.jit(expand)

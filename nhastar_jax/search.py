@@ -25,7 +25,7 @@ from nhastar_jax.motion import (
     Costs,
     Grid,
     Primitives,
-    expand,
+    expand_subposes,
     segment_cost,
 )
 from nhastar_jax.problem import (
@@ -148,8 +148,8 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
     goal and maps are traced.
     """
     def step(k: StepConsts, node: NodeInput) -> Expansion:
-        succ = expand(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
-        sub_free = succ.sub_free                                             # (A, K) by the cover
+        succ, cover = expand_subposes(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
+        sub_free = cover                                                     # (A, K) by the cover
         if tight:
             # The exact test, computed once for the full arcs and their prefixes, and only at
             # nodes where the cover rejects some sub-pose. A full arc passes when one test

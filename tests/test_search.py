@@ -220,7 +220,7 @@ def test_short_arcs_where_every_full_arc_collides(config):
     from nhastar_jax import evaluate
     sc = evaluate.heldout_scenario(105, config_lib.load())
     pr = search.prepare(sc, config)
-    succ = search.expand(pr.prims, pr.grid, np.asarray(sc.start, np.float32), 0.0, 0.0, config.costs)
+    succ = motion.expand(pr.prims, pr.grid, np.asarray(sc.start, np.float32), 0.0, 0.0, config.costs)
     assert not np.asarray(succ.valid).any()
     r = search.plan(pr, config)
     assert r.success and checker.check_path(sc, r.path).ok
