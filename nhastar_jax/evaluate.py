@@ -14,7 +14,7 @@ import numpy as np
 
 from nhastar_jax import checker, dataset, files, levels, problem, search, tpcap, world
 from nhastar_jax.config import Experiment, PlannerConfig
-from nhastar_jax.guidance import Guidance, Guide, pose_recall, ready_map
+from nhastar_jax.guidance import Guidance, Guide, pose_recall, ready_map, search_knobs
 
 #: Held-out scenarios use the entropy words [EVAL_STREAM, i, EVAL_TAG]; every dataset stream
 #: ends in another tag word (dataset.SCENARIO_TAG / SPLIT_TAG), so no `make_dataset --seed`
@@ -171,9 +171,7 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
     cfg = exp.planner
     weak = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, use_holonomic=False))
     tau, p = guide.cfg.threshold, guide.cfg.prob
-    # the ablation maps get the model's fallback order and kind
-    order = dict(refine_guided=guide.cfg.refine_guided, resume_fallback=guide.cfg.resume_fallback,
-                 heuristic_boost=guide.cfg.heuristic_boost)
+    knobs = search_knobs(guide.cfg)           # the ablation maps get the model's fallback and boost
     rows = []
     for i, sc in enumerate(tqdm(heldout_scenarios(n, exp), desc="held-out", disable=not progress)):
         pr = problem.prepare(sc, cfg)
@@ -184,10 +182,10 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
         row["recall_of_hybrid_path"] = pose_recall(conv["result"].path, neur["dmap"], tau) \
             if conv["success"] and neur["dmap"] is not None else math.nan
         if "oracle" in which:
-            row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p, **order), seed))
+            row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p, **knobs), seed))
         if "constant" in which:
             row["constant"] = strip(run(pr, cfg, Guidance(np.zeros(sc.shape_hw, np.float32), tau, p,
-                                                          **order), seed))
+                                                          **knobs), seed))
         for q in (0.5, 1.0):
             if f"neural_p{q}" in which:
                 row[f"neural_p{q}"] = strip(neural_run(pr, cfg, guide, seed, prob=q))

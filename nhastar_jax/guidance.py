@@ -52,6 +52,13 @@ class Guidance:
     heuristic_boost: float = 0.0
 
 
+def search_knobs(cfg: GuidanceConfig) -> dict:
+    """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
+    guided search falls back and orders what pruning keeps."""
+    return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
+                heuristic_boost=cfg.heuristic_boost)
+
+
 def map_ready(dmap) -> bool:
     """True if an overlapped inference's map is available without waiting."""
     return dmap.done() if isinstance(dmap, concurrent.futures.Future) else True
@@ -183,11 +190,9 @@ class Guide:
             t0 = time.perf_counter()
             fut = self._pool().submit(lambda: np.asarray(self._dispatch(sc, problem, seed)))
             return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0,
-                            wait_for_map=self.cfg.wait_for_map, refine_guided=self.cfg.refine_guided,
-                            resume_fallback=self.cfg.resume_fallback, heuristic_boost=self.cfg.heuristic_boost)
+                            wait_for_map=self.cfg.wait_for_map, **search_knobs(self.cfg))
         dmap, t = self.distribution_map(sc, seed, problem)
-        return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t, refine_guided=self.cfg.refine_guided,
-                        resume_fallback=self.cfg.resume_fallback, heuristic_boost=self.cfg.heuristic_boost)
+        return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t, **search_knobs(self.cfg))
 
 
 def checkpoint_for(level_name: str = "paper") -> str:

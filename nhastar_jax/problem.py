@@ -50,6 +50,12 @@ class CellLayout:
     def n_cells(self) -> int:
         return self.nx * self.ny * self.n_yaw * self.gears
 
+    def refined(self, split_gears: bool = False) -> "CellLayout":
+        """The layout of the refined search: cells of half the size in x and y, split by gear
+        with `split_gears` (`search.refine_cells`, `search.refine_gears`)."""
+        return dataclasses.replace(self, xy_cell_m=0.5 * self.xy_cell_m, nx=2 * self.nx, ny=2 * self.ny,
+                                   gears=2 if split_gears else self.gears)
+
     def cell_of(self, pose, origin_xy, xp=np, direction=0.0):
         """(..., 3) poses -> (...) cell ids; the jitted step and the start node both use this.
         `direction` (broadcast against the poses' leading shape) is the gear that reached
@@ -108,9 +114,8 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     layout = CellLayout(s.xy_cell_m,
                         math.ceil(scenario.width_m / s.xy_cell_m) + 1,
                         math.ceil(scenario.height_m / s.xy_cell_m) + 1, s.n_yaw)
-    # the refined search (half the cell size, maybe split by gear) must fit as well: cell ids
-    # travel as float32, exact below 2 ** 24
-    most = layout.n_cells * ((4 * (2 if s.refine_gears else 1)) if s.refine_cells else 1)
+    # the refined search's layout must fit as well: cell ids travel as float32, exact below 2 ** 24
+    most = layout.refined(s.refine_gears).n_cells if s.refine_cells else layout.n_cells
     if most > MAX_CLOSED_CELLS:
         raise PlanningError(f"{most:,} closed-list cells exceed {MAX_CLOSED_CELLS:,}: "
                             f"use larger search.xy_cell_m or yaw_cell_deg")

@@ -20,7 +20,7 @@ import numpy as np
 
 from nhastar_jax import analytic, exact, heuristics, reeds_shepp
 from nhastar_jax.config import PlannerConfig, SearchConfig
-from nhastar_jax.guidance import Guidance, map_low, map_ready, ready_map
+from nhastar_jax.guidance import Guidance, map_low, map_ready, prune_mask, ready_map
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -148,8 +148,8 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
     goal and maps are traced.
     """
     def step(k: StepConsts, node: NodeInput) -> Expansion:
-        succ, cover = expand_subposes(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
-        sub_free = cover                                                     # (A, K) by the cover
+        # sub_free: (A, K) verdict of every sub-pose, by the cover
+        succ, sub_free = expand_subposes(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
         if tight:
             # The exact test, computed once for the full arcs and their prefixes, and only at
             # nodes where the cover rejects some sub-pose. A full arc passes when one test
@@ -175,10 +175,12 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
         pruned = jnp.zeros_like(keep)
         f_h = k.weight * h
         if guided:
-            low = map_low(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2], k.tau)
-            pruned = keep & low & (node.uniform < k.prob)
+            pruned = keep & prune_mask(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2],
+                                       k.tau, k.prob, node.uniform)
             keep = keep & ~pruned
-            f_h = f_h * jnp.where(low, 1.0 + k.boost, 1.0)     # the low successors kept: later
+            # the low successors pruning kept are searched later (XLA shares the map lookup)
+            low = map_low(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2], k.tau)
+            f_h = f_h * jnp.where(low, 1.0 + k.boost, 1.0)
         cell = cells.cell_of(p, k.grid.origin_xy, jnp, k.prims.direction)
         return Expansion(p, succ.cost, f_h, h_rs, cell, keep, pruned, length)
 
@@ -333,10 +335,7 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
 def refined(problem: Problem, config: PlannerConfig) -> Problem:
     """The problem with closed-list cells of half the size in x and y, split by gear with
     `search.refine_gears` (compiled before use)."""
-    c = problem.cells
-    cells = dataclasses.replace(c, xy_cell_m=0.5 * c.xy_cell_m, nx=2 * c.nx, ny=2 * c.ny,
-                                gears=2 if config.search.refine_gears else c.gears)
-    return dataclasses.replace(problem, cells=cells)
+    return dataclasses.replace(problem, cells=problem.cells.refined(config.search.refine_gears))
 
 
 def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, seed, order,
