@@ -117,8 +117,15 @@ def fail(msg: str, code: int = 2):
     sys.exit(code)
 
 
-def run_main(main, argv=None) -> None:
-    """Run a script's main: its return value is the exit code; user errors exit 2 in one line."""
+def run_main(main, argv=None, pin_search: bool = False) -> None:
+    """Run a script's main: its return value is the exit code; user errors exit 2 in one line.
+
+    With `pin_search` (the scripts that plan), the search gets one core before JAX starts
+    and the overlapped inference the others (`nhastar_jax.runtime`).
+    """
+    if pin_search:
+        from nhastar_jax import runtime
+        runtime.pin_search()
     try:
         code = main(argv)
     except KeyboardInterrupt:

@@ -234,6 +234,14 @@ def _chunk_job(args):
     return write_chunk(*args)
 
 
+def _pin_pool_worker(counter) -> None:
+    """Pool initializer: worker i plans on core i (mod the cores), before it starts JAX."""
+    from nhastar_jax import runtime
+    with counter.get_lock():
+        index, counter.value = counter.value, counter.value + 1
+    runtime.pin_worker(index)
+
+
 def check_output_path(out: str) -> None:
     """Refuse an output path before any work (a directory, under a file, not writable)."""
     try:
@@ -247,13 +255,18 @@ RAY_INSTALL = "pip install -e '.[cluster]'"
 
 
 def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str | None = None,
-             progress: bool = False, backend: str = "local", ray_address: str | None = None) -> dict:
+             progress: bool = False, backend: str = "local", ray_address: str | None = None,
+             pin: bool = False) -> dict:
     """Generate (or resume) the dataset `exp.dataset` describes and merge it into `out` (.npz).
 
     `backend` "local" runs chunks in `workers` processes; "ray" runs each chunk as a Ray task
     (`write_chunk`, which writes its file atomically), on the cluster at `ray_address` or on
     a local Ray instance of `workers` CPUs. On a cluster of several machines the chunk folder
     must be storage every node sees. Either way the merged file is the same, byte for byte.
+
+    With `pin` (make_dataset.py) each local worker process plans on a core of its own, and a
+    single worker on one core (`nhastar_jax.runtime`: XLA's thread pool then does not split the
+    search's tiny computations across cores).
 
     Returns the metadata.
 
@@ -288,11 +301,16 @@ def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str
         if backend == "ray":
             _run_ray(jobs, workers, ray_address, bar.update)
         elif workers == 1 or len(jobs) <= 1:
+            if pin:
+                from nhastar_jax import runtime
+                runtime.pin_search()
             for j in jobs:
                 bar.update(_chunk_job(j))
         else:
             import multiprocessing as mp
-            with mp.get_context("spawn").Pool(workers) as pool:
+            ctx = mp.get_context("spawn")
+            init = dict(initializer=_pin_pool_worker, initargs=(ctx.Value("i", 0),)) if pin else {}
+            with ctx.Pool(workers, **init) as pool:
                 for n in pool.imap_unordered(_chunk_job, jobs):
                     bar.update(n)
     gen_time = time.perf_counter() - t0

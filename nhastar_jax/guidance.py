@@ -150,7 +150,9 @@ class Guide:
 
     def _pool(self) -> concurrent.futures.ThreadPoolExecutor:
         if self._executor is None:
-            self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="nhastar-inference")
+            from nhastar_jax import runtime      # the worker moves to the cores the search left free
+            self._executor = concurrent.futures.ThreadPoolExecutor(
+                1, thread_name_prefix="nhastar-inference", initializer=runtime.pin_inference_thread)
         return self._executor
 
     def warmup(self) -> None:

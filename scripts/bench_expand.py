@@ -64,4 +64,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    cli.run_main(main)
+    cli.run_main(main, pin_search=True)

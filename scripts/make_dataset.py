@@ -42,7 +42,7 @@ def main(argv=None):
     schema.check(exp.dataset, "dataset", dataset.DatasetError)
     t0 = time.perf_counter()
     meta = dataset.generate(exp, a.out, workers=a.workers, workdir=a.workdir, progress=True,
-                            backend=a.backend, ray_address=a.ray_address)
+                            backend=a.backend, ray_address=a.ray_address, pin=True)
     wall = time.perf_counter() - t0
     summary = {k: meta[k] for k in ("num_scenarios", "counts", "resampled_unsolvable", "config_key")}
     summary["wall_time_s"] = wall

@@ -1,0 +1,78 @@
+"""Where the search and the inference run: one core for the search loop, the others for the network.
+
+The search makes one tiny jitted call per expanded node and waits for it. On a multi-core CPU,
+XLA sizes its intra-op thread pool from the cores the process may use when its CPU backend
+starts, and it splits even these tiny computations across that pool: the hand-offs between
+cores then cost more than the work (measured on this 2-core machine, 40 validation lots of the
+paper's lot: median conventional plan 11.6 ms, 4.1k expansions/s unpinned; 7.3 ms, 7.0k
+expansions/s with the process on one core when JAX started). Setting the affinity after the
+backend started changes nothing (the pool is already sized), so `pin_search` must run first.
+
+`pin_search` keeps the calling thread (and every thread started after it, XLA's pool included)
+on one core and remembers the others; the inference worker of `guidance.Guide` moves itself
+to them (`pin_inference_thread`), so the overlapped network runs beside the search instead of
+taking turns with it. Scripts that plan call `pin_search` first; training does not (its large
+convolutions do use the pool). Set NHASTAR_PIN=0 to leave the affinity alone; the library
+never pins on import.
+"""
+from __future__ import annotations
+
+import os
+
+_state = {"search": None, "spare": None}
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):      # an unknown JAX: assume the worst
+        return True
+
+
+def pin_search(core: int | None = None) -> str:
+    """Put the calling thread (and the threads it starts, XLA's included) on one core.
+
+    Call it before the first JAX computation. `core` defaults to the lowest core the process
+    may use. Returns what happened, in words (scripts print nothing on success).
+    """
+    if os.environ.get("NHASTAR_PIN", "1") == "0":
+        return "not pinned (NHASTAR_PIN=0)"
+    if not hasattr(os, "sched_setaffinity"):
+        return "not pinned (no CPU affinity on this platform)"
+    if _state["search"] is not None:
+        return f"already pinned: search on core {_state['search']}, inference on {_state['spare']}"
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        return "not pinned (one core)"
+    if _backend_started():
+        return "not pinned (JAX's CPU backend had already started)"
+    core = allowed[0] if core is None else core
+    if core not in allowed:
+        raise ValueError(f"core {core} is not one of the process's cores {allowed}")
+    os.sched_setaffinity(0, {core})
+    _state["search"], _state["spare"] = core, [c for c in allowed if c != core]
+    return f"search on core {core}, inference on {_state['spare']}"
+
+
+def spare_cores() -> list[int] | None:
+    """The cores `pin_search` left for other work (None if it did not pin)."""
+    return None if _state["spare"] is None else list(_state["spare"])
+
+
+def pin_inference_thread() -> None:
+    """Move the calling thread to the cores `pin_search` left free (a no-op if it did not pin).
+    A `ThreadPoolExecutor` initializer: the overlapped inference then has a core of its own."""
+    spare = spare_cores()
+    if spare:
+        os.sched_setaffinity(0, set(spare))
+
+
+def pin_worker(index: int) -> None:
+    """Pin a worker process of a pool to core `index` mod the cores it may use, before it
+    imports JAX (dataset generation: each worker plans alone on its core)."""
+    if os.environ.get("NHASTAR_PIN", "1") == "0" or not hasattr(os, "sched_setaffinity"):
+        return
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) > 1 and not _backend_started():
+        os.sched_setaffinity(0, {allowed[index % len(allowed)]})
