@@ -84,7 +84,7 @@ def test_heldout_stream_never_equals_a_dataset_stream():
 
 def test_same_bytes_with_one_and_two_workers(tiny, tmp_path):
     out2 = tmp_path / "two.npz"
-    dataset.generate(EXP, str(out2), workers=2)
+    dataset.generate(EXP, str(out2), workers=2, pin=True)      # make_dataset's way: a core per worker
     assert open(tiny[0], "rb").read() == open(out2, "rb").read()
 
 

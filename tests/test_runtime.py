@@ -1,5 +1,6 @@
 """The search's core and the inference's cores (nhastar_jax.runtime), each in a fresh process:
-pinning only works before JAX's CPU backend starts, and the pytest process has started it."""
+pinning only works before JAX's CPU backend starts, and the pytest process has started it.
+(The scripts' tests plan in pinned subprocesses: plan.py pins.)"""
 import json
 import os
 import subprocess
@@ -24,14 +25,11 @@ PIN_THEN_PLAN = """
 import json, os
 from nhastar_jax import runtime
 msg = runtime.pin_search()
-from nhastar_jax import guidance, problem, search, world
-from nhastar_jax.config import load
-cfg = load().planner
-r = search.plan(problem.prepare(world.load_fixed_scenario(2), cfg), cfg)
+from nhastar_jax import guidance
 g = guidance.load_guide()
 worker = g._pool().submit(lambda: sorted(os.sched_getaffinity(0))).result()
 print(json.dumps({"msg": msg, "main": sorted(os.sched_getaffinity(0)), "worker": worker,
-                  "spare": runtime.spare_cores(), "ok": bool(r.success),
+                  "spare": runtime.spare_cores(),
                   "again": runtime.pin_search()}))
 """
 
@@ -40,7 +38,7 @@ def test_the_search_keeps_one_core_and_the_inference_worker_gets_the_others():
     allowed = sorted(os.sched_getaffinity(0))
     d = _run(PIN_THEN_PLAN)
     assert d["msg"] == f"search on core {allowed[0]}, inference on {allowed[1:]}"
-    assert d["main"] == [allowed[0]] and d["spare"] == allowed[1:] and d["ok"]
+    assert d["main"] == [allowed[0]] and d["spare"] == allowed[1:]
     assert d["worker"] == allowed[1:]           # Guide's inference thread moved off the search's core
     assert d["again"] == "already pinned: " + d["msg"]
 
@@ -56,3 +54,10 @@ def test_pinning_is_refused_once_jax_started_and_can_be_turned_off():
                "print(json.dumps({'msg': runtime.pin_search(), 'cores': sorted(os.sched_getaffinity(0))}))",
                NHASTAR_PIN="0")
     assert off == {"msg": "not pinned (NHASTAR_PIN=0)", "cores": allowed}
+
+
+def test_a_pool_worker_plans_on_the_core_of_its_index():
+    allowed = sorted(os.sched_getaffinity(0))
+    d = _run("import json, os\nfrom nhastar_jax import runtime\nruntime.pin_worker(%d)\n"
+             "print(json.dumps(sorted(os.sched_getaffinity(0))))" % (len(allowed) + 1))
+    assert d == [allowed[(len(allowed) + 1) % len(allowed)]]
