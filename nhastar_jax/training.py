@@ -428,9 +428,10 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
         f"* Loss: {rec}, {m.rec_reduction} over pixels, + {m.beta} x KL{fb}; target: "
         f"{'one expert path per step' if t.target == 'single' else 'the union of the expert paths'}"
         f"{f', soft with sigma {t.target_sigma_m} m' if t.target_sigma_m > 0 else ', binary trace'}.",
-        f"* Training: seed {t.seed}, {len(hist)} epochs of batch {t.batch_size}, Adam lr "
-        f"{t.learning_rate}, mirror augmentation {t.flip_augment}; {wall / 60:.1f} min on this "
-        f"machine ({wall / max(1, len(hist)):.0f} s per epoch).",
+        f"* Training: seed {t.seed}, batch {t.batch_size}, Adam lr {t.learning_rate}, mirror "
+        f"augmentation {t.flip_augment}; {len(hist)} epochs up to the exported checkpoint (the "
+        f"run may have gone on past it, see the workdir's history.json), {wall / 60:.1f} min on "
+        f"this machine ({wall / max(1, len(hist)):.0f} s per epoch).",
         f"* Selected: epoch {epoch}, {rule}. Measured again at export against the conventional "
         f"planner's path (trajectory 0): validation loss {val['val_loss']:.5g} (reconstruction "
         f"{val['val_rec']:.5g}, KL {val['val_kl']:.4g}), reconstruction of maps decoded from the "
