@@ -66,9 +66,15 @@ def holonomic_map(blocked: np.ndarray | jax.Array, origin_xy, cell_m: float, goa
     row, col, _ = geometry.pixel_index(np.asarray(goal_xy, np.float64)[:2], np.asarray(origin_xy, np.float64),
                                        cell_m, np.shape(blocked))
     row, col = int(row), int(col)
-    blocked = jnp.asarray(blocked).at[row, col].set(False)
-    cost = _relax(blocked, jnp.array([row, col]), jnp.float32(cell_m))
-    return HoloMap(cost=cost, origin_xy=jnp.asarray(origin_xy, jnp.float32), cell_m=float(cell_m))
+    blocked = np.array(blocked, dtype=bool)            # host arrays in, one transfer each
+    blocked[row, col] = False
+    cost = _relax(blocked, np.array([row, col], np.int32), np.float32(cell_m))
+    return HoloMap(cost=cost, origin_xy=_origin(*map(float, np.asarray(origin_xy)[:2])), cell_m=float(cell_m))
+
+
+@functools.lru_cache(maxsize=256)
+def _origin(x: float, y: float) -> jax.Array:
+    return jnp.asarray([x, y], jnp.float32)
 
 
 #: An 8-connected grid path is at most this factor longer than the straight line it follows

@@ -207,20 +207,36 @@ def _prefixes(k: StepConsts, node: NodeInput, succ, free, m: int):
     return succ._replace(pose=pose, cost=cost, valid=ok), length.astype(jnp.float32)
 
 
+@functools.lru_cache(maxsize=4096)
+def device_f32(*values: float) -> jax.Array:
+    """A float32 device scalar (one value) or vector, made once per distinct value: making one
+    costs ~30-45 us of dispatch, and a plan needs about twenty (weights, knobs, the goal)."""
+    return jnp.float32(values[0]) if len(values) == 1 else jnp.asarray(values, jnp.float32)
+
+
+def _device_costs(costs):
+    return jax.tree_util.tree_map(lambda v: device_f32(float(v)), costs)
+
+
 def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | None,
             tight: bool = False) -> StepConsts:
     sc = problem.scenario
     if guidance is not None:
         dmap = jnp.asarray(guidance.dmap, jnp.float32)
-        tau, prob = jnp.float32(guidance.threshold), jnp.float32(guidance.prob)
-        boost = jnp.float32(guidance.heuristic_boost)
+        tau, prob = device_f32(float(guidance.threshold)), device_f32(float(guidance.prob))
+        boost = device_f32(float(guidance.heuristic_boost))
     else:
-        dmap = jnp.ones((1, 1), jnp.float32)
-        tau, prob, boost = jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0)
-    return StepConsts(problem.prims, problem.grid, hmap, rs_table(), jnp.asarray(sc.goal, jnp.float32),
-                      jax.tree_util.tree_map(jnp.float32, config.costs),
-                      jnp.float32(config.search.heuristic_weight), dmap, tau, prob, boost,
+        dmap = _no_map()
+        tau = prob = boost = device_f32(0.0)
+    return StepConsts(problem.prims, problem.grid, hmap, rs_table(), device_f32(*map(float, sc.goal)),
+                      _device_costs(config.costs), device_f32(float(config.search.heuristic_weight)),
+                      dmap, tau, prob, boost,
                       problem.footprint if tight else None)    # its shapes vary by map: only when used
+
+
+@functools.lru_cache(maxsize=1)
+def _no_map() -> jax.Array:
+    return jnp.ones((1, 1), jnp.float32)
 
 
 def _step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False):
@@ -246,9 +262,8 @@ def _shot_for(problem: Problem, config: PlannerConfig, tight: bool = False):
     s, v = config.search, problem.vehicle
     fn = analytic.make_shot(v.min_turn_radius_m, v.max_steer_rad, config.motion.substep_m,
                             s.analytic_paths, s.analytic_max_m, tight)
-    consts = analytic.ShotConsts(problem.prims, problem.grid, jnp.asarray(problem.scenario.goal, jnp.float32),
-                                 jax.tree_util.tree_map(jnp.float32, config.costs),
-                                 problem.footprint if tight else None)
+    consts = analytic.ShotConsts(problem.prims, problem.grid, device_f32(*map(float, problem.scenario.goal)),
+                                 _device_costs(config.costs), problem.footprint if tight else None)
     return lambda pose, prev_dir, prev_steer: analytic.shot_jax(
         fn, consts, v.min_turn_radius_m, config.motion.substep_m, pose, prev_dir, prev_steer)
 
@@ -446,7 +461,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 and reason == "open list exhausted":
             # go on unguided: prune nothing from now on (tau 0, same shapes, no recompile)
             # and push what pruning removed, where it is still the cheapest way into its cell
-            consts = consts._replace(tau=jnp.float32(0.0))
+            consts = consts._replace(tau=device_f32(0.0))
             early, restored = False, 0
             for f, pose, g2, parent, d, st, c, hr, ln in deferred:
                 if closed[c] or g2 >= best_g[c]:
