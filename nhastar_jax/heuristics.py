@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from nhastar_jax import geometry, reeds_shepp, schema
+from nhastar_jax import geometry, reeds_shepp, runtime, schema
 
 _NEIGHBOURS = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0)]
 
@@ -69,12 +69,8 @@ def holonomic_map(blocked: np.ndarray | jax.Array, origin_xy, cell_m: float, goa
     blocked = np.array(blocked, dtype=bool)            # host arrays in, one transfer each
     blocked[row, col] = False
     cost = _relax(blocked, np.array([row, col], np.int32), np.float32(cell_m))
-    return HoloMap(cost=cost, origin_xy=_origin(*map(float, np.asarray(origin_xy)[:2])), cell_m=float(cell_m))
-
-
-@functools.lru_cache(maxsize=256)
-def _origin(x: float, y: float) -> jax.Array:
-    return jnp.asarray([x, y], jnp.float32)
+    return HoloMap(cost=cost, origin_xy=runtime.device_f32(*map(float, np.asarray(origin_xy)[:2])),
+                   cell_m=float(cell_m))
 
 
 #: An 8-connected grid path is at most this factor longer than the straight line it follows

@@ -14,9 +14,13 @@ to them (`pin_inference_thread`), so the overlapped network runs beside the sear
 taking turns with it. Scripts that plan call `pin_search` first; training does not (its large
 convolutions do use the pool). Set NHASTAR_PIN=0 to leave the affinity alone; the library
 never pins on import.
+
+`device_f32` is the other half of a small call's cost: a device constant made once per value
+instead of once per plan (making one costs ~30-45 us of dispatch).
 """
 from __future__ import annotations
 
+import functools
 import os
 
 _state = {"search": None, "spare": None}
@@ -30,23 +34,35 @@ def _backend_started() -> bool:
         return True
 
 
+def _why_not(allowed: list[int]) -> str | None:
+    """Why this process cannot pin now (None: it can)."""
+    if os.environ.get("NHASTAR_PIN", "1") == "0":
+        return "NHASTAR_PIN=0"
+    if len(allowed) < 2:
+        return "one core"
+    if _backend_started():
+        return "JAX's CPU backend had already started"
+    return None
+
+
+def _allowed() -> list[int]:
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_setaffinity") else []
+
+
 def pin_search(core: int | None = None) -> str:
     """Put the calling thread (and the threads it starts, XLA's included) on one core.
 
     Call it before the first JAX computation. `core` defaults to the lowest core the process
     may use. Returns what happened, in words (scripts print nothing on success).
     """
-    if os.environ.get("NHASTAR_PIN", "1") == "0":
-        return "not pinned (NHASTAR_PIN=0)"
     if not hasattr(os, "sched_setaffinity"):
         return "not pinned (no CPU affinity on this platform)"
     if _state["search"] is not None:
         return f"already pinned: search on core {_state['search']}, inference on {_state['spare']}"
-    allowed = sorted(os.sched_getaffinity(0))
-    if len(allowed) < 2:
-        return "not pinned (one core)"
-    if _backend_started():
-        return "not pinned (JAX's CPU backend had already started)"
+    allowed = _allowed()
+    why = _why_not(allowed)
+    if why:
+        return f"not pinned ({why})"
     core = allowed[0] if core is None else core
     if core not in allowed:
         raise ValueError(f"core {core} is not one of the process's cores {allowed}")
@@ -71,8 +87,14 @@ def pin_inference_thread() -> None:
 def pin_worker(index: int) -> None:
     """Pin a worker process of a pool to core `index` mod the cores it may use, before it
     imports JAX (dataset generation: each worker plans alone on its core)."""
-    if os.environ.get("NHASTAR_PIN", "1") == "0" or not hasattr(os, "sched_setaffinity"):
-        return
-    allowed = sorted(os.sched_getaffinity(0))
-    if len(allowed) > 1 and not _backend_started():
+    allowed = _allowed()
+    if allowed and _why_not(allowed) is None:
         os.sched_setaffinity(0, {allowed[index % len(allowed)]})
+
+
+@functools.lru_cache(maxsize=4096)
+def device_f32(*values: float):
+    """A float32 device scalar (one value) or vector, made once per distinct tuple of values;
+    a plan needs about twenty (weights, knobs, the goal, the heuristic map's origin)."""
+    import jax.numpy as jnp
+    return jnp.float32(values[0]) if len(values) == 1 else jnp.asarray(values, jnp.float32)

@@ -35,6 +35,7 @@ from nhastar_jax.problem import (
     prepare,
     validate_query,
 )
+from nhastar_jax.runtime import device_f32
 
 __all__ = ["PlannerConfig", "SearchConfig", "PlanningError", "Problem", "prepare", "plan",
            "PlanResult", "NodeInput", "Expansion", "StepConsts", "make_step"]
@@ -205,13 +206,6 @@ def _prefixes(k: StepConsts, node: NodeInput, succ, free, m: int):
                         k.prims.max_steer_rad)
     ok = (n_use >= m) & jnp.all(jnp.isfinite(node.pose))
     return succ._replace(pose=pose, cost=cost, valid=ok), length.astype(jnp.float32)
-
-
-@functools.lru_cache(maxsize=4096)
-def device_f32(*values: float) -> jax.Array:
-    """A float32 device scalar (one value) or vector, made once per distinct value: making one
-    costs ~30-45 us of dispatch, and a plan needs about twenty (weights, knobs, the goal)."""
-    return jnp.float32(values[0]) if len(values) == 1 else jnp.asarray(values, jnp.float32)
 
 
 def _device_costs(costs):
