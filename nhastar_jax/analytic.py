@@ -212,7 +212,12 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
                 hi = jnp.clip(lo + 1, 0, n_samples)
                 around = jnp.take_along_axis(ex0, lo, -1) & jnp.take_along_axis(ex0, hi, -1)
                 return free | jnp.concatenate([ex, around], axis=-1)
-            free = jax.lax.cond(jnp.all(free), lambda: free, with_exact)
+            # Needed only for a word the cover rejects that its cheap part does not already
+            # refute (a sample the cover rejects whose centre is in a polygon or whose corner is
+            # off the map fails the exact test too): else the verdicts are the same without it.
+            dead = jnp.any(~free[:, :n_samples] & exact.surely_blocked(k.footprint, poses[:, :n_samples]), -1)
+            needed = jnp.any(~jnp.all(free, -1) & ~dead)
+            free = jax.lax.cond(needed, with_exact, lambda: free)
         free = free.all(-1)
         end_err = jnp.hypot(ends[0] - k.goal[0], ends[1] - k.goal[1])
         end_yaw = jnp.abs(jnp.mod(ends[2] - k.goal[2] + jnp.pi, 2 * jnp.pi) - jnp.pi)

@@ -77,38 +77,53 @@ def make_footprint(obstacles, polylines, inside: np.ndarray, origin_xy, size_xy,
 
 
 def poses_clear(fp: Footprint, poses: jax.Array, clearance_m: float | None = None) -> jax.Array:
-    """(..., 3) rear-axle poses -> (...) bool: the rectangle grown by the clearance is clear."""
-    d = fp.clearance_m if clearance_m is None else clearance_m
-    lo_u, hi_u, lo_v, hi_v = -fp.rear_m - d, fp.front_m + d, -fp.half_width_m - d, fp.half_width_m + d
-    x, y, th = poses[..., 0, None], poses[..., 1, None], poses[..., 2, None]
-    c, s = jnp.cos(th), jnp.sin(th)
+    """(..., 3) rear-axle poses -> (...) bool: the rectangle grown by the clearance is clear.
 
-    def local(p):                                                       # (E, 2) -> (..., E)
-        dx, dy = p[:, 0] - x, p[:, 1] - y
-        return c * dx + s * dy, -s * dx + c * dy
-    ua, va = local(fp.a)
-    ub, vb = local(fp.b)
-    sep_u = (jnp.maximum(ua, ub) < lo_u) | (jnp.minimum(ua, ub) > hi_u)
-    sep_v = (jnp.maximum(va, vb) < lo_v) | (jnp.minimum(va, vb) > hi_v)
-    nu, nv = va - vb, ub - ua                                           # the edge's normal
-    edge_p = nu * ua + nv * va
-    cp = jnp.stack([nu * cu + nv * cv for cu in (lo_u, hi_u) for cv in (lo_v, hi_v)], axis=-1)
-    sep_n = (cp.max(-1) < edge_p) | (cp.min(-1) > edge_p)
-    no_edge = jnp.all(sep_u | sep_v | sep_n, axis=-1)
-    # corners inside the map
-    cu = jnp.array([lo_u, hi_u, hi_u, lo_u])
-    cv = jnp.array([lo_v, lo_v, hi_v, hi_v])
-    px, py = x + c * cu - s * cv, y + s * cu + c * cv                   # (..., 4)
+    Separating axes in the body frame, about the rectangle's centre (half-sizes hu, hv): an
+    edge with midpoint m and vector e misses the rectangle iff |m_u| > hu + |e_u| / 2, or
+    |m_v| > hv + |e_v| / 2, or, on the edge's normal, |e_v m_u - e_u m_v| > hu |e_v| + hv |e_u|.
+    Written this way (no corner projections) XLA fuses the (poses x edges) work into one loop.
+    """
+    d = fp.clearance_m if clearance_m is None else clearance_m
+    hu, hv = 0.5 * (fp.front_m + fp.rear_m) + d, fp.half_width_m + d
+    centre_u = 0.5 * (fp.front_m - fp.rear_m)                           # the centre is on the axis
+    c, s = jnp.cos(poses[..., 2]), jnp.sin(poses[..., 2])
+    cx, cy = poses[..., 0] + c * centre_u, poses[..., 1] + s * centre_u
+    mid, e = 0.5 * (fp.a + fp.b), fp.b - fp.a                           # (E, 2)
+    c_, s_ = c[..., None], s[..., None]
+    dx, dy = mid[:, 0] - cx[..., None], mid[:, 1] - cy[..., None]       # (..., E)
+    mu, mv = c_ * dx + s_ * dy, c_ * dy - s_ * dx                       # midpoint, body frame
+    eu, ev = c_ * e[:, 0] + s_ * e[:, 1], c_ * e[:, 1] - s_ * e[:, 0]   # edge vector, body frame
+    aeu, aev = jnp.abs(eu), jnp.abs(ev)
+    no_edge = jnp.all((jnp.abs(mu) > hu + 0.5 * aeu) | (jnp.abs(mv) > hv + 0.5 * aev)
+                      | (jnp.abs(ev * mu - eu * mv) > hu * aev + hv * aeu), axis=-1)
+    return no_edge & _inside_map_and_free_centre(fp, cx, cy, c, s, hu, hv, poses)
+
+
+def _inside_map_and_free_centre(fp: Footprint, cx, cy, c, s, hu, hv, poses):
+    """The grown rectangle (centre cx, cy; half-sizes hu, hv) lies in the map, its centre pixel
+    is not inside a polygon, and the pose is finite."""
+    c_, s_ = c[..., None], s[..., None]
+    cu = jnp.array([-hu, hu, hu, -hu])
+    cv = jnp.array([-hv, -hv, hv, hv])
+    px, py = cx[..., None] + c_ * cu - s_ * cv, cy[..., None] + s_ * cu + c_ * cv   # (..., 4)
     in_map = jnp.all((px >= fp.origin_xy[0]) & (px <= fp.upper_xy[0]) &
                      (py >= fp.origin_xy[1]) & (py <= fp.upper_xy[1]), axis=-1)
-    # centre not inside a polygon
-    centre_u = 0.5 * (fp.front_m - fp.rear_m)                           # the centre is on the axis
-    cx, cy = poses[..., 0] + c[..., 0] * centre_u, poses[..., 1] + s[..., 0] * centre_u
     row, col, _ = geometry.pixel_index(jnp.stack([cx, cy], -1), fp.origin_xy, fp.resolution_m,
                                        fp.inside.shape, jnp)
-    outside_obstacles = ~fp.inside[row, col]
     finite = jnp.all(jnp.isfinite(poses), axis=-1)
-    return no_edge & in_map & outside_obstacles & finite
+    return in_map & ~fp.inside[row, col] & finite
+
+
+def surely_blocked(fp: Footprint, poses: jax.Array, clearance_m: float | None = None) -> jax.Array:
+    """(..., 3) -> (...) bool: poses `poses_clear` certainly refuses, by its cheap parts alone
+    (a grown corner off the map, the centre inside a polygon, not finite): no edge is tested."""
+    d = fp.clearance_m if clearance_m is None else clearance_m
+    hu, hv = 0.5 * (fp.front_m + fp.rear_m) + d, fp.half_width_m + d
+    centre_u = 0.5 * (fp.front_m - fp.rear_m)
+    c, s = jnp.cos(poses[..., 2]), jnp.sin(poses[..., 2])
+    cx, cy = poses[..., 0] + c * centre_u, poses[..., 1] + s * centre_u
+    return ~_inside_map_and_free_centre(fp, cx, cy, c, s, hu, hv, poses)
 
 
 #: Edges the local exact test keeps (the nearest ones to a node); a multiple of 16.

@@ -312,6 +312,9 @@ def test_exact_footprint_test_agrees_with_shapely():
             assert gap < 1e-3, (pose, ok, truth, gap)
             disagree += 1
     assert got.sum() > 300 and disagree <= 3
+    # its cheap part (what lets the shot skip the edge test): only poses the full test refuses
+    surely = np.asarray(exact.surely_blocked(fp, jnp.asarray(poses, jnp.float32), d))
+    assert not np.any(surely & got) and 100 < surely.sum() < (~got).sum()
 
 
 def test_the_local_exact_test_equals_the_full_one():
