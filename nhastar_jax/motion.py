@@ -352,8 +352,14 @@ def make_grid(distance_m: np.ndarray, origin_xy, resolution_m: float,
 
 def points_free(grid: Grid, xy: jax.Array) -> jax.Array:
     """(..., 2) disc centres -> (...,) bool: inside the map, finite and clear."""
+    return points_free_xy(grid, xy[..., 0], xy[..., 1])
+
+
+def points_free_xy(grid: Grid, x: jax.Array, y: jax.Array) -> jax.Array:
+    """`points_free` of disc centres given as separate x and y arrays (the same verdicts;
+    XLA:CPU vectorises it, see `geometry.pixel_index_xy`)."""
     h, w = grid.free.shape
-    row, col, inside = geometry.pixel_index(xy, grid.origin_xy, grid.resolution_m, (h, w), jnp)
+    row, col, inside = geometry.pixel_index_xy(x, y, grid.origin_xy, grid.resolution_m, (h, w), jnp)
     return inside & grid.free.reshape(-1)[row * w + col]
 
 
@@ -363,16 +369,17 @@ def _cos_sin(theta: jax.Array):
     return jax.lax.optimization_barrier((jnp.cos(theta), jnp.sin(theta)))
 
 
-def _to_world(pose: jax.Array, local_xy: jax.Array) -> jax.Array:
+def _to_world(pose: jax.Array, local_xy: jax.Array):
+    """Local points (..., 2) of a pose's frame -> world x, y (...) as two arrays."""
     c, s = _cos_sin(pose[2])
     x = pose[0] + c * local_xy[..., 0] - s * local_xy[..., 1]
     y = pose[1] + s * local_xy[..., 0] + c * local_xy[..., 1]
-    return jnp.stack([x, y], axis=-1)
+    return x, y
 
 
 def pose_free(prims: Primitives, grid: Grid, pose: jax.Array) -> jax.Array:
     """Single pose (3,) -> scalar bool, True when the whole body is provably clear."""
-    return jnp.all(points_free(grid, _to_world(pose, prims.body_discs)))
+    return jnp.all(points_free_xy(grid, *_to_world(pose, prims.body_discs)))
 
 
 def many_poses_free(prims: Primitives, grid: Grid, poses: jax.Array) -> jax.Array:
@@ -380,8 +387,8 @@ def many_poses_free(prims: Primitives, grid: Grid, poses: jax.Array) -> jax.Arra
     broadcasting (no per-pose barrier: here every cos/sin is needed once anyway)."""
     c, s = jnp.cos(poses[..., 2])[..., None], jnp.sin(poses[..., 2])[..., None]
     bx, by = prims.body_discs[:, 0], prims.body_discs[:, 1]
-    xy = jnp.stack([poses[..., 0, None] + c * bx - s * by, poses[..., 1, None] + s * bx + c * by], -1)
-    return jnp.all(points_free(grid, xy), axis=-1)
+    return jnp.all(points_free_xy(grid, poses[..., 0, None] + c * bx - s * by,
+                                  poses[..., 1, None] + s * bx + c * by), axis=-1)
 
 
 poses_free = jax.jit(many_poses_free)
@@ -436,8 +443,8 @@ def expand_subposes(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: ja
     y = pose[1] + s * lp[..., 0] + c * lp[..., 1]
     th = jnp.mod(pose[2] + lp[..., 2] + jnp.pi, 2.0 * jnp.pi) - jnp.pi
     path = jnp.stack([x, y, th], axis=-1)
-    discs = _to_world(pose, prims.local_discs)                       # (A, K, D, 2)
-    sub = points_free(grid, discs).all(axis=-1) & jnp.all(jnp.isfinite(pose))   # (A, K)
+    dx, dy = _to_world(pose, prims.local_discs)                      # (A, K, D) each
+    sub = points_free_xy(grid, dx, dy).all(axis=-1) & jnp.all(jnp.isfinite(pose))   # (A, K)
     cost = step_costs(prims, costs, prev_dir, prev_steer)
     return Successors(pose=path[:, -1], path=path, cost=cost, valid=sub.all(axis=-1)), sub
 

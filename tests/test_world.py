@@ -156,3 +156,41 @@ def test_bad_polylines_and_points_are_named(tmp_path):
         p.write_text(json.dumps({**d, key: val}))
         with pytest.raises(world.ScenarioError, match=re.escape(needle)):
             world.load_scenario(p)
+
+
+def test_pixel_index_is_the_documented_mapping_in_numpy_and_jax():
+    """Row i covers y in [oy + i res, oy + (i + 1) res): checked against integer arithmetic on
+    points at pixel corners, centres, off the map and non-finite, in NumPy and jitted JAX (the
+    x/y-apart form the collision check uses gives the same indices)."""
+    import jax
+    import jax.numpy as jnp
+
+    from nhastar_jax import geometry, motion
+    h, w, res, origin = 7, 11, 0.25, np.array([-1.0, 2.0])
+    i, j = np.meshgrid(np.arange(-2, h + 2), np.arange(-2, w + 2), indexing="ij")
+    frac = np.array([0.0, 0.5, 0.999])
+    rows, cols, xs, ys = [], [], [], []
+    for f in frac:
+        xs.append(origin[0] + (j + f) * res)
+        ys.append(origin[1] + (i + f) * res)
+        rows.append(i)
+        cols.append(j)
+    x, y = np.concatenate(xs).ravel(), np.concatenate(ys).ravel()
+    row, col = np.concatenate(rows).ravel(), np.concatenate(cols).ravel()
+    x = np.r_[x, np.nan, 0.0, np.inf, -np.inf]
+    y = np.r_[y, 3.0, np.nan, 3.0, 3.0]
+    row, col = np.r_[row, -1, -1, -1, -1], np.r_[col, -1, -1, -1, -1]
+    inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    want = (np.clip(row, 0, h - 1), np.clip(col, 0, w - 1), inside)
+    xy = np.stack([x, y], -1)
+    for got in (geometry.pixel_index(xy, origin, res, (h, w)),
+                jax.jit(lambda p: geometry.pixel_index(p, jnp.asarray(origin, jnp.float32), res, (h, w), jnp))(
+                    jnp.asarray(xy, jnp.float32))):
+        for g, e in zip(got, want):
+            np.testing.assert_array_equal(np.asarray(g), e)
+    free = np.random.default_rng(0).random((h, w)) > 0.5
+    grid = motion.Grid(free=jnp.asarray(free), origin_xy=jnp.asarray(origin, jnp.float32), resolution_m=res)
+    pts = jnp.asarray(xy, jnp.float32)
+    got = np.asarray(jax.jit(motion.points_free)(grid, pts))
+    np.testing.assert_array_equal(got, inside & free[want[0], want[1]])
+    np.testing.assert_array_equal(np.asarray(jax.jit(motion.points_free_xy)(grid, pts[:, 0], pts[:, 1])), got)
