@@ -31,7 +31,8 @@ def main(argv=None):
     def poses(n):
         return np.c_[rng.uniform(3, 22, n), rng.uniform(3, 9, n), rng.uniform(-3.1, 3.1, n)].astype(np.float32)
 
-    costs = jax.tree_util.tree_map(np.float32, exp.costs)
+    # the cost weights live on the device, made once per query as the search makes them
+    costs = jax.tree_util.tree_map(lambda v: jax.numpy.float32(v), exp.costs)
     one = poses(1)[0]
 
     def single():
