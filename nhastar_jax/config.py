@@ -263,6 +263,13 @@ class GuidanceConfig:
     heuristic_boost: a successor below tau that pruning keeps (the 1 - p that survive) gets its
       heuristic term w * h multiplied by 1 + this: kept, but searched later (0: Algorithm 2 as
       written). It makes the heuristic inadmissible off the map; the cost ratio measures it.
+    inference: where a query's inference runs. "inline" (the default): on the search's own
+      thread, when the first expansion that prunes needs the map (after the heuristic map and
+      the start's analytic shot; a query that shot solves never runs it); `wait_for_map` does
+      not apply. "thread": on a worker thread started with the query, beside the heuristic map
+      and the start's shot. Measured on validation-stream lots (README, Results), inline was
+      faster: the worker's inference took longer than the same call on the search's thread
+      (paper lot, K 4: 10.7 against 8.2 ms) and overlapped little.
     """
     threshold: float = 0.4
     prob: float = 0.8
@@ -272,6 +279,7 @@ class GuidanceConfig:
     refine_guided: bool = False
     resume_fallback: bool = False
     heuristic_boost: float = 0.0
+    inference: str = "inline"
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]
@@ -281,6 +289,8 @@ class GuidanceConfig:
             out.append(("num_samples", "must be at least 1"))
         if not self.temperature >= 0:
             out.append(("temperature", "must be >= 0"))
+        if self.inference not in ("thread", "inline"):
+            out.append(("inference", "must be 'thread' or 'inline'"))
         return out
 
 

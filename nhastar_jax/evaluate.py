@@ -258,8 +258,13 @@ def benchmark_groups(exp: Experiment, tpcap_exp: Experiment, n_random: int, seed
     return groups
 
 
-def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progress: bool = True) -> dict:
-    """Every case of every group, conventional (or neural with `guide`): rows and aggregates."""
+def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progress: bool = True,
+                  repeats: int = 1) -> dict:
+    """Every case of every group, conventional (or neural with `guide`): rows and aggregates.
+
+    With `repeats` > 1 each case is planned that many times (the same seed, so the same search)
+    and its row is the run of median time, with every run's time in `times_s`.
+    """
     from tqdm.auto import tqdm
     out = {}
     with tqdm(total=sum(len(v) for v in groups.values()), desc="benchmark", disable=not progress) as bar:
@@ -267,8 +272,11 @@ def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progr
             rows = []
             for sc, cfg in cases:
                 pr = problem.prepare(sc, cfg)
-                row = neural_run(pr, cfg, guide, seed) if guide is not None else run(pr, cfg, None, seed)
-                rows.append(strip(row))
+                runs = sorted((neural_run(pr, cfg, guide, seed) if guide is not None else run(pr, cfg, None, seed)
+                               for _ in range(repeats)), key=lambda r: r["time_s"])
+                row = strip(runs[(len(runs) - 1) // 2])
+                row["times_s"] = [r["time_s"] for r in runs]
+                rows.append(row)
                 bar.update(1)
             out[name] = {"rows": rows, "aggregate": aggregate(rows)}
     return out

@@ -59,6 +59,23 @@ def search_knobs(cfg: GuidanceConfig) -> dict:
                 heuristic_boost=cfg.heuristic_boost)
 
 
+class InlineMap(concurrent.futures.Future):
+    """A map made on the thread that first asks for it (`result`): GuidanceConfig.inference
+    "inline". Until then it is not `done`, like a running inference."""
+
+    def __init__(self, make):
+        super().__init__()
+        self._make = make
+
+    def result(self, timeout=None):
+        if not self.done():
+            try:
+                self.set_result(self._make())
+            except BaseException as e:           # re-raised below, as a worker's would be
+                self.set_exception(e)
+        return super().result(timeout)
+
+
 def map_ready(dmap) -> bool:
     """True if an overlapped inference's map is available without waiting."""
     return dmap.done() if isinstance(dmap, concurrent.futures.Future) else True
@@ -180,8 +197,9 @@ class Guide:
                      prob: float | None = None, problem=None, overlap: bool = False) -> Guidance | None:
         """Guidance for `sc`, or None where the map geometry is not the model's (run unguided).
 
-        With `overlap` the map is only dispatched (see `Guidance`): call this as the query
-        starts and plan at once.
+        With `overlap` the map is only dispatched (see `Guidance`), or with
+        `GuidanceConfig.inference` "inline" left for the search to make when it first needs
+        it: call this as the query starts and plan at once.
         """
         if not self.supports(sc):
             return None
@@ -190,9 +208,12 @@ class Guide:
         if overlap:
             self.warmup()
             t0 = time.perf_counter()
-            fut = self._pool().submit(lambda: np.asarray(self._dispatch(sc, problem, seed)))
-            return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0,
-                            wait_for_map=self.cfg.wait_for_map, **search_knobs(self.cfg))
+            make = lambda: np.asarray(self._dispatch(sc, problem, seed))      # noqa: E731
+            if self.cfg.inference == "inline":
+                return Guidance(dmap=InlineMap(make), threshold=tau, prob=p, inference_time_s=None,
+                                t_query=t0, wait_for_map=True, **search_knobs(self.cfg))
+            return Guidance(dmap=self._pool().submit(make), threshold=tau, prob=p, inference_time_s=None,
+                            t_query=t0, wait_for_map=self.cfg.wait_for_map, **search_knobs(self.cfg))
         dmap, t = self.distribution_map(sc, seed, problem)
         return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t, **search_knobs(self.cfg))
 

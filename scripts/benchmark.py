@@ -3,7 +3,8 @@
 
 Prints a per-group table and aggregates (success, time, nodes, expansions per second, path
 length, gear switches, validity under the independent checker); --json writes everything.
-Neural times include inference.
+Neural times include inference. Each case is planned --repeats times (the same search each
+time) and reported by its run of median time: single runs of millisecond plans are noisy.
 
 Example: python scripts/benchmark.py --planner hybrid --json bench.json
 """
@@ -13,6 +14,8 @@ from nhastar_jax import cli, config, evaluate, files, report
 
 COLS = ["case", "success", "valid", "time_s", "expanded", "open_list", "expansions_per_s",
         "length_m", "gear_switches"]
+#: The TPCAP cases with the most expansions (issue 10's loop figure), fixed before any run.
+BUSIEST_TPCAP = ("2", "3", "8", "10")
 
 
 def main(argv=None):
@@ -22,6 +25,7 @@ def main(argv=None):
     p.add_argument("--random", type=cli.nonneg_int, default=100, help="random lot scenarios")
     p.add_argument("--tpcap-dir", default=os.path.join(config.REPO, "..", "shared", "tpcap"))
     p.add_argument("--seed", type=cli.nonneg_int, default=0)
+    p.add_argument("--repeats", type=cli.pos_int, default=3, help="runs per case (the median is reported)")
     p.add_argument("--json")
     a = p.parse_args(argv)
     if a.json:
@@ -32,12 +36,19 @@ def main(argv=None):
         from nhastar_jax import guidance
         guide = guidance.load_guide(guidance.checkpoint_for(exp.level.name))
     groups = evaluate.benchmark_groups(exp, config.load(config.TPCAP_CONFIG), a.random, a.seed, a.tpcap_dir)
-    res = evaluate.run_benchmark(groups, guide, a.seed)
+    res = evaluate.run_benchmark(groups, guide, a.seed, repeats=a.repeats)
     for name in ("fixed", "tpcap"):
         if res[name]["rows"]:
             print(f"\n{name}:")
             print(report.table(res[name]["rows"], COLS))
-    agg = [{"group": k, **v["aggregate"]} for k, v in res.items()]
+    # the issue's loop figure: the TPCAP cases with the most expansions, per second of plan time
+    busy = [r for r in res["tpcap"]["rows"] if r["case"].rsplit("Case", 1)[-1] in BUSIEST_TPCAP]
+    if busy:
+        res["tpcap_busiest"] = {"cases": [r["case"] for r in busy],
+                                "expansions_per_s_plan": sum(r["expanded"] for r in busy) / sum(r["time_s"] for r in busy)}
+        print(f"\nTPCAP cases {', '.join(BUSIEST_TPCAP)}: "
+              f"{res['tpcap_busiest']['expansions_per_s_plan']:,.0f} expansions per second of plan time")
+    agg = [{"group": k, **v["aggregate"]} for k, v in res.items() if "aggregate" in v]
     print("\naggregate:")
     print(report.table(agg, list(agg[0])))
     if a.json:

@@ -203,6 +203,41 @@ def test_a_query_the_start_shot_solves_never_waits_for_the_map(config):
     assert r.success and r.expanded_nodes == 1 and r.inference_wait_s == 0.0 and r.time_s < 0.3
 
 
+def test_inline_inference_runs_once_when_the_search_first_prunes(fixed_problems, config):
+    """GuidanceConfig.inference "inline": the map is made on the search's thread at its first
+    pruning expansion, once; the plan is timed from the query and prunes as with a ready map;
+    a query the start's shot solves never makes it."""
+    import time
+    pr = fixed_problems[2]
+    search.prewarm(pr, config, guided=True)
+    ref = search.plan(pr, config, guidance=guidance.Guidance(dmap=_half_map(18.5), threshold=0.5, prob=1.0),
+                      fallback=False)
+    calls = []
+
+    def make():
+        calls.append(1)
+        time.sleep(0.05)
+        return _half_map(18.5)
+    t_query = time.perf_counter()
+    r = search.plan(pr, config, guidance=guidance.Guidance(dmap=guidance.InlineMap(make), threshold=0.5,
+                                                           prob=1.0, inference_time_s=None, t_query=t_query),
+                    fallback=False)
+    wall = time.perf_counter() - t_query
+    assert calls == [1] and r.time_s == pytest.approx(wall, abs=0.01) and r.inference_time_s >= 0.05
+    assert r.open_list_nodes == ref.open_list_nodes and r.pruned_successors == ref.pruned_successors
+    np.testing.assert_array_equal(r.path, ref.path)
+    sc = world.load_fixed_scenario(1)
+    near = search.prepare(dataclasses.replace(sc, start=sc.goal + np.array([0.0, -6.0, 0.0])), config)
+    search.prewarm(near, config, guided=True)
+    calls.clear()
+    r = search.plan(near, config, guidance=guidance.Guidance(dmap=guidance.InlineMap(make), threshold=0.5,
+                                                             prob=1.0, inference_time_s=None,
+                                                             t_query=time.perf_counter()))
+    assert r.success and r.expanded_nodes == 1 and calls == []
+    assert ("inference", "must be 'thread' or 'inline'") in \
+        dataclasses.replace(guidance.GuidanceConfig(), inference="gpu").problems()
+
+
 def test_random_pruning_is_deterministic_per_seed(fixed_problems, config):
     pr = fixed_problems[2]
     half = np.zeros((150, 250), np.float32)
