@@ -53,8 +53,9 @@ def neural_run(pr: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int 
     does not know the map, flagged `unsupported`); `kw` overrides threshold / prob."""
     if guide.supports(pr.scenario):
         search.prewarm(pr, cfg, guided=True)       # compile before the query's clock starts
-    # the query: its inference is dispatched and overlaps the heuristic map; the time is
-    # the wall time from here to the path (search.plan)
+    # the query: its inference is left for the search's first pruning expansion (inline) or
+    # dispatched to a worker thread (guidance.inference); the time is the wall time from
+    # here to the path (search.plan)
     g = guide.guidance_for(pr.scenario, seed=seed, problem=pr, overlap=True, **kw)
     row = run(pr, cfg, g, seed)
     row["unsupported"] = g is None

@@ -27,10 +27,10 @@ PAPER_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae_paper")
 class Guidance:
     """Algorithm 2's pruning inputs: a distribution map on the scenario grid, tau and p.
 
-    An overlapped inference carries `t_query` (the `time.perf_counter()` of the query) and a
-    map that may still be computing: a `concurrent.futures.Future` of it (the inference runs
-    on a worker thread; XLA releases the GIL, so on two cores it truly runs beside the search's
-    heuristic map) or a jax.Array still in flight. The search awaits it (`ready_map`) only at
+    A query's pending inference carries `t_query` (the `time.perf_counter()` of the query) and
+    a map not made yet: a `concurrent.futures.Future` of it, either an `InlineMap` (made on the
+    search's thread when first asked for) or a worker thread's (GuidanceConfig.inference
+    "thread": it runs beside the search's heuristic map), or a jax.Array still in flight. The search awaits it (`ready_map`) only at
     its first expansion that prunes (or, with `wait_for_map` False, not at all: it prunes
     once the map is there) and reports the wall time from `t_query`. Otherwise the map is
     ready and `inference_time_s` is what making it took.

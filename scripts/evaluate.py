@@ -3,7 +3,8 @@
 quality on the dataset's test split, draw the figures; for each model given.
 
 Neural times always include the inference (the wall time from the query to the path; the
-inference overlaps the heuristic map); JIT compilation happens before timing. Held-out
+inference runs where guidance.inference says: inline at the first pruning expansion, or on a
+worker thread beside the heuristic map); JIT compilation happens before timing. Held-out
 scenarios come from a seed stream no dataset run can produce, half of them with uniformly
 random start headings (the training data has 0 and 180 deg only). Map quality needs the
 dataset (--data): the recall of the conventional planner's path by the map above tau, and the

@@ -45,8 +45,8 @@ def main(argv=None):
         else:
             guide.warmup()
             search.prewarm(prob, cfg, guided=True)       # compile before the query's clock
-            # the query: the map is dispatched and overlaps the heuristic; the reported
-            # time is the wall time from here to the path
+            # the query: the map is made inline at the first pruning expansion (or on a
+            # worker thread, guidance.inference); the reported time is from here to the path
             guidance = guide.guidance_for(sc, seed=a.seed, problem=prob, overlap=True)
     r = search.plan(prob, cfg, guidance=guidance, seed=a.seed)
     report_ = checker.check_path(sc, r.path) if r.success else None
