@@ -84,11 +84,7 @@ def poses_clear(fp: Footprint, poses: jax.Array, clearance_m: float | None = Non
     |m_v| > hv + |e_v| / 2, or, on the edge's normal, |e_v m_u - e_u m_v| > hu |e_v| + hv |e_u|.
     Written this way (no corner projections) XLA fuses the (poses x edges) work into one loop.
     """
-    d = fp.clearance_m if clearance_m is None else clearance_m
-    hu, hv = 0.5 * (fp.front_m + fp.rear_m) + d, fp.half_width_m + d
-    centre_u = 0.5 * (fp.front_m - fp.rear_m)                           # the centre is on the axis
-    c, s = jnp.cos(poses[..., 2]), jnp.sin(poses[..., 2])
-    cx, cy = poses[..., 0] + c * centre_u, poses[..., 1] + s * centre_u
+    hu, hv, cx, cy, c, s = _grown_rectangle(fp, poses, clearance_m)
     mid, e = 0.5 * (fp.a + fp.b), fp.b - fp.a                           # (E, 2)
     c_, s_ = c[..., None], s[..., None]
     dx, dy = mid[:, 0] - cx[..., None], mid[:, 1] - cy[..., None]       # (..., E)
@@ -100,6 +96,16 @@ def poses_clear(fp: Footprint, poses: jax.Array, clearance_m: float | None = Non
     return no_edge & _inside_map_and_free_centre(fp, cx, cy, c, s, hu, hv, poses)
 
 
+def _grown_rectangle(fp: Footprint, poses, clearance_m: float | None):
+    """Half-sizes (hu, hv) of the body rectangle grown by the clearance, and per pose its centre
+    (cx, cy) and heading's cos, sin."""
+    d = fp.clearance_m if clearance_m is None else clearance_m
+    hu, hv = 0.5 * (fp.front_m + fp.rear_m) + d, fp.half_width_m + d
+    centre_u = 0.5 * (fp.front_m - fp.rear_m)                           # the centre is on the axis
+    c, s = jnp.cos(poses[..., 2]), jnp.sin(poses[..., 2])
+    return hu, hv, poses[..., 0] + c * centre_u, poses[..., 1] + s * centre_u, c, s
+
+
 def _inside_map_and_free_centre(fp: Footprint, cx, cy, c, s, hu, hv, poses):
     """The grown rectangle (centre cx, cy; half-sizes hu, hv) lies in the map, its centre pixel
     is not inside a polygon, and the pose is finite."""
@@ -109,8 +115,7 @@ def _inside_map_and_free_centre(fp: Footprint, cx, cy, c, s, hu, hv, poses):
     px, py = cx[..., None] + c_ * cu - s_ * cv, cy[..., None] + s_ * cu + c_ * cv   # (..., 4)
     in_map = jnp.all((px >= fp.origin_xy[0]) & (px <= fp.upper_xy[0]) &
                      (py >= fp.origin_xy[1]) & (py <= fp.upper_xy[1]), axis=-1)
-    row, col, _ = geometry.pixel_index(jnp.stack([cx, cy], -1), fp.origin_xy, fp.resolution_m,
-                                       fp.inside.shape, jnp)
+    row, col, _ = geometry.pixel_index_xy(cx, cy, fp.origin_xy, fp.resolution_m, fp.inside.shape, jnp)
     finite = jnp.all(jnp.isfinite(poses), axis=-1)
     return in_map & ~fp.inside[row, col] & finite
 
@@ -118,11 +123,7 @@ def _inside_map_and_free_centre(fp: Footprint, cx, cy, c, s, hu, hv, poses):
 def surely_blocked(fp: Footprint, poses: jax.Array, clearance_m: float | None = None) -> jax.Array:
     """(..., 3) -> (...) bool: poses `poses_clear` certainly refuses, by its cheap parts alone
     (a grown corner off the map, the centre inside a polygon, not finite): no edge is tested."""
-    d = fp.clearance_m if clearance_m is None else clearance_m
-    hu, hv = 0.5 * (fp.front_m + fp.rear_m) + d, fp.half_width_m + d
-    centre_u = 0.5 * (fp.front_m - fp.rear_m)
-    c, s = jnp.cos(poses[..., 2]), jnp.sin(poses[..., 2])
-    cx, cy = poses[..., 0] + c * centre_u, poses[..., 1] + s * centre_u
+    hu, hv, cx, cy, c, s = _grown_rectangle(fp, poses, clearance_m)
     return ~_inside_map_and_free_centre(fp, cx, cy, c, s, hu, hv, poses)
 
 

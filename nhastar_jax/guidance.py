@@ -30,8 +30,8 @@ class Guidance:
     A query's pending inference carries `t_query` (the `time.perf_counter()` of the query) and
     a map not made yet: a `concurrent.futures.Future` of it, either an `InlineMap` (made on the
     search's thread when first asked for) or a worker thread's (GuidanceConfig.inference
-    "thread": it runs beside the search's heuristic map), or a jax.Array still in flight. The search awaits it (`ready_map`) only at
-    its first expansion that prunes (or, with `wait_for_map` False, not at all: it prunes
+    "thread": it runs beside the search's heuristic map), or a jax.Array still in flight. The
+    search awaits it (`ready_map`) only at its first expansion that prunes (or, with `wait_for_map` False, not at all: it prunes
     once the map is there) and reports the wall time from `t_query`. Otherwise the map is
     ready and `inference_time_s` is what making it took.
     """
