@@ -25,3 +25,17 @@ def median_of(fn, reps: int) -> float:
         fn()
         ts.append(time.perf_counter() - t)
     return sorted(ts)[len(ts) // 2]
+
+
+def medians_interleaved(fns: dict, reps: int) -> dict:
+    """{name: median seconds per call} of several functions timed in turn within each of
+    `reps` rounds (after one warm call each), so that drift of the machine hits all alike."""
+    for fn in fns.values():
+        fn()
+    ts = {k: [] for k in fns}
+    for _ in range(reps):
+        for k, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            ts[k].append(time.perf_counter() - t)
+    return {k: sorted(v)[len(v) // 2] for k, v in ts.items()}

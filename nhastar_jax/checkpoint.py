@@ -115,8 +115,9 @@ def restore_state(path: str, target: dict) -> dict:
     want = jax.tree_util.tree_map(lambda a: (tuple(a.shape), str(a.dtype)), target)
     if got != want:
         raise CheckpointError(f"{path}: the checkpoint's arrays do not match the model's shapes")
+    # in NumPy: an eager jnp op per array shape would compile once per shape (~2 s per model)
     bad = [k for k, a in jax.tree_util.tree_flatten_with_path(restored)[0]
-           if jnp.issubdtype(a.dtype, jnp.floating) and not bool(jnp.all(jnp.isfinite(a)))]
+           if jnp.issubdtype(a.dtype, jnp.floating) and not bool(np.isfinite(np.asarray(a, np.float32)).all())]
     if bad:
         raise CheckpointError(f"{path}: the checkpoint holds non-finite values "
                               f"({jax.tree_util.keystr(bad[0])})")
@@ -171,18 +172,21 @@ def load_model(path: str, expect: ModelConfig | None = None) -> LoadedModel:
     if expect is not None and cfg != expect:
         raise CheckpointError(f"{path}: checkpoint architecture differs from the expected one in "
                               f"{schema.diff(schema.to_dict(cfg), schema.to_dict(expect))}")
-    graphdef, params, stats = split_model(cvae.make_model(cfg))
+    # an abstract model (shapes only): Flax's eager initialisers would compile op by op
+    # (~8 s for the full-size model) values that the checkpoint's replace at once
+    graphdef, params, stats = split_model(nnx.eval_shape(lambda: cvae.make_model(cfg)))
     if meta.get("kind") == "inference":
         dtype = jnp.dtype(meta.get("dtype", "float32"))
-        zeros = lambda t: jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, dtype), t)  # noqa: E731
-        got = restore_state(path, {"params": zeros(nnx.to_pure_dict(params)),
-                                   "stats": zeros(nnx.to_pure_dict(stats))})
+        like = lambda t: jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, dtype), t)  # noqa: E731
+        got = restore_state(path, {"params": like(nnx.to_pure_dict(params)),
+                                   "stats": like(nnx.to_pure_dict(stats))})
     elif meta.get("kind") == "train":
         from nhastar_jax import training
-        got = restore_state(path, training.disk_template(graphdef, params, stats, exp))
+        got = restore_state(path, jax.eval_shape(
+            lambda p, s: training.disk_template(graphdef, p, s, exp), params, stats))
     else:
         raise CheckpointError(f"{path}: unknown checkpoint kind {meta.get('kind')!r}")
-    f32 = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), t)  # noqa: E731
+    f32 = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a, np.float32)), t)  # noqa: E731
     nnx.replace_by_pure_dict(params, f32(got["params"]))
     nnx.replace_by_pure_dict(stats, f32(got["stats"]))
     gd = meta.get("guidance")

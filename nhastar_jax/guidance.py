@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import geometry, world
+from nhastar_jax import geometry, inference, world
 from nhastar_jax.config import REPO, Experiment, GuidanceConfig, ModelConfig
 
 DEFAULT_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae")
@@ -110,7 +110,8 @@ def map_low(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.
 
 
 def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
-    """Jitted test-time decoder: (params, stats, condition (H, W) uint8, key) -> (H, W) map.
+    """Jitted test-time decoder over the Flax module: (params, stats, condition (H, W) uint8,
+    key) -> (H, W) map. The reference for `inference.make_sampler`, the faster pass `Guide` uses.
 
     The distribution map is the mean of `num_samples` decodings with z ~ N(0, t^2 I), t the
     temperature (1: the prior). The
@@ -140,9 +141,15 @@ class Guide:
         self.model, self.cfg = model, cfg
         self.experiment: Experiment | None = model.experiment
         self.level = level          # the level the caller plans on (a LevelConfig), if known
-        self._sample = make_sampler(model.graphdef, model.config, cfg.num_samples, cfg.temperature)
+        # the fast test-time pass (`inference`), the same function as `make_sampler`'s
+        self._weights = inference.device_weights(model)
+        self._fast = inference.make_sampler(model.config, cfg.num_samples, cfg.temperature)
         self._warm = False
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
+
+    def _sample(self, condition, key) -> jax.Array:
+        """(H, W) uint8 condition image, key -> the (H, W) map on the device (not waited for)."""
+        return self._fast(self._weights, condition, key)
 
     def why_unsupported(self, sc: world.Scenario) -> str | None:
         """None if the model was trained for this map geometry and vehicle, else the reason."""
@@ -175,14 +182,12 @@ class Guide:
     def warmup(self) -> None:
         if not self._warm:
             m = self.model.config
-            np.asarray(self._sample(self.model.params, self.model.stats,
-                                    np.zeros((m.height, m.width), np.uint8), jax.random.key(0)))
+            np.asarray(self._sample(np.zeros((m.height, m.width), np.uint8), jax.random.key(0)))
             self._warm = True
 
     def _dispatch(self, sc: world.Scenario, problem, seed: int) -> jax.Array:
         occ = None if problem is None else problem.occupancy
-        return self._sample(self.model.params, self.model.stats, world.condition_image(sc, occ),
-                            jax.random.key(seed))
+        return self._sample(world.condition_image(sc, occ), jax.random.key(seed))
 
     def distribution_map(self, sc: world.Scenario, seed: int = 0, problem=None) -> tuple[np.ndarray, float]:
         """(H, W) float32 map and the seconds it took, after warm-up: the condition image

@@ -9,8 +9,10 @@ For each checkpoint (default: the two shipped models) and each K it prints the m
   * `query_raster_ms`: the same when the obstacle raster is rasterised again (no map building
     at hand: the polygons are tested per pixel);
   * the parts: `condition_ms` (arrows only), `raster_ms` (the obstacle raster alone) and
-    `network_ms` (encoder + K decodes + transfer).
-Targets (issue 11): query_ms <= 5 ms for the default model, <= 10 ms for the paper's. Figures,
+    `network_ms` (encoder + K decodes + transfer: the fast pass of `nhastar_jax.inference`)
+    and `flax_network_ms` (the same function through the Flax modules, `guidance.make_sampler`,
+    in the same run).
+The four are timed in turn within each of --reps rounds. Targets (issue 11): query_ms <= 5 ms for the default model, <= 10 ms for the paper's. Figures,
 not tests; the machine's timings drift between runs, so compare figures of one run.
 
 Example: python scripts/bench_inference.py --json out/bench_inference.json
@@ -21,7 +23,7 @@ import jax
 import numpy as np
 
 from nhastar_jax import checkpoint, cli, files, geometry, guidance, problem, world
-from nhastar_jax.benchmarking import median_of
+from nhastar_jax.benchmarking import median_of, medians_interleaved
 from nhastar_jax.config import REPO, GuidanceConfig
 
 SHIPPED = {"default": guidance.DEFAULT_CHECKPOINT, "paper": guidance.PAPER_CHECKPOINT}
@@ -41,10 +43,13 @@ def bench(path: str, samples, reps: int, scenario: int) -> dict:
         g = guidance.Guide(model, GuidanceConfig(num_samples=k))
         g.warmup()
         key = jax.random.key(0)
-        out["by_K"][str(k)] = {
-            "query_ms": 1e3 * median_of(lambda: g.distribution_map(sc, 0, problem=pr), reps),
-            "query_raster_ms": 1e3 * median_of(lambda: g.distribution_map(sc, 0), reps),
-            "network_ms": 1e3 * median_of(lambda: np.asarray(g._sample(model.params, model.stats, cond, key)), reps)}
+        ref = guidance.make_sampler(model.graphdef, model.config, k, g.cfg.temperature)
+        m = medians_interleaved({
+            "query_ms": lambda: g.distribution_map(sc, 0, problem=pr),
+            "query_raster_ms": lambda: g.distribution_map(sc, 0),
+            "network_ms": lambda: np.asarray(g._sample(cond, key)),
+            "flax_network_ms": lambda: np.asarray(ref(model.params, model.stats, cond, key))}, reps)
+        out["by_K"][str(k)] = {name: 1e3 * v for name, v in m.items()}
     return out
 
 
@@ -67,8 +72,10 @@ def main(argv=None):
               f"{r['decoder_output_hw'][0]}): raster {r['raster_ms']:.2f} ms (map building), "
               f"arrows {r['condition_ms']:.2f} ms")
         for k, v in r["by_K"].items():
-            print(f"  K={k}: query {v['query_ms']:.2f} ms (network {v['network_ms']:.2f} ms); "
-                  f"rasterising again: {v['query_raster_ms']:.2f} ms")
+            print(f"  K={k}: query {v['query_ms']:.2f} ms (network {v['network_ms']:.2f} ms; the Flax "
+                  f"reference pass {v['flax_network_ms']:.2f} ms, ratio "
+                  f"{v['network_ms'] / v['flax_network_ms']:.2f}); rasterising again: "
+                  f"{v['query_raster_ms']:.2f} ms")
     if a.json:
         files.write_json(a.json, res)
         print(f"wrote {a.json}")

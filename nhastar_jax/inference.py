@@ -1,0 +1,162 @@
+"""The CVAE's test-time pass as plain functions over weights prepared once at load.
+
+`cvae.CVAE.generate` is the reference: the same function, written for training (BatchNorm
+modules, Flax's convolution layers). At test time BatchNorm is a fixed affine map, so
+`prepare` folds it into the layer before it, and the layers are rewritten in the forms that
+XLA:CPU runs fastest at batch 1 (measured on this 2-core machine, one thread, the 150 x 250
+lot: the whole K = 1 pass 2.8 -> see `scripts/bench_inference.py`):
+
+* the first convolution (one input channel) as patches @ kernel: XLA's convolution for one
+  input channel is ~2x slower than the 16-column matmul;
+* the condition encoder's FC with its kernel stored transposed (code_dim, features), a
+  row-contiguous matrix-vector product (~1.7x faster than the (features, code_dim) layout);
+* the last transposed convolution (k4, s2, SAME, one output channel) as one matmul to the
+  16 kernel taps followed by the four output phases' shifted sums (the "sub-pixel" form):
+  out[2i + a] takes taps {0, 2} of input rows {i - 1, i} for a = 0 and taps {1, 3} of rows
+  {i, i + 1} for a = 1 (`jax.lax.conv_transpose` with SAME padding pads the dilated input by
+  2 on each side); ~2x faster than XLA's transposed convolution for that shape, while for
+  16 or 32 output channels XLA's is as fast as any rewrite tried (sub-pixel matmul, four
+  2 x 2 convolutions, one 3 x 3 convolution to 4 x cout channels).
+
+Every rewrite is the same linear map; `tests/test_inference.py` checks the whole pass against
+the Flax module on the shipped models.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nhastar_jax.config import ModelConfig
+
+_DN = ("NHWC", "HWIO", "NHWC")
+
+
+def _fold(kernel, bias, norm, stat, eps: float = 1e-5):
+    """A layer followed by eval-mode BatchNorm -> one layer (kernel scaled per output channel);
+    eps is nnx.BatchNorm's default, which `cvae` uses."""
+    s = np.asarray(norm["scale"]) / np.sqrt(np.asarray(stat["var"]) + eps)
+    return (np.asarray(kernel) * s).astype(np.float32), \
+        ((np.asarray(bias) - np.asarray(stat["mean"])) * s + np.asarray(norm["bias"])).astype(np.float32)
+
+
+def prepare(params: dict, stats: dict, cfg: ModelConfig) -> dict:
+    """Pure dicts of a model's parameters and BatchNorm statistics -> the test-time weights
+    (float32 NumPy arrays; only the condition encoder and the decoder)."""
+    enc, dec = params["cond_enc"], params["decoder"]
+    convs = [_fold(enc["convs"][i]["kernel"], enc["convs"][i]["bias"], enc["norms"][i],
+                   stats["cond_enc"]["norms"][i]) for i in range(len(cfg.channels))]
+    deconvs = []
+    n_dec = len(dec["deconvs"])
+    for i in range(n_dec):
+        k, b = dec["deconvs"][i]["kernel"], dec["deconvs"][i]["bias"]
+        if i < n_dec - 1:
+            k, b = _fold(k, b, dec["norms"][i], stats["decoder"]["norms"][i])
+        deconvs.append((np.asarray(k, np.float32), np.asarray(b, np.float32)))
+    return {
+        "convs": [(np.ascontiguousarray(k), b) for k, b in convs],
+        "cond_fc": (np.ascontiguousarray(np.asarray(params["cond_fc"]["kernel"], np.float32).T),
+                    np.asarray(params["cond_fc"]["bias"], np.float32)),
+        "dec_fc": (np.asarray(dec["fc"]["kernel"], np.float32), np.asarray(dec["fc"]["bias"], np.float32)),
+        "deconvs": deconvs,
+    }
+
+
+def _conv_one_channel(x, kernel, bias):
+    """(H, W) -> (ceil(H/2), ceil(W/2), cout): conv (k, s2, SAME) of one input channel, as a
+    matmul of the k * k strided shifts, padded as SAME pads."""
+    h, w = x.shape
+    k = kernel.shape[0]
+    ho, wo = -(-h // 2), -(-w // 2)
+    ph, pw = max(2 * (ho - 1) + k - h, 0), max(2 * (wo - 1) + k - w, 0)
+    xp = jnp.pad(x, ((ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2)))
+    cols = jnp.stack([xp[r:r + 2 * ho:2, c:c + 2 * wo:2] for r in range(k) for c in range(k)], -1)
+    return cols @ kernel.reshape(k * k, -1) + bias
+
+
+def _conv(x, kernel, bias):
+    return jax.lax.conv_general_dilated(x[None], kernel, (2, 2), "SAME", dimension_numbers=_DN)[0] + bias
+
+
+def _deconv(x, kernel, bias):
+    """(N, H, W, cin) -> (N, 2H, 2W, cout): ConvTranspose k4 s2 SAME.
+
+    With one output channel (and kernel 4), as one matmul to the 16 kernel taps and the four output phases'
+    shifted sums (see the module docstring); with more, XLA's own transposed convolution,
+    which is as fast as any rewrite measured for those shapes.
+    """
+    n, h, w, cin = x.shape
+    cout = kernel.shape[-1]
+    if cout > 1 or kernel.shape[:2] != (4, 4):
+        return jax.lax.conv_transpose(x, kernel, (2, 2), "SAME", dimension_numbers=_DN) + bias
+    taps = kernel.reshape(16, cin).T                            # (cin, 16): tap r * 4 + c
+    p = (x.reshape(n * h * w, cin) @ taps).reshape(n, h, w, 4, 4)
+    p = jnp.pad(p, ((0, 0), (1, 1), (1, 1), (0, 0), (0, 0)))    # rows/cols i - 1, i + 1
+    # (tap, start in the padded array) per output phase: phase 0 <- tap 0 of row i - 1 and
+    # tap 2 of row i; phase 1 <- tap 1 of row i and tap 3 of row i + 1 (row i is index i + 1)
+    pairs = {0: ((0, 0), (2, 1)), 1: ((1, 1), (3, 2))}
+    phases = []
+    for a in (0, 1):
+        row = []
+        for b in (0, 1):
+            acc = 0.0
+            for tr, orow in pairs[a]:
+                for tc, ocol in pairs[b]:
+                    acc = acc + p[:, orow:orow + h, ocol:ocol + w, tr, tc]
+            row.append(acc)
+        phases.append(jnp.stack(row, axis=-1))                  # (n, h, w, 2[b])
+    out = jnp.stack(phases, axis=2)                             # (n, h, 2[a], w, 2[b])
+    return out.reshape(n, 2 * h, 2 * w, 1) + bias
+
+
+def condition_code(weights: dict, condition) -> jax.Array:
+    """uint8 (H, W) condition image -> (code_dim,); `cvae.CVAE.condition_code` in eval mode."""
+    x = jnp.asarray(condition, jnp.float32) / 3.0
+    (k0, b0), *rest = weights["convs"]
+    x = jax.nn.relu(_conv_one_channel(x, k0, b0))
+    for k, b in rest:
+        x = jax.nn.relu(_conv(x, k, b))
+    kt, b = weights["cond_fc"]
+    return kt @ x.reshape(-1) + b
+
+
+def decode(weights: dict, code, z, cfg: ModelConfig) -> jax.Array:
+    """(code_dim,), (K, latent_dim) -> (K, oh, ow) logits on the decoder's output grid:
+    `cvae.Decoder` for each row of z, the K samples in one batch."""
+    bh, bw = cfg.bottleneck_hw
+    k, b = weights["dec_fc"]
+    x = jax.nn.relu(jnp.concatenate([jnp.broadcast_to(code, (z.shape[0], code.shape[0])), z], 1) @ k + b)
+    x = x.reshape(z.shape[0], bh, bw, cfg.channels[-1])
+    n = len(weights["deconvs"])
+    for i, (taps, bias) in enumerate(weights["deconvs"]):
+        x = _deconv(x, taps, bias)
+        if i < n - 1:
+            x = jax.nn.relu(x)
+    oh, ow = cfg.output_hw
+    return x[:, :oh, :ow, 0]
+
+
+def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
+    """Jitted test-time sampler: (weights from `prepare`, condition (H, W) uint8, key) -> (H, W)
+    map, the mean of `num_samples` decodings with z ~ N(0, t^2 I) (t the temperature), each
+    output pixel repeated stride x stride. The same function as `guidance.make_sampler` (the
+    Flax reference), faster."""
+    from nhastar_jax import cvae
+
+    @jax.jit
+    def sample(weights, condition, key):
+        code = condition_code(weights, condition)
+        z = temperature * jax.random.normal(key, (num_samples, cfg.latent_dim))
+        # the barrier keeps XLA from fusing the mean into the last layer's phase sums, which
+        # recomputes them (K = 4, 0.1 m decoder: 12.6 -> 9.9 ms, measured)
+        logits = jax.lax.optimization_barrier(decode(weights, code, z, cfg))
+        return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
+
+    return sample
+
+
+def device_weights(model) -> dict:
+    """A `checkpoint.LoadedModel` -> its test-time weights on the device (made once per load)."""
+    from flax import nnx
+    return jax.device_put(prepare(nnx.to_pure_dict(model.params), nnx.to_pure_dict(model.stats),
+                                  model.config))

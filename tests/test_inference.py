@@ -1,0 +1,85 @@
+"""The fast test-time pass (`inference`) against the Flax module it rewrites (`guidance.make_sampler`)."""
+import chex
+import jax
+import numpy as np
+import pytest
+from flax import nnx
+
+from nhastar_jax import checkpoint, cvae, guidance, inference
+from nhastar_jax.config import ModelConfig
+
+
+def _random_model(cfg, seed):
+    """(graphdef, params, stats) of a CVAE with random weights and random BatchNorm statistics
+    and affine parameters (so folding is tested with something other than the identity); drawn
+    in NumPy on the abstract model, which is much faster than Flax's eager initialisers."""
+    rng = np.random.default_rng(seed)
+    gd, params, stats = checkpoint.split_model(nnx.eval_shape(lambda: cvae.make_model(cfg)))
+
+    def draw(path, a):
+        name = str(path[-1].key if hasattr(path[-1], "key") else path[-1])
+        n = a.shape
+        if name == "kernel":
+            return rng.normal(0, 1.5 / np.sqrt(np.prod(n[:-1])), n).astype(np.float32)
+        if name in ("var",):
+            return rng.uniform(0.2, 3.0, n).astype(np.float32)
+        if name == "scale":
+            return rng.uniform(0.5, 2.0, n).astype(np.float32)
+        return rng.normal(0, 0.3, n).astype(np.float32)        # bias, mean
+
+    for state in (params, stats):
+        nnx.replace_by_pure_dict(state, jax.tree_util.tree_map_with_path(draw, nnx.to_pure_dict(state)))
+    return gd, params, stats
+
+
+def _condition(h, w, seed):
+    rng = np.random.default_rng(seed)
+    c = (rng.random((h, w)) < 0.2).astype(np.uint8)
+    c[h // 4:h // 4 + 3, w // 5:w // 5 + 4] = 2
+    c[h // 2:h // 2 + 3, w // 2:w // 2 + 4] = 3
+    return c
+
+
+@pytest.mark.parametrize("cfg", [
+    ModelConfig(height=30, width=50),                                   # stride 1, even sizes
+    ModelConfig(height=37, width=61, output_stride=2),                  # odd sizes, SAME pads 1 / 2
+    ModelConfig(height=29, width=45, kernel=3),                         # kernel 3: the generic paths
+], ids=["stride1", "odd-stride2", "kernel3"])
+def test_fast_pass_equals_the_flax_module(cfg):
+    gd, params, stats = _random_model(cfg, seed=3)
+    cond = _condition(cfg.height, cfg.width, 0)
+    key = jax.random.key(7)
+    ref = np.asarray(guidance.make_sampler(gd, cfg, 3)(params, stats, cond, key))
+    w = inference.prepare(nnx.to_pure_dict(params), nnx.to_pure_dict(stats), cfg)
+    got = np.asarray(inference.make_sampler(cfg, 3)(w, cond, key))
+    chex.assert_shape(got, (cfg.height, cfg.width))
+    assert ref.std() > 1e-3                 # a map with structure, not a constant
+    np.testing.assert_allclose(got, ref, atol=2e-5)
+    # the per-sample logits too (not only their mean): one z per row, decoded together
+    z = np.random.default_rng(1).normal(size=(2, cfg.latent_dim)).astype(np.float32)
+
+    @jax.jit
+    def reference(params, stats, cond, z):
+        m = nnx.merge(gd, params, stats)
+        m.eval()
+        code = m.condition_code(cvae.encode_condition_image(cond))
+        return code, jax.vmap(lambda zi: m.decoder(code, zi))(z)
+
+    code_ref, ref_logits = (np.asarray(a) for a in reference(params, stats, cond, z))
+    code = inference.condition_code(w, cond)
+    np.testing.assert_allclose(np.asarray(code), code_ref, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(inference.decode(w, code, z, cfg)), ref_logits, rtol=1e-4, atol=1e-4)
+    assert np.abs(ref_logits[0] - ref_logits[1]).max() > 1e-3    # the two z decode differently
+
+
+@pytest.mark.parametrize("name", ["cvae", "cvae_paper"])        # stride 2 and stride 1 decoders
+def test_guide_uses_the_fast_pass_and_it_equals_the_reference_on_the_shipped_models(name):
+    m = checkpoint.load_model(f"checkpoints/{name}")
+    g = guidance.Guide(m, m.guidance)
+    cond = _condition(m.config.height, m.config.width, 1)
+    key = jax.random.key(3)
+    ref = np.asarray(guidance.make_sampler(m.graphdef, m.config, m.guidance.num_samples,
+                                           m.guidance.temperature)(m.params, m.stats, cond, key))
+    got = np.asarray(g._sample(cond, key))
+    assert ref.max() > 0.1
+    np.testing.assert_allclose(got, ref, atol=1e-4)
