@@ -453,9 +453,10 @@ THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 
 def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True,
-                   temperatures=(1.0,), guidance_base=None, boosts=None) -> dict:
-    """Map quality, inference latency and a planner sweep over (K, temperature, tau and the
-    heuristic boost: `boosts`, default the base config's alone) on the validation split.
+                   temperatures=(1.0,), guidance_base=None, boosts=None, probs=None) -> dict:
+    """Map quality, inference latency and a planner sweep over (K, temperature, tau, the
+    heuristic boost: `boosts`, default the base config's alone, and the pruning probability:
+    `probs`, default `prob` alone, the paper's 0.8) on the validation split.
 
     Only validation scenarios are used. Each neural run is paired with a conventional run of
     the same scenario made just before it (the machine's speed drifts). Returns the quality
@@ -485,11 +486,13 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
         latency[k] = {"median_ms": 1e3 * median_of(lambda: g.distribution_map(sc0, 0, problem=pr0), 20)}
     problems = [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
     boosts = tuple(boosts) if boosts else (base.heuristic_boost,)
+    probs = tuple(probs) if probs else (prob,)
     sweep = []
-    with tqdm(total=len(settings) * len(thresholds) * len(boosts) * len(problems), desc="tau sweep",
-              disable=not progress) as bar:
-        for (k, temp), boost, t in ((st, b, t) for st in settings for b in boosts for t in thresholds):
-            guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=prob, num_samples=k,
+    with tqdm(total=len(settings) * len(thresholds) * len(boosts) * len(probs) * len(problems),
+              desc="tau sweep", disable=not progress) as bar:
+        for (k, temp), boost, pp, t in ((st, b, pp, t) for st in settings for b in boosts
+                                        for pp in probs for t in thresholds):
+            guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=pp, num_samples=k,
                                                      temperature=temp, heuristic_boost=boost))
             rows = []
             for pr in problems:
@@ -497,7 +500,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                 rows.append({"hybrid": b, "neural": neural_run(pr, cfg, guide, 0, threshold=t)})
                 bar.update(1)
             pair = paired(rows, "neural")
-            sweep.append({"K": k, "temperature": temp, "tau": t, "boost": boost,
+            sweep.append({"K": k, "temperature": temp, "tau": t, "boost": boost, "prob": pp,
                           "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
                           "baseline_success_rate": float(np.mean([r["hybrid"]["success"] for r in rows])),
                           "median_open_list_ratio": pair["median_open_list_ratio"],
@@ -506,7 +509,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                           "fallback_rate": float(np.mean([r["neural"]["fallback"] for r in rows])),
                           **quality[(k, temp)][t]})
     best = choose_guidance(sweep)
-    chosen = dataclasses.replace(base, threshold=best["tau"], prob=prob, num_samples=best["K"],
+    chosen = dataclasses.replace(base, threshold=best["tau"], prob=best["prob"], num_samples=best["K"],
                                  temperature=best["temperature"], heuristic_boost=best["boost"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
             "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}

@@ -5,7 +5,7 @@ and report map quality.
 For every validation scenario of the dataset it decodes the distribution map and measures, per
 threshold, the recall of the conventional planner's path poses and the fraction of free space
 above it, and the inference latency for each K; then it
-runs conventional and neural Hybrid A* on a subset for each (K, tau, boost) and picks the setting with
+runs conventional and neural Hybrid A* on a subset for each (K, tau, boost, p) and picks the setting with
 the fewest median open-list nodes (within 0.02 of the best, the fastest, inference included)
 whose success rate matches the baseline and whose median path-cost ratio is at most 1.05.
 With --level or --config the planner (and the knobs not swept) are that experiment's, the
@@ -43,6 +43,8 @@ def main(argv=None):
                    help="tau values swept (default: %(default)s)")
     p.add_argument("--boosts", type=float, nargs="+",
                    help="guidance.heuristic_boost values swept (default: the base config's alone)")
+    p.add_argument("--probs", type=float, nargs="+",
+                   help="Algorithm 2's pruning probability p swept (default: the paper's 0.8 alone)")
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
     p.add_argument("--results", help="sweep JSON (default: docs/results/guidance_sweep_NAME.json, "
                                      "NAME the checkpoint's folder name)")
@@ -60,6 +62,8 @@ def main(argv=None):
         cli.fail("--thresholds must lie in [0, 1]")
     if a.boosts and any(not b >= 0 for b in a.boosts):
         cli.fail("--boosts must be >= 0")
+    if a.probs and any(not 0 <= q <= 1 for q in a.probs):
+        cli.fail("--probs must lie in [0, 1]")
     # the planner and the knobs not swept come from --config / --level when given (the planner
     # the knobs will be used with), else from the checkpoint's training experiment
     exp = cli.experiment_from_args(a) if (a.config or a.level) else None
@@ -69,7 +73,7 @@ def main(argv=None):
     exp = exp or model.experiment
     out = evaluate.guidance_sweep(model, data, exp, a.samples, thresholds=tuple(a.thresholds),
                                   n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base,
-                                  boosts=a.boosts)
+                                  boosts=a.boosts, probs=a.probs)
     rows = [{"K": k, "temperature": temp, "tau": t, **q} for (k, temp), qs in out["quality"].items()
             for t, q in qs.items()]
     print("Map quality on the validation split (mean over scenarios; recall of the conventional "
