@@ -12,7 +12,9 @@ For each checkpoint (default: the two shipped models) and each K it prints the m
     `network_ms` (encoder + K decodes + transfer: the fast pass of `nhastar_jax.inference`)
     and `flax_network_ms` (the same function through the Flax modules, `guidance.make_sampler`,
     in the same run).
-The four are timed in turn within each of --reps rounds. Targets (issue 11): query_ms <= 5 ms for the default model, <= 10 ms for the paper's. Figures,
+The four are timed in turn within each of --reps rounds (so each call finds the others' data in
+the cache, not its own: closer to a plan, whose search runs before its first pruning expansion,
+than back-to-back calls). Targets (issue 11): query_ms <= 5 ms for the default model, <= 10 ms for the paper's. Figures,
 not tests; the machine's timings drift between runs, so compare figures of one run.
 
 Example: python scripts/bench_inference.py --json out/bench_inference.json
