@@ -12,6 +12,7 @@ from flax import nnx
 
 from nhastar_jax import checkpoint, cvae, guidance, training
 from nhastar_jax.config import Experiment, ModelConfig, TrainConfig
+from random_models import random_module
 
 FULL = ModelConfig()
 SMALL = ModelConfig(height=30, width=50)
@@ -22,7 +23,7 @@ def small_exp(**train):
 
 
 def test_full_size_shapes_single_and_batch():
-    model = cvae.make_model(FULL)
+    model = random_module(FULL, seed=0)
     model.eval()
     c = cvae.encode_condition_image(np.zeros((150, 250), np.uint8))
     chex.assert_shape(c, (150, 250, 1))
@@ -40,7 +41,7 @@ def test_full_size_shapes_single_and_batch():
 def test_stride_two_decoder_makes_a_half_resolution_map_repeated_onto_the_grid():
     cfg = ModelConfig(output_stride=2, loss="bce", rec_reduction="sum")
     assert cfg.output_hw == (75, 125)
-    model = cvae.make_model(cfg)
+    model = random_module(cfg, seed=0)
     model.eval()
     c = cvae.encode_condition_image(np.zeros((150, 250), np.uint8))
     chex.assert_shape(model.generate(c, jnp.zeros(32)), (75, 125))
@@ -99,9 +100,9 @@ def test_example_loss_terms(loss, reduction):
 
 def test_logvar_is_capped_above_and_linear_below():
     cfg = ModelConfig(height=30, width=50, logvar_max=3.0)
-    model = cvae.make_model(cfg)
+    model = random_module(cfg, seed=0)
     model.eval()
-    _, hi = model.posterior(jnp.full((30, 50, 1), 1e4), jnp.full((30, 50), 1e4))
+    _, hi = nnx.jit(lambda m, c, x: m.posterior(c, x))(model, jnp.full((30, 50, 1), 1e4), jnp.full((30, 50), 1e4))
     assert float(jnp.max(hi)) <= 3.0
     # below the cap the KL's gradient does not vanish: d logvar / d raw -> 1
     g = jax.grad(lambda r: 3.0 - jax.nn.softplus(3.0 - r))(-20.0)

@@ -7,29 +7,7 @@ from flax import nnx
 
 from nhastar_jax import checkpoint, cvae, guidance, inference
 from nhastar_jax.config import ModelConfig
-
-
-def _random_model(cfg, seed):
-    """(graphdef, params, stats) of a CVAE with random weights and random BatchNorm statistics
-    and affine parameters (so folding is tested with something other than the identity); drawn
-    in NumPy on the abstract model, which is much faster than Flax's eager initialisers."""
-    rng = np.random.default_rng(seed)
-    gd, params, stats = checkpoint.split_model(nnx.eval_shape(lambda: cvae.make_model(cfg)))
-
-    def draw(path, a):
-        name = str(path[-1].key if hasattr(path[-1], "key") else path[-1])
-        n = a.shape
-        if name == "kernel":
-            return rng.normal(0, 1.5 / np.sqrt(np.prod(n[:-1])), n).astype(np.float32)
-        if name in ("var",):
-            return rng.uniform(0.2, 3.0, n).astype(np.float32)
-        if name == "scale":
-            return rng.uniform(0.5, 2.0, n).astype(np.float32)
-        return rng.normal(0, 0.3, n).astype(np.float32)        # bias, mean
-
-    for state in (params, stats):
-        nnx.replace_by_pure_dict(state, jax.tree_util.tree_map_with_path(draw, nnx.to_pure_dict(state)))
-    return gd, params, stats
+from random_models import random_model
 
 
 def _condition(h, w, seed):
@@ -46,7 +24,7 @@ def _condition(h, w, seed):
     ModelConfig(height=29, width=45, kernel=3),                         # kernel 3: the generic paths
 ], ids=["stride1", "odd-stride2", "kernel3"])
 def test_fast_pass_equals_the_flax_module(cfg):
-    gd, params, stats = _random_model(cfg, seed=3)
+    gd, params, stats = random_model(cfg, seed=3)
     cond = _condition(cfg.height, cfg.width, 0)
     key = jax.random.key(7)
     ref = np.asarray(guidance.make_sampler(gd, cfg, 3)(params, stats, cond, key))
