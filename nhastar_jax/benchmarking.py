@@ -18,13 +18,7 @@ def best_of(fn, reps: int, rounds: int = 5) -> float:
 
 def median_of(fn, reps: int) -> float:
     """Median seconds per call of `fn` over `reps` calls (after one warm call)."""
-    fn()
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return sorted(ts)[len(ts) // 2]
+    return medians_interleaved({"fn": fn}, reps)["fn"]
 
 
 def medians_interleaved(fns: dict, reps: int) -> dict:

@@ -4,7 +4,7 @@
 modules, Flax's convolution layers). At test time BatchNorm is a fixed affine map, so
 `prepare` folds it into the layer before it, and the layers are rewritten in the forms that
 XLA:CPU runs fastest at batch 1 (measured on this 2-core machine, one thread, the 150 x 250
-lot: the whole K = 1 pass 2.8 -> see `scripts/bench_inference.py`):
+lot; the whole pass takes 0.77-0.83 of the Flax modules' time, `scripts/bench_inference.py`):
 
 * the first convolution (one input channel) as patches @ kernel: XLA's convolution for one
   input channel is ~2x slower than the 16-column matmul;
@@ -19,7 +19,7 @@ lot: the whole K = 1 pass 2.8 -> see `scripts/bench_inference.py`):
   2 x 2 convolutions, one 3 x 3 convolution to 4 x cout channels).
 
 Every rewrite is the same linear map; `tests/test_inference.py` checks the whole pass against
-the Flax module on the shipped models.
+the Flax modules on random weights and on the shipped models.
 """
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nhastar_jax import cvae
 from nhastar_jax.config import ModelConfig
 
 _DN = ("NHWC", "HWIO", "NHWC")
@@ -81,9 +82,9 @@ def _conv(x, kernel, bias):
 def _deconv(x, kernel, bias):
     """(N, H, W, cin) -> (N, 2H, 2W, cout): ConvTranspose k4 s2 SAME.
 
-    With one output channel (and kernel 4), as one matmul to the 16 kernel taps and the four output phases'
-    shifted sums (see the module docstring); with more, XLA's own transposed convolution,
-    which is as fast as any rewrite measured for those shapes.
+    With one output channel (and kernel 4), as one matmul to the 16 kernel taps and the four
+    output phases' shifted sums (see the module docstring); with more, XLA's own transposed
+    convolution, which is as fast as any rewrite measured for those shapes.
     """
     n, h, w, cin = x.shape
     cout = kernel.shape[-1]
@@ -111,7 +112,7 @@ def _deconv(x, kernel, bias):
 
 def condition_code(weights: dict, condition) -> jax.Array:
     """uint8 (H, W) condition image -> (code_dim,); `cvae.CVAE.condition_code` in eval mode."""
-    x = jnp.asarray(condition, jnp.float32) / 3.0
+    x = cvae.encode_condition_image(condition)[..., 0]
     (k0, b0), *rest = weights["convs"]
     x = jax.nn.relu(_conv_one_channel(x, k0, b0))
     for k, b in rest:
@@ -128,8 +129,8 @@ def decode(weights: dict, code, z, cfg: ModelConfig) -> jax.Array:
     x = jax.nn.relu(jnp.concatenate([jnp.broadcast_to(code, (z.shape[0], code.shape[0])), z], 1) @ k + b)
     x = x.reshape(z.shape[0], bh, bw, cfg.channels[-1])
     n = len(weights["deconvs"])
-    for i, (taps, bias) in enumerate(weights["deconvs"]):
-        x = _deconv(x, taps, bias)
+    for i, (kernel, bias) in enumerate(weights["deconvs"]):
+        x = _deconv(x, kernel, bias)
         if i < n - 1:
             x = jax.nn.relu(x)
     oh, ow = cfg.output_hw
@@ -141,7 +142,6 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     map, the mean of `num_samples` decodings with z ~ N(0, t^2 I) (t the temperature), each
     output pixel repeated stride x stride. The same function as `guidance.make_sampler` (the
     Flax reference), faster."""
-    from nhastar_jax import cvae
 
     @jax.jit
     def sample(weights, condition, key):

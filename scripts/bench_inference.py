@@ -14,8 +14,9 @@ For each checkpoint (default: the two shipped models) and each K it prints the m
     in the same run).
 The four are timed in turn within each of --reps rounds (so each call finds the others' data in
 the cache, not its own: closer to a plan, whose search runs before its first pruning expansion,
-than back-to-back calls). Targets (issue 11): query_ms <= 5 ms for the default model, <= 10 ms for the paper's. Figures,
-not tests; the machine's timings drift between runs, so compare figures of one run.
+than back-to-back calls). Targets (issue 11): query_ms <= 5 ms for the default model, <= 10 ms
+for the paper's. Figures, not tests; the machine's timings drift between runs, so compare
+figures of one run.
 
 Example: python scripts/bench_inference.py --json out/bench_inference.json
 """

@@ -19,7 +19,7 @@ def random_model(cfg, seed):
         n = a.shape
         if name == "kernel":
             return rng.normal(0, 1.5 / np.sqrt(np.prod(n[:-1])), n).astype(np.float32)
-        if name in ("var",):
+        if name == "var":
             return rng.uniform(0.2, 3.0, n).astype(np.float32)
         if name == "scale":
             return rng.uniform(0.5, 2.0, n).astype(np.float32)
