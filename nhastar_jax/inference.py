@@ -27,7 +27,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import cvae
 from nhastar_jax.config import ModelConfig
 
 _DN = ("NHWC", "HWIO", "NHWC")
@@ -112,6 +111,9 @@ def _deconv(x, kernel, bias):
 
 def condition_code(weights: dict, condition) -> jax.Array:
     """uint8 (H, W) condition image -> (code_dim,); `cvae.CVAE.condition_code` in eval mode."""
+    # imported here, not at the top: `guidance` imports this module and must not pull in
+    # cvae's training imports (optax; tests/test_motion.py checks it)
+    from nhastar_jax import cvae
     x = cvae.encode_condition_image(condition)[..., 0]
     (k0, b0), *rest = weights["convs"]
     x = jax.nn.relu(_conv_one_channel(x, k0, b0))
@@ -142,6 +144,7 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     map, the mean of `num_samples` decodings with z ~ N(0, t^2 I) (t the temperature), each
     output pixel repeated stride x stride. The same function as `guidance.make_sampler` (the
     Flax reference), faster."""
+    from nhastar_jax import cvae     # at call time, as in `condition_code`
 
     @jax.jit
     def sample(weights, condition, key):
