@@ -14,6 +14,7 @@ import math
 import os
 
 from nhastar_jax import schema
+from nhastar_jax.escape import EscapeConfig
 from nhastar_jax.motion import Costs, MotionConfig, Vehicle, substep_problem
 from nhastar_jax.schema import ConfigError
 from nhastar_jax.levels import LEVELS, LevelConfig
@@ -92,6 +93,7 @@ class PlannerConfig:
     motion: MotionConfig = MotionConfig()
     search: SearchConfig = SearchConfig()
     costs: Costs = Costs()
+    escape: EscapeConfig = EscapeConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -303,6 +305,8 @@ class Experiment:
     motion: MotionConfig = MotionConfig()
     search: SearchConfig = SearchConfig()
     costs: Costs = Costs()
+    # how a boxed-in start or goal is left (escape.py)
+    escape: EscapeConfig = EscapeConfig()
     dataset: DatasetConfig = DatasetConfig()
     model: ModelConfig = ModelConfig()
     train: TrainConfig = TrainConfig()
@@ -312,7 +316,7 @@ class Experiment:
 
     @property
     def planner(self) -> PlannerConfig:
-        return PlannerConfig(self.motion, self.search, self.costs)
+        return PlannerConfig(self.motion, self.search, self.costs, self.escape)
 
     def problems(self):
         why = substep_problem(self.vehicle, self.motion)
@@ -338,6 +342,10 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
     file and a checkpoint trained on it all carry it, and a mismatch is refused."""
     ds = dataclasses.replace(exp.dataset, num_scenarios=0)
     planner = schema.to_dict(exp.planner)
+    # The escape acts only on queries whose start or goal no primitive leaves (escape.py),
+    # which the planner without it cannot solve; none of the shipped datasets' scenarios has
+    # such an end (README, "Boxed-in starts and goals"), so it does not enter the key.
+    del planner["escape"]
     # Fields added after datasets were made count only when set away from the behaviour
     # those datasets had, so that data made before them keeps its key (it is the same data).
     parts = {**planner, "level": schema.to_dict(exp.level)}

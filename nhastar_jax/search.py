@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import analytic, exact, heuristics, reeds_shepp
+from nhastar_jax import analytic, escape, exact, heuristics, reeds_shepp
 from nhastar_jax.config import PlannerConfig, SearchConfig
 from nhastar_jax.guidance import Guidance, map_low, map_ready, prune_mask, ready_map
 from nhastar_jax.motion import (
@@ -63,6 +63,8 @@ class PlanResult:
     # expansions made before an overlapped map was ready (guidance.wait_for_map False)
     unpruned_before_map: int = 0
     fallback: bool = False
+    # expansions of the escape from a boxed-in start or goal (escape.py), included in expanded_nodes
+    escape_expansions: int = 0
     expanded_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
 
 
@@ -285,6 +287,23 @@ def prewarm(problem: Problem, config: PlannerConfig, guided: bool) -> None:
     if guided:
         g = Guidance(dmap=np.ones(problem.scenario.shape_hw, np.float32))
     warmup(problem, config, g, not validate_query(problem))
+    boxed_ends(problem, config)
+
+
+def boxed_ends(problem: Problem, config: PlannerConfig) -> tuple[bool, bool]:
+    """Whether the start and the goal are boxed in (`escape.boxed`; False, False with the
+    escape off). Like `validate_query`'s verdict it is kept on the problem and made before any
+    clock, with the escape's step compiled when one is needed."""
+    if not config.escape.enabled:
+        return False, False
+    key = ("boxed", config.escape)
+    if key not in problem.checked:
+        sc = problem.scenario
+        ends = (escape.boxed(problem, sc.start), escape.boxed(problem, sc.goal))
+        if any(ends):
+            escape.warmup(problem, config.escape)
+        problem.checked[key] = ends
+    return problem.checked[key]
 
 
 # ----------------------------------------------------------------------------- the search
@@ -301,10 +320,16 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
     successors are offered to the open list, which decides ties: the paper's way of
     diversifying expert paths.
 
+    A start or goal that no primitive leaves (boxed in: a slot barely longer than the car) is
+    left first by `escape.escape`, and the plan joins that manoeuvre (driven backwards in time
+    for the goal) to a search between the poses with room (`config.escape`).
+
     Raises:
       PlanningError: start or goal off the map, non-finite or in collision.
     """
     tight = not validate_query(problem)       # start or goal only clear by the exact test
+    if any(boxed_ends(problem, config)):
+        return _plan_escaping(problem, config, guidance, seed, fallback, action_order)
     n_act = int(problem.prims.steer.shape[0])
     order = None if action_order is None else np.asarray(action_order, dtype=np.int64)
     if order is not None and sorted(order.tolist()) != list(range(n_act)):
@@ -339,6 +364,80 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
             result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
             result.fallback = True
     return result
+
+
+def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance | None, seed: int,
+                   fallback: bool, action_order) -> PlanResult:
+    """`plan` for a query with a boxed-in end: escape from it, plan between the poses with
+    room, join the pieces (escape.py)."""
+    sc, s, v = problem.scenario, config.search, problem.vehicle
+    start_boxed, goal_boxed = boxed_ends(problem, config)
+    t0 = time.perf_counter()
+    # an overlapped inference's clock started at the query; the budget counts from there
+    pending = guidance is not None and guidance.t_query is not None
+    deadline = (guidance.t_query if pending else t0) + s.time_limit_s
+    found, spent = {}, 0
+    for end, pose, boxed in (("start", sc.start, start_boxed), ("goal", sc.goal, goal_boxed)):
+        if not boxed:
+            continue
+        esc, why, n = escape.escape(problem, config.escape, pose, deadline)
+        spent += n
+        if esc is None:
+            elapsed = time.perf_counter() - (guidance.t_query if pending else t0)
+            return PlanResult(success=False, reason=f"the {end} is boxed in (no primitive leaves it) "
+                              f"and escaping it failed: {why}", path=np.zeros((0, 4)), path_length_m=0.0,
+                              gear_switches=0, cost=math.inf, expanded_nodes=spent, open_list_nodes=0,
+                              analytic_attempts=0, time_s=elapsed, heuristic_time_s=0.0,
+                              search_time_s=time.perf_counter() - t0, inference_time_s=None,
+                              escape_expansions=spent)
+        found[end] = esc
+    t_escape = time.perf_counter() - t0
+    inner_sc = dataclasses.replace(sc, start=tuple(found["start"].poses[-1]) if start_boxed else sc.start,
+                                   goal=tuple(found["goal"].poses[-1]) if goal_boxed else sc.goal)
+    inner = dataclasses.replace(problem, scenario=inner_sc, warmed=set(), checked={})
+    # the search between the poses with room gets what is left of the budget (an overlapped
+    # inference's search subtracts the time since the query itself)
+    left = s.time_limit_s if pending else max(1e-3, s.time_limit_s - t_escape)
+    inner_cfg = dataclasses.replace(config, search=dataclasses.replace(s, time_limit_s=left),
+                                    escape=dataclasses.replace(config.escape, enabled=False))
+    r = plan(inner, inner_cfg, guidance, seed, fallback, action_order)
+    notes = [f"{end} boxed in: left by {len(e.length)} moves ({e.expansions} escape expansions)"
+             for end, e in found.items()]
+    r.reason = f"{r.reason}; " + "; ".join(notes)
+    r.expanded_nodes += spent
+    r.open_list_nodes += sum(e.open_list_nodes for e in found.values())
+    r.escape_expansions = spent
+    r.search_time_s += t_escape
+    if not pending:
+        r.time_s += t_escape
+    if not r.success:
+        return r
+    spacing = config.motion.substep_m
+    pieces, cost, length = [], r.cost, r.path_length_m
+    if start_boxed:
+        e = found["start"]
+        pieces.append(escape.move_rows(e.poses, e.direction, e.steer, e.length, spacing, v.wheelbase_m))
+        cost += escape.cost_of(e, config.costs, v.max_steer_rad, reverse=False)
+        length += float(np.sum(e.length))
+    pieces.append(r.path if not pieces else r.path[1:])
+    if goal_boxed:
+        e = found["goal"]
+        back = escape.reverse_rows(escape.move_rows(e.poses, e.direction, e.steer, e.length, spacing,
+                                                    v.wheelbase_m))
+        pieces.append(back[1:])
+        cost += escape.cost_of(e, config.costs, v.max_steer_rad, reverse=True)
+        length += float(np.sum(e.length))
+    path = np.concatenate(pieces)
+    # a gear change where the pieces join costs what the search charges for one
+    joins = [len(pieces[0]) - 1] if len(pieces) > 1 else []
+    if len(pieces) > 2:
+        joins.append(len(pieces[0]) + len(pieces[1]) - 1)
+    cost += config.costs.switch_m * sum(
+        1 for j in joins if 0 < j < len(path) - 1 and path[j, 3] != path[j + 1, 3])
+    path[0, :3], path[-1, :3] = sc.start, sc.goal
+    r.path, r.cost, r.path_length_m = path, cost, length
+    r.gear_switches = int(np.count_nonzero(np.diff(path[:, 3]) != 0))
+    return r
 
 
 def refined(problem: Problem, config: PlannerConfig) -> Problem:

@@ -226,9 +226,18 @@ def test_short_arcs_where_every_full_arc_collides(config):
     assert r.success and checker.check_path(sc, r.path).ok
     gaps = np.hypot(*np.diff(r.path[:, :2], axis=0).T)
     assert gaps.max() <= config.motion.substep_m + 1e-6
-    off = dataclasses.replace(config, motion=dataclasses.replace(config.motion, short_step_m=0.0))
+    # without short arcs (and without the escape, escape.py) the search cannot leave the start
+    off = dataclasses.replace(config, motion=dataclasses.replace(config.motion, short_step_m=0.0),
+                              escape=dataclasses.replace(config.escape, enabled=False))
     r0 = search.plan(search.prepare(sc, off), off)
     assert not r0.success and r0.reason.endswith("open list exhausted")
+    # the escape leaves it instead: a start no primitive leaves is boxed in
+    esc = dataclasses.replace(off, escape=config.escape)
+    pr = search.prepare(sc, esc)
+    assert search.boxed_ends(pr, esc) == (True, False)
+    r1 = search.plan(pr, esc)
+    assert r1.success and r1.escape_expansions > 0 and "start boxed in" in r1.reason
+    assert checker.check_path(sc, r1.path).ok
 
 
 def test_a_shot_is_refused_when_only_its_cusp_comes_too_close():
