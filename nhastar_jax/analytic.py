@@ -19,7 +19,7 @@ from nhastar_jax.motion import (
     Costs,
     Grid,
     Primitives,
-    arc_poses,
+    arc_rows,
     many_poses_free,
     segment_cost,
 )
@@ -83,17 +83,8 @@ def reconstruct(problem: Problem, chain_poses: np.ndarray, chain_dir: np.ndarray
       chain_dir, chain_steer, chain_length: (M,) the action that reached each of those M nodes
         and its arc length [m] (sampled at most substep_m apart).
     """
-    veh = problem.vehicle
-    rows = []
-    for (px, py, pth), d, delta, length in zip(chain_poses[:-1], chain_dir, chain_steer, chain_length):
-        k = max(1, math.ceil(length / substep_m - 1e-9))
-        s = length * np.arange(1, k + 1) / k
-        local = arc_poses(np.full(k, delta), np.full(k, d), s, veh.wheelbase_m)
-        c, sn = math.cos(pth), math.sin(pth)
-        x = px + c * local[:, 0] - sn * local[:, 1]
-        y = py + sn * local[:, 0] + c * local[:, 1]
-        rows.append(np.stack([x, y, pth + local[:, 2], np.full(k, d)], -1))
-    rows.append(np.concatenate([shot.poses, shot.directions[:, None]], axis=-1))
+    rows = [arc_rows(chain_poses, chain_dir, chain_steer, chain_length, substep_m, problem.vehicle.wheelbase_m),
+            np.concatenate([shot.poses, shot.directions[:, None]], axis=-1)]
     body = np.concatenate(rows)
     first_dir = body[0, 3] if len(body) else 1.0
     path = np.concatenate([np.array([[*problem.scenario.start, first_dir]]), body])

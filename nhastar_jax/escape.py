@@ -36,9 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import exact
-from nhastar_jax.motion import Costs, arc_poses, expand_subposes, segment_cost, sweep_bound_m
-from nhastar_jax import geometry
+from nhastar_jax import exact, geometry
+from nhastar_jax.motion import Costs, arc_poses, arc_rows, expand_subposes, segment_cost, sweep_bound_m
 
 __all__ = ["EscapeConfig", "Escape", "boxed", "escape", "move_rows", "reverse_rows"]
 
@@ -271,15 +270,8 @@ def escape(problem, cfg: EscapeConfig, pose, deadline_s: float) -> tuple[Escape 
 def move_rows(poses: np.ndarray, direction, steer, length, spacing_m: float, wheelbase_m: float) -> np.ndarray:
     """Dense rows (N, 4) of x, y, heading, direction along moves from poses[:-1] (the first
     row, poses[0], takes the first move's direction); rows at most `spacing_m` apart."""
-    rows = [np.array([[*poses[0], direction[0] if len(direction) else 1.0]])]
-    for (px, py, pth), d, delta, ln in zip(poses[:-1], direction, steer, length):
-        k = max(1, math.ceil(ln / spacing_m - 1e-9))
-        s = ln * np.arange(1, k + 1) / k
-        local = arc_poses(np.full(k, delta), np.full(k, d), s, wheelbase_m)
-        c, sn = math.cos(pth), math.sin(pth)
-        rows.append(np.stack([px + c * local[:, 0] - sn * local[:, 1], py + sn * local[:, 0] + c * local[:, 1],
-                              pth + local[:, 2], np.full(k, d)], -1))
-    out = np.concatenate(rows)
+    first = np.array([[*poses[0], direction[0] if len(direction) else 1.0]])
+    out = np.concatenate([first, arc_rows(poses, direction, steer, length, spacing_m, wheelbase_m)])
     out[:, 2] = geometry.wrap_angle(out[:, 2])
     return out
 

@@ -232,6 +232,21 @@ def arc_poses(steer: np.ndarray, direction: np.ndarray, s: np.ndarray,
     return np.stack([x, y, th], axis=-1)
 
 
+
+def arc_rows(poses: np.ndarray, direction, steer, length, spacing_m: float, wheelbase_m: float) -> np.ndarray:
+    """Rows (N, 4) of x, y, heading (unwrapped), direction along the arcs that leave poses[i]
+    with direction[i], steer[i] for length[i] [m], at most `spacing_m` apart; poses[0] itself
+    is not a row."""
+    rows = [np.zeros((0, 4))]
+    for (px, py, pth), d, delta, ln in zip(poses[:-1], direction, steer, length):
+        k = max(1, math.ceil(ln / spacing_m - 1e-9))
+        s = ln * np.arange(1, k + 1) / k
+        local = arc_poses(np.full(k, delta), np.full(k, d), s, wheelbase_m)
+        c, sn = math.cos(pth), math.sin(pth)
+        rows.append(np.stack([px + c * local[:, 0] - sn * local[:, 1], py + sn * local[:, 0] + c * local[:, 1],
+                              pth + local[:, 2], np.full(k, d)], -1))
+    return np.concatenate(rows)
+
 def steering_angles(vehicle: Vehicle, motion: MotionConfig) -> np.ndarray:
     """(n_steer,) angles evenly spaced over [-max, max]; a single angle is straight ahead."""
     if motion.n_steer == 1:
