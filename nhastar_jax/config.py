@@ -342,10 +342,14 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
     file and a checkpoint trained on it all carry it, and a mismatch is refused."""
     ds = dataclasses.replace(exp.dataset, num_scenarios=0)
     planner = schema.to_dict(exp.planner)
-    # The escape acts only on queries whose start or goal no primitive leaves (escape.py),
-    # which the planner without it cannot solve; none of the shipped datasets' scenarios has
-    # such an end (README, "Boxed-in starts and goals"), so it does not enter the key.
-    del planner["escape"]
+    # The escape (escape.py) acts on two kinds of query the planner without it cannot solve.
+    # Boxed-in ends: no scenario of the shipped datasets, nor any attempt resampled for them,
+    # has one (README, "Boxed-in starts and goals"), so that part leaves every key as it was.
+    # Searches that exhausted their open list (`after_exhausted`): dataset generation resampled
+    # those scenarios before, so with it on the escape's settings enter the key.
+    esc = planner.pop("escape")
+    if esc["enabled"] and esc["after_exhausted"]:
+        planner["escape"] = esc
     # Fields added after datasets were made count only when set away from the behaviour
     # those datasets had, so that data made before them keeps its key (it is the same data).
     parts = {**planner, "level": schema.to_dict(exp.level)}

@@ -14,14 +14,18 @@ start. Parking systems plan tiny slots as the exit manoeuvre driven backwards (V
   sweep between samples is 0.02 m (TPCAP car) instead of 0.09 m at the search's 0.1 m
   sub-poses: that allowance, not the margin, is what boxed the goal in;
 * uniform-cost search on length + `switch_m` per gear change over cells of `xy_cell_m` x
-  `yaw_cell_deg` (a dict: only visited cells are stored); no heuristic, since where the way out
-  is depends on the slot;
+  `yaw_cell_deg` (a dict: only visited cells are stored), then, while that leaves no way out,
+  over cells of half the size (`refinements`); no heuristic, since where the way out is
+  depends on the slot;
 * it stops at the cheapest pose with room: clear by the search's own test (the cover, or the
   exact test at its clearance) with a full-length primitive free.
 
 `plan` (search.py) escapes first from whichever end is boxed in, plans between the poses with
-room, and joins the pieces (a goal's escape reversed in time: order and gears flipped). Only
-boxed-in ends take this path, so every other query plans exactly as before.
+room, and joins the pieces (a goal's escape reversed in time: order and gears flipped). With
+`after_exhausted` it does the same for an end without room once the search, refinement
+included, has exhausted its open list: the tight parallel slots whose in-slot manoeuvre the
+closed cells cannot express. A query the search solves, or whose ends have room, plans exactly
+as before.
 """
 from __future__ import annotations
 
@@ -39,31 +43,39 @@ import numpy as np
 from nhastar_jax import exact, geometry
 from nhastar_jax.motion import Costs, arc_poses, arc_rows, expand_subposes, segment_cost, sweep_bound_m
 
-__all__ = ["EscapeConfig", "Escape", "boxed", "escape", "move_rows", "reverse_rows"]
+__all__ = ["EscapeConfig", "Escape", "boxed", "has_room", "escape", "move_rows", "reverse_rows", "cost_of"]
 
 
 @dataclasses.dataclass(frozen=True)
 class EscapeConfig:
-    """How a boxed-in start or goal is left (module docstring).
+    """How a start or goal without room is left (module docstring).
 
     Attributes:
-      enabled: escape boxed-in ends (off: such a query fails as Hybrid A* alone would).
+      enabled: escape boxed-in ends before searching (off: no escape at all).
+      after_exhausted: also escape an end without room (no full-length primitive free) when
+        the search, refinement included, exhausted its open list: the in-slot manoeuvres of
+        tight parallel slots that the closed cells cannot express.
       substep_m: sample spacing of the moves [m]; the exact test grows the body by the
         margin plus half the longest path a body corner travels between two samples.
       arc_m: longest move [m].
       step_m: moves are also tried at every multiple of this below their free length [m].
       n_steer: steering angles per gear, evenly spaced over [-max, max] (odd: 0 included).
-      xy_cell_m, yaw_cell_deg: cells of the escape's closed list.
+      xy_cell_m, yaw_cell_deg: the escape's closed-list cells; when they leave no way out,
+        it searches again with cells halved, `refinements` times (coarse cells find roomy
+        exits fast, fine ones the tiny-slot shuffles).
       switch_m: cost of a gear change, in metres of travel.
-      max_expansions: the escape's own budget (the plan's time limit applies as well).
+      max_expansions: the escape's own budget over all its cell sizes (the plan's time limit
+        applies as well).
     """
     enabled: bool = True
+    after_exhausted: bool = True
     substep_m: float = 0.01
     arc_m: float = 0.5
     step_m: float = 0.1
     n_steer: int = 5
-    xy_cell_m: float = 0.03
-    yaw_cell_deg: float = 0.5
+    xy_cell_m: float = 0.12
+    yaw_cell_deg: float = 2.0
+    refinements: int = 2
     switch_m: float = 0.2
     max_expansions: int = 20000
 
@@ -74,6 +86,8 @@ class EscapeConfig:
             out.append(("switch_m", "must be >= 0"))
         if self.n_steer < 1:
             out.append(("n_steer", "must be at least 1"))
+        if not 0 <= self.refinements <= 6:
+            out.append(("refinements", "must lie in 0..6"))
         if self.max_expansions < 1:
             out.append(("max_expansions", "must be at least 1"))
         if self.substep_m > 0 and self.arc_m / self.substep_m > 1000:
@@ -165,6 +179,20 @@ def _short_substeps(problem) -> int:
     return k
 
 
+@functools.lru_cache(maxsize=1)
+def _room_fn():
+    def room_fn(problem_arrays, pose):
+        free, here = _search_free(problem_arrays, pose)
+        return here & jnp.any(jnp.all(free, axis=-1))
+    return jax.jit(room_fn)
+
+
+def has_room(problem, pose) -> bool:
+    """True when the search's tests clear `pose` and a full-length primitive from it (the
+    escape's goal)."""
+    return bool(_room_fn()(_arrays(problem), jnp.asarray(np.asarray(pose, np.float32))))
+
+
 def boxed(problem, pose) -> bool:
     """True when no primitive of the search (full, or short when configured) leaves `pose`
     collision-free by the search's tests."""
@@ -202,22 +230,39 @@ def warmup(problem, cfg: EscapeConfig) -> None:
 
 
 def escape(problem, cfg: EscapeConfig, pose, deadline_s: float) -> tuple[Escape | None, str, int]:
-    """Search from `pose` (boxed in) for the cheapest pose with room (module docstring).
+    """Search from `pose` for the cheapest pose with room (module docstring), with the
+    configured cells and then, while there is no way out, cells of half the size.
 
     Returns:
       (the escape, "", expansions) or (None, why it failed, expansions): no way out, its
       expansion budget, or `deadline_s` (a `time.perf_counter()` value) passed.
     """
+    spent = 0
+    for level in range(cfg.refinements + 1):
+        size = 0.5 ** level
+        esc, why, n = _escape(problem, cfg, pose, deadline_s, cfg.xy_cell_m * size,
+                              math.radians(cfg.yaw_cell_deg) * size, cfg.max_expansions - spent)
+        spent += n
+        if esc is not None:
+            return esc._replace(expansions=spent), "", spent
+        if not why.startswith("no way out"):
+            break
+    cells = f"{cfg.xy_cell_m * size:g} m x {cfg.yaw_cell_deg * size:g} deg cells"
+    return None, (f"no way out with {cells} (escape exhausted)" if why.startswith("no way out") else why), spent
+
+
+def _escape(problem, cfg: EscapeConfig, pose, deadline_s: float, xy_cell: float, yaw_cell: float,
+            budget: int) -> tuple[Escape | None, str, int]:
+    """One uniform-cost search out of `pose` over cells of xy_cell [m] x yaw_cell [rad]."""
     step = _step_for(problem, cfg)
     arrays = _arrays(problem)
     mv = _moves(float(problem.vehicle.wheelbase_m), float(problem.vehicle.max_steer_rad), cfg)
     n_sub = mv.local.shape[1]
     per_step = max(1, int(round(cfg.step_m / cfg.substep_m)))
     dirs, steers = mv.direction.tolist(), mv.steer.tolist()
-    yaw_cell = math.radians(cfg.yaw_cell_deg)
 
     def cell(p):
-        return (math.floor(p[0] / cfg.xy_cell_m), math.floor(p[1] / cfg.xy_cell_m),
+        return (math.floor(p[0] / xy_cell), math.floor(p[1] / xy_cell),
                 math.floor((p[2] % (2 * math.pi)) / yaw_cell))
 
     root = tuple(float(v) for v in pose)
@@ -226,7 +271,7 @@ def escape(problem, cfg: EscapeConfig, pose, deadline_s: float) -> tuple[Escape 
     heap = [(0.0, 0)]
     expanded = 0
     while heap:
-        if expanded >= cfg.max_expansions:
+        if expanded >= budget:
             return None, f"escape budget reached ({cfg.max_expansions} expansions)", expanded
         if time.perf_counter() > deadline_s:
             return None, "time limit reached while escaping", expanded

@@ -287,7 +287,8 @@ def prewarm(problem: Problem, config: PlannerConfig, guided: bool) -> None:
     if guided:
         g = Guidance(dmap=np.ones(problem.scenario.shape_hw, np.float32))
     warmup(problem, config, g, not validate_query(problem))
-    boxed_ends(problem, config)
+    if any(boxed_ends(problem, config)) or (config.escape.enabled and config.escape.after_exhausted):
+        escape.warmup(problem, config.escape)     # an exhausted search may escape
 
 
 def boxed_ends(problem: Problem, config: PlannerConfig) -> tuple[bool, bool]:
@@ -363,46 +364,66 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
         if guided and refine_first and not result.success and fallback and restart(result):
             result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
             result.fallback = True
+    if exhausted(result) and config.escape.enabled and config.escape.after_exhausted:
+        # the in-slot manoeuvre the cells could not express: leave the end(s) without room
+        # first (escape.py), then plan between poses with room in what is left of the budget
+        ends = tuple(not escape.has_room(problem, p) for p in (problem.scenario.start, problem.scenario.goal))
+        if any(ends):
+            result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
     return result
 
 
 def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance | None, seed: int,
-                   fallback: bool, action_order) -> PlanResult:
-    """`plan` for a query with a boxed-in end: escape from it, plan between the poses with
-    room, join the pieces (escape.py)."""
-    sc, s, v = problem.scenario, config.search, problem.vehicle
-    start_boxed, goal_boxed = boxed_ends(problem, config)
+                   fallback: bool, action_order, ends: tuple[bool, bool] | None = None,
+                   first: PlanResult | None = None) -> PlanResult:
+    """`plan` through escapes (escape.py): leave the start and/or goal (`ends`, default the
+    boxed-in ones), plan between the poses with room, join the pieces. With `first` (a search
+    that exhausted its open list), in what is left of its budget, reported together with it."""
+    sc, s = problem.scenario, config.search
+    start_esc, goal_esc = ends if ends is not None else boxed_ends(problem, config)
+    escape.warmup(problem, config.escape)
     t0 = time.perf_counter()
-    # an overlapped inference's clock started at the query; the budget counts from there
-    pending = guidance is not None and guidance.t_query is not None
-    deadline = (guidance.t_query if pending else t0) + s.time_limit_s
+    if first is not None:
+        # the first search's clock (inference included) is where this budget started
+        origin, pending = t0 - first.time_s, False
+        if guidance is not None and guidance.t_query is not None:
+            guidance = dataclasses.replace(guidance, dmap=np.asarray(ready_map(guidance.dmap)), t_query=None,
+                                           inference_time_s=first.inference_time_s)
+    else:
+        # an overlapped inference's clock started at the query; the budget counts from there
+        pending = guidance is not None and guidance.t_query is not None
+        origin = guidance.t_query if pending else t0
+    deadline = origin + s.time_limit_s
     found, spent = {}, 0
-    for end, pose, boxed in (("start", sc.start, start_boxed), ("goal", sc.goal, goal_boxed)):
-        if not boxed:
+    what = "boxed in (no primitive leaves it)" if first is None else "without room after the search exhausted"
+    for end, pose, todo in (("start", sc.start, start_esc), ("goal", sc.goal, goal_esc)):
+        if not todo:
             continue
         esc, why, n = escape.escape(problem, config.escape, pose, deadline)
         spent += n
         if esc is None:
-            elapsed = time.perf_counter() - (guidance.t_query if pending else t0)
-            return PlanResult(success=False, reason=f"the {end} is boxed in (no primitive leaves it) "
-                              f"and escaping it failed: {why}", path=np.zeros((0, 4)), path_length_m=0.0,
-                              gear_switches=0, cost=math.inf, expanded_nodes=spent, open_list_nodes=0,
-                              analytic_attempts=0, time_s=elapsed, heuristic_time_s=0.0,
+            fail = PlanResult(success=False, reason=f"the {end} is {what} and escaping it failed: {why}",
+                              path=np.zeros((0, 4)), path_length_m=0.0, gear_switches=0, cost=math.inf,
+                              expanded_nodes=spent, open_list_nodes=0, analytic_attempts=0,
+                              time_s=time.perf_counter() - origin, heuristic_time_s=0.0,
                               search_time_s=time.perf_counter() - t0, inference_time_s=None,
                               escape_expansions=spent)
+            return _joined(first, fail)
         found[end] = esc
     t_escape = time.perf_counter() - t0
-    inner_sc = dataclasses.replace(sc, start=tuple(found["start"].poses[-1]) if start_boxed else sc.start,
-                                   goal=tuple(found["goal"].poses[-1]) if goal_boxed else sc.goal)
+    inner_sc = dataclasses.replace(sc, start=tuple(found["start"].poses[-1]) if start_esc else sc.start,
+                                   goal=tuple(found["goal"].poses[-1]) if goal_esc else sc.goal)
     inner = dataclasses.replace(problem, scenario=inner_sc, warmed=set(), checked={})
     # the search between the poses with room gets what is left of the budget (an overlapped
     # inference's search subtracts the time since the query itself)
-    left = s.time_limit_s if pending else max(1e-3, s.time_limit_s - t_escape)
-    inner_cfg = dataclasses.replace(config, search=dataclasses.replace(s, time_limit_s=left),
+    left = s.time_limit_s if pending else max(1e-3, deadline - time.perf_counter())
+    budget = s.max_expansions - (first.expanded_nodes if first is not None else 0)
+    inner_cfg = dataclasses.replace(config, search=dataclasses.replace(s, time_limit_s=left,
+                                                                       max_expansions=max(1, budget)),
                                     escape=dataclasses.replace(config.escape, enabled=False))
     r = plan(inner, inner_cfg, guidance, seed, fallback, action_order)
-    notes = [f"{end} boxed in: left by {len(e.length)} moves ({e.expansions} escape expansions)"
-             for end, e in found.items()]
+    notes = [f"{end} {'boxed in' if first is None else 'without room'}: left by {len(e.length)} moves "
+             f"({e.expansions} escape expansions)" for end, e in found.items()]
     r.reason = f"{r.reason}; " + "; ".join(notes)
     r.expanded_nodes += spent
     r.open_list_nodes += sum(e.open_list_nodes for e in found.values())
@@ -410,17 +431,40 @@ def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance |
     r.search_time_s += t_escape
     if not pending:
         r.time_s += t_escape
-    if not r.success:
-        return r
+    if r.success:
+        _join_pieces(r, problem, config, found)
+    return _joined(first, r)
+
+
+def _joined(first: PlanResult | None, second: PlanResult) -> PlanResult:
+    """`second` reported together with the exhausted search before it (if any)."""
+    if first is None:
+        return second
+    second.reason = f"{first.reason}; escaping: {second.reason}"
+    for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s", "heuristic_time_s",
+              "search_time_s", "pruned_successors", "inference_wait_s", "unpruned_before_map"):
+        setattr(second, f, getattr(second, f) + getattr(first, f))
+    if first.inference_time_s is not None:
+        # the first search's time holds the inference once; the second's must not again
+        second.time_s -= second.inference_time_s or 0.0
+        second.inference_time_s = first.inference_time_s
+    second.fallback = first.fallback or second.fallback
+    second.expanded_xy = np.concatenate([first.expanded_xy, second.expanded_xy])
+    return second
+
+
+def _join_pieces(r: PlanResult, problem: Problem, config: PlannerConfig, found: dict) -> None:
+    """Replace r's path (between the poses with room) by the whole one, escapes included."""
+    sc, v = problem.scenario, problem.vehicle
     spacing = config.motion.substep_m
     pieces, cost, length = [], r.cost, r.path_length_m
-    if start_boxed:
+    if "start" in found:
         e = found["start"]
         pieces.append(escape.move_rows(e.poses, e.direction, e.steer, e.length, spacing, v.wheelbase_m))
         cost += escape.cost_of(e, config.costs, v.max_steer_rad, reverse=False)
         length += float(np.sum(e.length))
     pieces.append(r.path if not pieces else r.path[1:])
-    if goal_boxed:
+    if "goal" in found:
         e = found["goal"]
         back = escape.reverse_rows(escape.move_rows(e.poses, e.direction, e.steer, e.length, spacing,
                                                     v.wheelbase_m))
@@ -429,15 +473,11 @@ def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance |
         length += float(np.sum(e.length))
     path = np.concatenate(pieces)
     # a gear change where the pieces join costs what the search charges for one
-    joins = [len(pieces[0]) - 1] if len(pieces) > 1 else []
-    if len(pieces) > 2:
-        joins.append(len(pieces[0]) + len(pieces[1]) - 1)
-    cost += config.costs.switch_m * sum(
-        1 for j in joins if 0 < j < len(path) - 1 and path[j, 3] != path[j + 1, 3])
+    joins = np.cumsum([len(p) for p in pieces])[:-1] - 1
+    cost += config.costs.switch_m * sum(1 for j in joins if path[j, 3] != path[j + 1, 3])
     path[0, :3], path[-1, :3] = sc.start, sc.goal
     r.path, r.cost, r.path_length_m = path, cost, length
     r.gear_switches = int(np.count_nonzero(np.diff(path[:, 3]) != 0))
-    return r
 
 
 def refined(problem: Problem, config: PlannerConfig) -> Problem:

@@ -107,3 +107,21 @@ def test_the_config_refuses_bad_escape_values():
     with pytest.raises(config_lib.ConfigError, match="escape.*n_steer"):
         config_lib.from_dict({"escape": {"n_steer": 0}})
     assert config_lib.from_dict({"escape": {"enabled": False}}).planner.escape.enabled is False
+
+
+def test_an_exhausted_extreme_search_escapes_its_goal_and_solves_the_lot():
+    # held-out extreme lot 6: a parallel slot whose in-slot manoeuvre the 1 m / 0.5 m cells
+    # cannot express; the search exhausts its open list (refinement included)
+    from nhastar_jax import evaluate
+    exp = config_lib.load(config_lib.level_config("extreme"))
+    cfg = exp.planner
+    sc = evaluate.heldout_scenario(6, exp)
+    pr = search.prepare(sc, cfg)
+    assert search.boxed_ends(pr, cfg) == (False, False) and not escape.has_room(pr, sc.goal)
+    r = search.plan(pr, cfg)
+    # the search (refined cells included) ran dry first, then the escape and the search to its end
+    assert r.success and ("0.5 m cells and the exact footprint test: open list exhausted; escaping: "
+                          "reached goal; goal without room: left by") in r.reason, r.reason
+    assert r.escape_expansions > 0 and r.time_s <= cfg.search.time_limit_s
+    rep = checker.check_path(sc, r.path)
+    assert rep.ok, rep.problems

@@ -98,8 +98,12 @@ def test_a_start_parked_in_another_slot_leaves_it_first():
     # plans with): with that one field back at its old value, the key is the data's
     off = config.load(config.level_config("extreme"))
     assert off.level.start_slot_prob == 0.0 and off.search.refine_gears
-    before = dataclasses.replace(off, search=dataclasses.replace(off.search, refine_gears=False))
+    before = dataclasses.replace(off, search=dataclasses.replace(off.search, refine_gears=False),
+                                 escape=dataclasses.replace(off.escape, after_exhausted=False))
     assert dataset.dataset_key(off) != dataset.dataset_key(before)
+    # escape.after_exhausted (solves searches that were resampled before) enters the key alone
+    gears_only = dataclasses.replace(before, escape=off.escape)
+    assert dataset.dataset_key(gears_only) != dataset.dataset_key(before)
     off = before
     key = dataset.dataset_key(off)
     with open(os.path.join(config.REPO, "checkpoints", "cvae_extreme", "meta.json")) as f:
@@ -114,8 +118,13 @@ def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
     planner = schema.to_dict(exp.planner)
     del planner["motion"]["short_when"]                   # added with the levels
     del planner["search"]["refine_gears"]                 # added for the extreme level
+    del planner["escape"]                                 # added for boxed-in ends (escape.py)
     old = schema.digest(dataset.GENERATOR_VERSION, dataclasses.replace(exp.dataset, num_scenarios=0),
                         exp.vehicle, exp.lot, planner)
+    # escaping after an exhausted search changes what generation resamples: a new key; without
+    # it the key is the shipped data's (the escape of boxed-in ends alone changes no shipped data)
+    assert dataset.dataset_key(exp) != old
+    exp = dataclasses.replace(exp, escape=dataclasses.replace(exp.escape, after_exhausted=False))
     assert dataset.dataset_key(exp) == old
     with_short = dataclasses.replace(exp, motion=dataclasses.replace(exp.motion, short_when="any_blocked"))
     assert dataset.dataset_key(with_short) != old
