@@ -36,7 +36,7 @@ def run(pr: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = Non
             "time_s": r.time_s, "search_time_s": r.search_time_s,
             "heuristic_time_s": r.heuristic_time_s, "inference_time_s": r.inference_time_s,
             "expanded": r.expanded_nodes, "open_list": r.open_list_nodes,
-            "analytic_attempts": r.analytic_attempts,
+            "analytic_attempts": r.analytic_attempts, "escape_expansions": r.escape_expansions,
             "expansions_per_s": r.expanded_nodes / r.search_time_s if r.search_time_s > 0 else None,
             "length_m": r.path_length_m if r.success else math.nan,
             "cost": r.cost if r.success else math.nan, "gear_switches": r.gear_switches,
