@@ -405,7 +405,8 @@ def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance |
             fail = PlanResult(success=False, reason=f"the {end} is {what} and escaping it failed: {why}",
                               path=np.zeros((0, 4)), path_length_m=0.0, gear_switches=0, cost=math.inf,
                               expanded_nodes=spent, open_list_nodes=0, analytic_attempts=0,
-                              time_s=time.perf_counter() - origin, heuristic_time_s=0.0,
+                              time_s=time.perf_counter() - (origin if first is None else t0),
+                              heuristic_time_s=0.0,
                               search_time_s=time.perf_counter() - t0, inference_time_s=None,
                               escape_expansions=spent)
             return _joined(first, fail)
