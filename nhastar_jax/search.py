@@ -364,13 +364,23 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
         if guided and refine_first and not result.success and fallback and restart(result):
             result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
             result.fallback = True
-    if exhausted(result) and config.escape.enabled and config.escape.after_exhausted:
+    if exhausted(result) and config.escape.enabled and config.escape.after_exhausted \
+            and _holonomically_connected(problem, config):
         # the in-slot manoeuvre the cells could not express: leave the end(s) without room
         # first (escape.py), then plan between poses with room in what is left of the budget
         ends = tuple(not escape.has_room(problem, p) for p in (problem.scenario.start, problem.scenario.goal))
         if any(ends):
             result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
     return result
+
+
+def _holonomically_connected(problem: Problem, config: PlannerConfig) -> bool:
+    """Whether the holonomic cost map from the goal is finite at the start. Where it is not
+    (a goal walled in, a start in another region), no escape can help: the search ran dry for
+    want of a way, not of a manoeuvre."""
+    hmap = holonomic_map(problem, config)
+    start = jnp.asarray(np.asarray(problem.scenario.start[:2], np.float32))[None]
+    return bool(np.isfinite(np.asarray(heuristics.holonomic_lookup(hmap, start))[0]))
 
 
 def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance | None, seed: int,
