@@ -2,6 +2,7 @@
 import dataclasses
 import math
 import os
+import time
 
 import chex
 import numpy as np
@@ -125,3 +126,12 @@ def test_an_exhausted_extreme_search_escapes_its_goal_and_solves_the_lot():
     assert r.escape_expansions > 0 and r.time_s <= cfg.search.time_limit_s
     rep = checker.check_path(sc, r.path)
     assert rep.ok, rep.problems
+    # an escape that fails reports once the time it and the search before it took
+    tiny = dataclasses.replace(cfg, escape=dataclasses.replace(cfg.escape, max_expansions=3))
+    t0 = time.perf_counter()
+    r2 = search.plan(pr, tiny)
+    wall = time.perf_counter() - t0
+    assert not r2.success and r2.reason.endswith(
+        "escaping: the goal is without room after the search exhausted and escaping it failed: "
+        "escape budget reached (3 expansions)"), r2.reason
+    assert r2.escape_expansions == 3 and 0.5 * wall < r2.time_s <= wall
