@@ -452,16 +452,7 @@ def _joined(first: PlanResult | None, second: PlanResult) -> PlanResult:
     if first is None:
         return second
     second.reason = f"{first.reason}; escaping: {second.reason}"
-    for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s", "heuristic_time_s",
-              "search_time_s", "pruned_successors", "inference_wait_s", "unpruned_before_map"):
-        setattr(second, f, getattr(second, f) + getattr(first, f))
-    if first.inference_time_s is not None:
-        # the first search's time holds the inference once; the second's must not again
-        second.time_s -= second.inference_time_s or 0.0
-        second.inference_time_s = first.inference_time_s
-    second.fallback = first.fallback or second.fallback
-    second.expanded_xy = np.concatenate([first.expanded_xy, second.expanded_xy])
-    return second
+    return _after(first, second)
 
 
 def _join_pieces(r: PlanResult, problem: Problem, config: PlannerConfig, found: dict) -> None:
@@ -510,12 +501,18 @@ def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, 
     second = _search(problem, config, guidance, seed, order, max(0, s.max_expansions - first.expanded_nodes),
                      max(0.0, s.time_limit_s - spent), tight, resume)
     second.reason = f"{why} ({first.reason}); {label}: {second.reason}"
+    return _after(first, second)
+
+
+def _after(first: PlanResult, second: PlanResult) -> PlanResult:
+    """`second`'s counters and times with `first`'s (the search it followed) added; an
+    inference both report is counted once."""
     for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
               "heuristic_time_s", "search_time_s", "pruned_successors", "inference_wait_s",
               "unpruned_before_map"):
         setattr(second, f, getattr(second, f) + getattr(first, f))
     if first.inference_time_s is not None:
-        second.time_s -= first.inference_time_s if second.inference_time_s is not None else 0.0
+        second.time_s -= second.inference_time_s or 0.0
         second.inference_time_s = first.inference_time_s
     second.fallback = first.fallback or second.fallback
     second.expanded_xy = np.concatenate([first.expanded_xy, second.expanded_xy])
