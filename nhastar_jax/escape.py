@@ -41,7 +41,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from nhastar_jax import exact, geometry
-from nhastar_jax.motion import Costs, arc_poses, arc_rows, expand_subposes, segment_cost, sweep_bound_m
+from nhastar_jax.motion import (
+    Costs,
+    MotionConfig,
+    Vehicle,
+    arc_poses,
+    arc_rows,
+    expand_subposes,
+    poses_to_world,
+    segment_cost,
+    steering_angles,
+    sweep_bound_m,
+)
 
 __all__ = ["EscapeConfig", "Escape", "boxed", "has_room", "escape", "move_rows", "reverse_rows", "cost_of"]
 
@@ -114,13 +125,13 @@ class _Moves(NamedTuple):
 
 
 @functools.lru_cache(maxsize=8)
-def _moves(wheelbase_m: float, max_steer_rad: float, cfg: EscapeConfig) -> _Moves:
-    steer = np.linspace(-max_steer_rad, max_steer_rad, cfg.n_steer) if cfg.n_steer > 1 else np.zeros(1)
+def _moves(vehicle: Vehicle, cfg: EscapeConfig) -> _Moves:
+    steer = steering_angles(vehicle, MotionConfig(n_steer=cfg.n_steer))
     steer = np.concatenate([steer, steer])
     direction = np.repeat([1.0, -1.0], cfg.n_steer)
     n_sub = int(round(cfg.arc_m / cfg.substep_m))
     s = cfg.arc_m * np.arange(1, n_sub + 1) / n_sub
-    local = arc_poses(steer[:, None], direction[:, None], s[None, :], wheelbase_m)
+    local = arc_poses(steer[:, None], direction[:, None], s[None, :], vehicle.wheelbase_m)
     return _Moves(local.astype(np.float32), direction, steer)
 
 
@@ -133,14 +144,6 @@ def clearance_m(problem, cfg: EscapeConfig) -> float:
     return m.margin_m + 0.5 * travel
 
 
-def _world(pose, local):
-    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-    x = pose[0] + c * local[..., 0] - s * local[..., 1]
-    y = pose[1] + s * local[..., 0] + c * local[..., 1]
-    th = jnp.mod(pose[2] + local[..., 2] + jnp.pi, 2.0 * jnp.pi) - jnp.pi
-    return jnp.stack([x, y, th], axis=-1)
-
-
 def _search_free(problem, pose):
     """(A, K) sub-poses of the search's primitives from `pose` that its tests clear (the
     cover, else the exact test at the search's clearance), and whether `pose` itself is."""
@@ -150,6 +153,12 @@ def _search_free(problem, pose):
     ex = exact.poses_clear_near(fp, succ.path, pose[:2], reach)
     here = exact.poses_clear(fp, pose[None])[0]
     return sub | ex, here
+
+
+def _room(problem_arrays, pose):
+    """`pose` is clear by the search's tests and so is a full-length primitive from it."""
+    free, here = _search_free(problem_arrays, pose)
+    return here & jnp.any(jnp.all(free, axis=-1))
 
 
 @functools.lru_cache(maxsize=16)
@@ -171,62 +180,50 @@ def _arrays(problem) -> _Arrays:
     return _Arrays(problem.prims, problem.grid, problem.footprint)
 
 
-def _short_substeps(problem) -> int:
-    m = problem.motion
-    k = int(problem.prims.local_poses.shape[1])
-    if m.short_step_m > 0:
-        return max(1, min(k, int(round(m.short_step_m / (m.step_m / k)))))
-    return k
-
-
-@functools.lru_cache(maxsize=1)
-def _room_fn():
-    def room_fn(problem_arrays, pose):
-        free, here = _search_free(problem_arrays, pose)
-        return here & jnp.any(jnp.all(free, axis=-1))
-    return jax.jit(room_fn)
+_room_jit = jax.jit(_room)
 
 
 def has_room(problem, pose) -> bool:
     """True when the search's tests clear `pose` and a full-length primitive from it (the
     escape's goal)."""
-    return bool(_room_fn()(_arrays(problem), jnp.asarray(np.asarray(pose, np.float32))))
+    return bool(_room_jit(_arrays(problem), jnp.asarray(np.asarray(pose, np.float32))))
 
 
 def boxed(problem, pose) -> bool:
     """True when no primitive of the search (full, or short when configured) leaves `pose`
     collision-free by the search's tests."""
-    fn = _boxed_fn(_short_substeps(problem))
+    fn = _boxed_fn(problem.motion.short_substeps or problem.motion.n_substeps)
     return bool(fn(_arrays(problem), jnp.asarray(np.asarray(pose, np.float32))))
 
 
 @functools.lru_cache(maxsize=16)
-def _step_fn(cfg: EscapeConfig, wheelbase_m: float, max_steer_rad: float, clear_m: float):
-    mv = _moves(wheelbase_m, max_steer_rad, cfg)
+def _step_fn(cfg: EscapeConfig, vehicle: Vehicle, clear_m: float):
+    mv = _moves(vehicle, cfg)
     local = jnp.asarray(mv.local)
 
     def escape_step(arrays: _Arrays, pose):
         """Every move from `pose`, sampled (A, S, 3), its samples' verdict (A, S) by the
         exact test at `clear_m`, and whether `pose` has room (module docstring)."""
         fp = arrays.footprint
-        sub = _world(pose, local)
+        sub = poses_to_world(pose, local)
         reach = cfg.arc_m + math.hypot(max(fp.front_m, fp.rear_m) + clear_m, fp.half_width_m + clear_m)
         near = exact.poses_clear_near(fp.replace(clearance_m=clear_m), sub, pose[:2], reach)
-        free, here = _search_free(arrays, pose)
-        room = here & jnp.any(jnp.all(free, axis=-1))
-        return sub, near, room
+        return sub, near, _room(arrays, pose)
     return jax.jit(escape_step)
 
 
 def _step_for(problem, cfg: EscapeConfig):
-    v = problem.vehicle
-    return _step_fn(cfg, float(v.wheelbase_m), float(v.max_steer_rad), float(clearance_m(problem, cfg)))
+    return _step_fn(cfg, problem.vehicle, float(clearance_m(problem, cfg)))
 
 
 def warmup(problem, cfg: EscapeConfig) -> None:
-    """Compile the escape's jitted step for this map (before any clock)."""
+    """Compile the escape's jitted step for this map (before any clock; once per problem)."""
+    key = ("escape", cfg)
+    if key in problem.warmed:
+        return
     step = _step_for(problem, cfg)
     jax.block_until_ready(step(_arrays(problem), jnp.asarray(np.asarray(problem.scenario.start, np.float32))))
+    problem.warmed.add(key)
 
 
 def escape(problem, cfg: EscapeConfig, pose, deadline_s: float) -> tuple[Escape | None, str, int]:
@@ -237,14 +234,14 @@ def escape(problem, cfg: EscapeConfig, pose, deadline_s: float) -> tuple[Escape 
       (the escape, "", expansions) or (None, why it failed, expansions): no way out, its
       expansion budget, or `deadline_s` (a `time.perf_counter()` value) passed.
     """
-    spent = 0
+    spent = opened = 0
     for level in range(cfg.refinements + 1):
         size = 0.5 ** level
-        esc, why, n = _escape(problem, cfg, pose, deadline_s, cfg.xy_cell_m * size,
-                              math.radians(cfg.yaw_cell_deg) * size, cfg.max_expansions - spent)
-        spent += n
-        if esc is not None:
-            return esc._replace(expansions=spent), "", spent
+        esc, why, n, n_open = _escape(problem, cfg, pose, deadline_s, cfg.xy_cell_m * size,
+                                      math.radians(cfg.yaw_cell_deg) * size, cfg.max_expansions - spent)
+        spent, opened = spent + n, opened + n_open
+        if esc is not None:        # counts over every cell size tried
+            return esc._replace(expansions=spent, open_list_nodes=opened), "", spent
         if not why.startswith("no way out"):
             break
     cells = f"{cfg.xy_cell_m * size:g} m x {cfg.yaw_cell_deg * size:g} deg cells"
@@ -252,11 +249,12 @@ def escape(problem, cfg: EscapeConfig, pose, deadline_s: float) -> tuple[Escape 
 
 
 def _escape(problem, cfg: EscapeConfig, pose, deadline_s: float, xy_cell: float, yaw_cell: float,
-            budget: int) -> tuple[Escape | None, str, int]:
-    """One uniform-cost search out of `pose` over cells of xy_cell [m] x yaw_cell [rad]."""
+            budget: int) -> tuple[Escape | None, str, int, int]:
+    """One uniform-cost search out of `pose` over cells of xy_cell [m] x yaw_cell [rad]:
+    (escape or None, why not, expansions, nodes opened)."""
     step = _step_for(problem, cfg)
     arrays = _arrays(problem)
-    mv = _moves(float(problem.vehicle.wheelbase_m), float(problem.vehicle.max_steer_rad), cfg)
+    mv = _moves(problem.vehicle, cfg)
     n_sub = mv.local.shape[1]
     per_step = max(1, int(round(cfg.step_m / cfg.substep_m)))
     dirs, steers = mv.direction.tolist(), mv.steer.tolist()
@@ -272,9 +270,9 @@ def _escape(problem, cfg: EscapeConfig, pose, deadline_s: float, xy_cell: float,
     expanded = 0
     while heap:
         if expanded >= budget:
-            return None, f"escape budget reached ({cfg.max_expansions} expansions)", expanded
+            return None, f"escape budget reached ({cfg.max_expansions} expansions)", expanded, len(poses)
         if time.perf_counter() > deadline_s:
-            return None, "time limit reached while escaping", expanded
+            return None, "time limit reached while escaping", expanded, len(poses)
         cost, nid = heapq.heappop(heap)
         if cost > best.get(cell(poses[nid]), math.inf):
             continue
@@ -289,7 +287,7 @@ def _escape(problem, cfg: EscapeConfig, pose, deadline_s: float, xy_cell: float,
             ms = [move[i] for i in chain[1:]]
             return Escape(np.asarray([poses[i] for i in chain], np.float64),
                           np.asarray([m[0] for m in ms]), np.asarray([m[1] for m in ms]),
-                          np.asarray([m[2] for m in ms]), expanded, len(poses)), "", expanded
+                          np.asarray([m[2] for m in ms]), expanded, len(poses)), "", expanded, len(poses)
         sub, free = np.asarray(sub), np.asarray(free)
         n_free = np.cumprod(free, axis=1).sum(axis=1).tolist()
         last_dir = move[nid][0] if move[nid] is not None else 0.0
@@ -309,7 +307,7 @@ def _escape(problem, cfg: EscapeConfig, pose, deadline_s: float, xy_cell: float,
                     parent.append(nid)
                     move.append((dirs[a], steers[a], length))
                     heapq.heappush(heap, (g2, len(poses) - 1))
-    return None, "no way out (escape exhausted)", expanded
+    return None, "no way out (escape exhausted)", expanded, len(poses)
 
 
 def move_rows(poses: np.ndarray, direction, steer, length, spacing_m: float, wheelbase_m: float) -> np.ndarray:

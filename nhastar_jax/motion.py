@@ -122,10 +122,18 @@ class MotionConfig:
             out.append(("short_when", "must be 'all_blocked' or 'any_blocked'"))
         if not 0 <= self.short_step_m < self.step_m:
             out.append(("short_step_m", "must lie in [0, step_m)"))
-        elif self.short_step_m > 0 and abs(self.short_step_m / (self.step_m / self.n_substeps) -
-                                           round(self.short_step_m / (self.step_m / self.n_substeps))) > 1e-6:
+        elif self.short_step_m > 0 and abs(self._short_ratio - round(self._short_ratio)) > 1e-6:
             out.append(("short_step_m", "must be a whole number of substeps (step_m / n_substeps)"))
         return out
+
+    @property
+    def _short_ratio(self) -> float:
+        return self.short_step_m / (self.step_m / self.n_substeps)
+
+    @property
+    def short_substeps(self) -> int:
+        """Sub-poses in a short arc (`short_step_m`); 0 when short arcs are off."""
+        return int(round(self._short_ratio)) if self.short_step_m > 0 else 0
 
     @property
     def n_discs(self) -> int:
@@ -232,7 +240,6 @@ def arc_poses(steer: np.ndarray, direction: np.ndarray, s: np.ndarray,
     return np.stack([x, y, th], axis=-1)
 
 
-
 def arc_rows(poses: np.ndarray, direction, steer, length, spacing_m: float, wheelbase_m: float) -> np.ndarray:
     """Rows (N, 4) of x, y, heading (unwrapped), direction along the arcs that leave poses[i]
     with direction[i], steer[i] for length[i] [m], at most `spacing_m` apart; poses[0] itself
@@ -246,6 +253,7 @@ def arc_rows(poses: np.ndarray, direction, steer, length, spacing_m: float, whee
         rows.append(np.stack([px + c * local[:, 0] - sn * local[:, 1], py + sn * local[:, 0] + c * local[:, 1],
                               pth + local[:, 2], np.full(k, d)], -1))
     return np.concatenate(rows)
+
 
 def steering_angles(vehicle: Vehicle, motion: MotionConfig) -> np.ndarray:
     """(n_steer,) angles evenly spaced over [-max, max]; a single angle is straight ahead."""
@@ -392,6 +400,13 @@ def _to_world(pose: jax.Array, local_xy: jax.Array):
     return x, y
 
 
+def poses_to_world(pose: jax.Array, local: jax.Array) -> jax.Array:
+    """Local poses (..., 3) of a pose's frame -> world poses (..., 3), headings in [-pi, pi)."""
+    x, y = _to_world(pose, local[..., :2])
+    th = jnp.mod(pose[2] + local[..., 2] + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+    return jnp.stack([x, y, th], axis=-1)
+
+
 def pose_free(prims: Primitives, grid: Grid, pose: jax.Array) -> jax.Array:
     """Single pose (3,) -> scalar bool, True when the whole body is provably clear."""
     return jnp.all(points_free_xy(grid, *_to_world(pose, prims.body_discs)))
@@ -452,12 +467,7 @@ def expand_subposes(prims: Primitives, grid: Grid, pose: jax.Array, prev_dir: ja
       (A, K) bool verdict of every sub-pose (inside the map and collision-free).
     """
     pose = jnp.asarray(pose, jnp.float32)
-    c, s = _cos_sin(pose[2])
-    lp = prims.local_poses
-    x = pose[0] + c * lp[..., 0] - s * lp[..., 1]
-    y = pose[1] + s * lp[..., 0] + c * lp[..., 1]
-    th = jnp.mod(pose[2] + lp[..., 2] + jnp.pi, 2.0 * jnp.pi) - jnp.pi
-    path = jnp.stack([x, y, th], axis=-1)
+    path = poses_to_world(pose, prims.local_poses)
     dx, dy = _to_world(pose, prims.local_discs)                      # (A, K, D) each
     sub = points_free_xy(grid, dx, dy).all(axis=-1) & jnp.all(jnp.isfinite(pose))   # (A, K)
     cost = step_costs(prims, costs, prev_dir, prev_steer)

@@ -238,9 +238,8 @@ def _no_map() -> jax.Array:
 def _step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False):
     s = config.search
     m = config.motion
-    short = int(round(m.short_step_m / (m.step_m / m.n_substeps))) if m.short_step_m > 0 else 0
     return make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_rs, s.use_holonomic, guided,
-                     s.pop_batch, tight, short, m.short_when == "any_blocked")
+                     s.pop_batch, tight, m.short_substeps, m.short_when == "any_blocked")
 
 
 @functools.lru_cache(maxsize=1)
@@ -287,7 +286,8 @@ def prewarm(problem: Problem, config: PlannerConfig, guided: bool) -> None:
     if guided:
         g = Guidance(dmap=np.ones(problem.scenario.shape_hw, np.float32))
     warmup(problem, config, g, not validate_query(problem))
-    if any(boxed_ends(problem, config)) or (config.escape.enabled and config.escape.after_exhausted):
+    boxed_ends(problem, config)                   # compiles the escape when an end is boxed in
+    if config.escape.enabled and config.escape.after_exhausted:
         escape.warmup(problem, config.escape)     # an exhausted search may escape
 
 
@@ -396,9 +396,7 @@ def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance |
     if first is not None:
         # the first search's clock (inference included) is where this budget started
         origin, pending = t0 - first.time_s, False
-        if guidance is not None and guidance.t_query is not None:
-            guidance = dataclasses.replace(guidance, dmap=np.asarray(ready_map(guidance.dmap)), t_query=None,
-                                           inference_time_s=first.inference_time_s)
+        guidance = _settled(guidance, first)
     else:
         # an overlapped inference's clock started at the query; the budget counts from there
         pending = guidance is not None and guidance.t_query is not None
@@ -493,15 +491,21 @@ def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, 
     """A second search with what is left of the budget, reported together with the first."""
     s = config.search
     spent = first.time_s             # inference included: a fallback gets no extra budget
-    if guidance is not None and guidance.t_query is not None:
-        # the map is there now; the second search counts the first one's inference once
-        guidance = dataclasses.replace(guidance, dmap=np.asarray(ready_map(guidance.dmap)), t_query=None,
-                                       inference_time_s=first.inference_time_s)
+    guidance = _settled(guidance, first)
     warmup(problem, config, guidance, tight)
     second = _search(problem, config, guidance, seed, order, max(0, s.max_expansions - first.expanded_nodes),
                      max(0.0, s.time_limit_s - spent), tight, resume)
     second.reason = f"{why} ({first.reason}); {label}: {second.reason}"
     return _after(first, second)
+
+
+def _settled(guidance: Guidance | None, first: PlanResult) -> Guidance | None:
+    """The guidance of a search that follows `first`: an overlapped inference's map is there
+    now, and its time is `first`'s, counted once."""
+    if guidance is None or guidance.t_query is None:
+        return guidance
+    return dataclasses.replace(guidance, dmap=np.asarray(ready_map(guidance.dmap)), t_query=None,
+                               inference_time_s=first.inference_time_s)
 
 
 def _after(first: PlanResult, second: PlanResult) -> PlanResult:
