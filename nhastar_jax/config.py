@@ -173,6 +173,19 @@ class ModelConfig:
     # epochs of our 25-step epochs: the eval-mode statistics then lag a network that is still
     # changing and the recognition encoder's outputs (mu, logvar) explode in eval mode.
     bn_momentum: float = 0.9
+    # The prior p(z | c). "standard" is the paper's N(0, I). "learned" is N(mu_p(c), I), its
+    # mean an MLP (one hidden layer of prior_hidden units) on the condition code, as in Sohn et
+    # al.'s CVAE (2015): the KL then pulls the prior's mean towards the posteriors' instead of
+    # the posteriors towards 0, so what z tells about the expert's path is what the condition
+    # predicts of it, and test-time samples carry it. The variance stays 1: with a learned
+    # log-variance as well the KL exploded in the first epoch (2.6e7 nats on `complex`: the
+    # prior's variance collapsed while the posteriors' means were still far apart).
+    prior: str = "standard"
+    prior_hidden: int = 64
+    # Weight of a second reconstruction term, of the map decoded from z ~ p(z | c) (Sohn et
+    # al.'s hybrid objective with the GSNN term): it trains the decoder on what inference
+    # decodes. 0: the ELBO alone (the paper's).
+    prior_rec_weight: float = 0.0
 
     def problems(self):
         out = [(k, "must be at least 8") for k in ("height", "width") if getattr(self, k) < 8]
@@ -196,6 +209,12 @@ class ModelConfig:
             out.append(("free_bits", "must be >= 0"))
         if not self.logvar_max > 0:
             out.append(("logvar_max", "must be positive"))
+        if self.prior not in ("standard", "learned"):
+            out.append(("prior", "must be 'standard' or 'learned'"))
+        if self.prior_hidden < 1:
+            out.append(("prior_hidden", "must be at least 1"))
+        if not self.prior_rec_weight >= 0:
+            out.append(("prior_rec_weight", "must be >= 0"))
         return out
 
     @property

@@ -2,6 +2,7 @@
 
 Condition encoder  c -> conv16/32/64 (k4, s2, BN, ReLU) -> FC -> c~ (32)
 Recognition encoder (c, xi) -> same conv stack -> FC -> mu (32), FC -> log-variance (32)
+Prior p(z | c): N(0, I) (the paper's), or with `prior = "learned"` N(mu_p, I), mu_p an MLP on c~
 Decoder (c~, z) -> FC -> deconv 32/16/1 (k4, s2; BN, ReLU between) -> logits -> crop to H x W
         (with output_stride 2: deconv 32/1, a map of H/2 x W/2 pixels)
 
@@ -132,6 +133,17 @@ class CVAE(nnx.Module):
         self.mu_fc = nnx.Linear(feat, cfg.latent_dim, rngs=rngs)
         self.logvar_fc = nnx.Linear(feat, cfg.latent_dim, rngs=rngs)
         self.decoder = Decoder(cfg, rngs)
+        if cfg.prior == "learned":
+            self.prior_fc = nnx.Linear(cfg.code_dim, cfg.prior_hidden, rngs=rngs)
+            self.prior_mu_fc = nnx.Linear(cfg.prior_hidden, cfg.latent_dim, rngs=rngs)
+
+    def prior(self, code):
+        """code (code_dim,) -> mu, logvar (latent_dim,) of p(z | c): N(0, I), or the learned
+        N(mu_p(c), I) (unit variance: see ModelConfig.prior)."""
+        zero = jnp.zeros(self.cfg.latent_dim, code.dtype)
+        if self.cfg.prior == "standard":
+            return zero, zero
+        return self.prior_mu_fc(nnx.relu(self.prior_fc(code))), zero
 
     def condition_code(self, c):
         """c: (H, W, 1) -> (code_dim,)"""
@@ -140,8 +152,7 @@ class CVAE(nnx.Module):
     def posterior(self, c, xi):
         """c: (H, W, 1), xi: (H, W) -> mu, logvar (latent_dim,)"""
         h = self.rec_enc(jnp.concatenate([c, xi[..., None]], axis=-1))
-        b = self.cfg.logvar_max
-        return self.mu_fc(h), b - jax.nn.softplus(b - self.logvar_fc(h))
+        return self.mu_fc(h), cap_logvar(self.logvar_fc(h), self.cfg.logvar_max)
 
     def __call__(self, c, xi, eps):
         """Training pass for one example: decoder output (logits), mu, logvar."""
@@ -149,30 +160,62 @@ class CVAE(nnx.Module):
         z = mu + jnp.exp(0.5 * logvar) * eps
         return self.decoder(self.condition_code(c), z), mu, logvar
 
+    def terms(self, c, xi, eps, eps_prior=None):
+        """Everything the loss needs for one example: the logits decoded from z ~ q(z | c, xi)
+        (noise eps), q's and p's mean and log-variance, and with `eps_prior` the logits
+        decoded from z ~ p(z | c) (else None: in training mode a second decoding would also
+        move the decoder's BatchNorm statistics). The condition code is computed once."""
+        code = self.condition_code(c)
+        mu, logvar = self.posterior(c, xi)
+        pmu, plogvar = self.prior(code)
+        logits = self.decoder(code, mu + jnp.exp(0.5 * logvar) * eps)
+        prior_logits = (None if eps_prior is None
+                        else self.decoder(code, pmu + jnp.exp(0.5 * plogvar) * eps_prior))
+        return logits, prior_logits, (mu, logvar), (pmu, plogvar)
+
+    def sample_z(self, code, eps, temperature: float = 1.0):
+        """(K, latent_dim) standard-normal noise -> z ~ p(z | c) with its spread scaled by
+        the temperature (0: the prior's mean)."""
+        pmu, plogvar = self.prior(code)
+        return pmu + temperature * jnp.exp(0.5 * plogvar) * eps
+
     def generate(self, c, z):
         """Test-time pass: only the condition encoder and the decoder; probabilities on the
         output grid."""
         return jax.nn.sigmoid(self.decoder(self.condition_code(c), z))
 
 
-def example_loss(logits, target, mu, logvar, cfg: ModelConfig):
-    """Per-example reconstruction + beta * KL(q(z|c, xi) || N(0, I)); returns (loss, rec, kl).
+def cap_logvar(raw, b: float):
+    """b - softplus(b - raw): linear below b, smoothly capped at b (see ModelConfig.logvar_max)."""
+    return b - jax.nn.softplus(b - raw)
+
+
+def example_loss(logits, target, mu, logvar, cfg: ModelConfig, prior=None):
+    """Per-example reconstruction + beta * KL(q(z|c, xi) || p(z|c)); returns (loss, rec, kl).
+
+    `prior` is p's (mean, log-variance); None is N(0, I).
 
     `target` is on the decoder's output grid, in [0, 1]. "l2" is the squared error of the
     probabilities (the paper's), "bce" the binary cross-entropy of the logits, with target
     mass weighted by cfg.pos_weight. `kl` is the true KL; the loss counts each latent
     dimension's KL only above cfg.free_bits nats.
     """
+    rec = reconstruction(logits, target, cfg)
+    pmu, plogvar = (jnp.zeros_like(mu), jnp.zeros_like(logvar)) if prior is None else prior
+    kl_dims = 0.5 * (plogvar - logvar + (jnp.exp(logvar) + (mu - pmu) ** 2) * jnp.exp(-plogvar) - 1.0)
+    kl = jnp.sum(kl_dims)
+    kl_term = jnp.sum(jnp.maximum(kl_dims, cfg.free_bits)) if cfg.free_bits > 0 else kl
+    return rec + cfg.beta * kl_term, rec, kl
+
+
+def reconstruction(logits, target, cfg: ModelConfig):
+    """The reconstruction term of one example (see `example_loss`)."""
     if cfg.loss == "l2":
         err = (jax.nn.sigmoid(logits) - target) ** 2
     else:
         log_p, log_not_p = jax.nn.log_sigmoid(logits), jax.nn.log_sigmoid(-logits)
         err = -(cfg.pos_weight * target * log_p + (1.0 - target) * log_not_p)
-    rec = jnp.mean(err) if cfg.rec_reduction == "mean" else jnp.sum(err)
-    kl_dims = -0.5 * (1.0 + logvar - mu ** 2 - jnp.exp(logvar))
-    kl = jnp.sum(kl_dims)
-    kl_term = jnp.sum(jnp.maximum(kl_dims, cfg.free_bits)) if cfg.free_bits > 0 else kl
-    return rec + cfg.beta * kl_term, rec, kl
+    return jnp.mean(err) if cfg.rec_reduction == "mean" else jnp.sum(err)
 
 
 def make_model(cfg: ModelConfig, seed: int = 0) -> CVAE:

@@ -384,7 +384,7 @@ def figures(guide: Guide, exp: Experiment, outdir: str, runs: int = 5) -> list[s
 def samples_figure(guide: Guide, data: dict, path: str, n: int = 2, k: int = 4) -> str:
     """Does the decoder use z? For the first `n` validation scenarios whose expert paths differ
     most (lowest mean pairwise IoU of their traces: a property of the data, fixed before any
-    run), the expert paths beside `k` maps decoded from single draws of z ~ N(0, I)."""
+    run), the expert paths beside `k` maps decoded from single draws of z ~ p(z | c)."""
     import matplotlib.pyplot as plt
 
     from nhastar_jax.config import GuidanceConfig

@@ -113,8 +113,8 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: floa
     """Jitted test-time decoder over the Flax module: (params, stats, condition (H, W) uint8,
     key) -> (H, W) map. The reference for `inference.make_sampler`, the faster pass `Guide` uses.
 
-    The distribution map is the mean of `num_samples` decodings with z ~ N(0, t^2 I), t the
-    temperature (1: the prior). The
+    The distribution map is the mean of `num_samples` decodings with z ~ p(z | c), its spread
+    scaled by the temperature t (N(0, t^2 I) for the paper's prior; 1: the prior itself). The
     condition encoder runs once per query; only the decoder runs per sample (one batched
     call); a decoder of output stride s has each of its pixels repeated s x s.
     """
@@ -127,7 +127,7 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: floa
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         code = model.condition_code(cvae.encode_condition_image(condition))
-        z = temperature * jax.random.normal(key, (num_samples, cfg.latent_dim))
+        z = model.sample_z(code, jax.random.normal(key, (num_samples, cfg.latent_dim)), temperature)
         logits = jax.vmap(lambda zi: model.decoder(code, zi))(z)
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 

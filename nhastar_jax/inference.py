@@ -59,6 +59,9 @@ def prepare(params: dict, stats: dict, cfg: ModelConfig) -> dict:
                     np.asarray(params["cond_fc"]["bias"], np.float32)),
         "dec_fc": (np.asarray(dec["fc"]["kernel"], np.float32), np.asarray(dec["fc"]["bias"], np.float32)),
         "deconvs": deconvs,
+        "prior": None if cfg.prior == "standard" else tuple(
+            (np.asarray(params[n]["kernel"], np.float32), np.asarray(params[n]["bias"], np.float32))
+            for n in ("prior_fc", "prior_mu_fc")),
     }
 
 
@@ -123,6 +126,15 @@ def condition_code(weights: dict, condition) -> jax.Array:
     return kt @ x.reshape(-1) + b
 
 
+def sample_z(weights: dict, code, eps, cfg: ModelConfig, temperature: float = 1.0) -> jax.Array:
+    """(K, latent_dim) noise -> z ~ p(z | c), spread scaled by the temperature;
+    `cvae.CVAE.sample_z`."""
+    if weights["prior"] is None:
+        return temperature * eps
+    (k1, b1), (km, bm) = weights["prior"]
+    return jax.nn.relu(code @ k1 + b1) @ km + bm + temperature * eps
+
+
 def decode(weights: dict, code, z, cfg: ModelConfig) -> jax.Array:
     """(code_dim,), (K, latent_dim) -> (K, oh, ow) logits on the decoder's output grid:
     `cvae.Decoder` for each row of z, the K samples in one batch."""
@@ -141,7 +153,8 @@ def decode(weights: dict, code, z, cfg: ModelConfig) -> jax.Array:
 
 def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     """Jitted test-time sampler: (weights from `prepare`, condition (H, W) uint8, key) -> (H, W)
-    map, the mean of `num_samples` decodings with z ~ N(0, t^2 I) (t the temperature), each
+    map, the mean of `num_samples` decodings with z ~ p(z | c) (spread scaled by the
+    temperature t; N(0, t^2 I) for the paper's prior), each
     output pixel repeated stride x stride. The same function as `guidance.make_sampler` (the
     Flax reference), faster."""
     from nhastar_jax import cvae     # at call time, as in `condition_code`
@@ -149,7 +162,7 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     @jax.jit
     def sample(weights, condition, key):
         code = condition_code(weights, condition)
-        z = temperature * jax.random.normal(key, (num_samples, cfg.latent_dim))
+        z = sample_z(weights, code, jax.random.normal(key, (num_samples, cfg.latent_dim)), cfg, temperature)
         # the barrier keeps XLA from fusing the mean into the last layer's phase sums, which
         # recomputes them (K = 4, 0.1 m decoder: 12.6 -> 9.9 ms, measured)
         logits = jax.lax.optimization_barrier(decode(weights, code, z, cfg))

@@ -75,8 +75,12 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation,
     def one(params, stats, c, xi, eps):
         model = nnx.merge(graphdef, params, stats)
         model.train()
-        logits, mu, logvar = model(c, xi, eps)
-        loss, rec, kl = cvae.example_loss(logits, cvae.target_on_output(xi, m), mu, logvar, m)
+        hybrid = m.prior_rec_weight > 0
+        logits, prior_logits, (mu, logvar), prior = model.terms(c, xi, eps[0], eps[1] if hybrid else None)
+        target = cvae.target_on_output(xi, m)
+        loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m, prior)
+        if hybrid:
+            loss = loss + m.prior_rec_weight * cvae.reconstruction(prior_logits, target, m)
         return (loss, rec, kl), nnx.state(model, nnx.BatchStat)
 
     batched = jax.vmap(one, in_axes=(None, None, 0, 0, 0), out_axes=(0, None),
@@ -89,6 +93,9 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation,
     def train_step(state, cond, target, key):
         k_eps, k_flip = jax.random.split(key)
         eps = jax.random.normal(k_eps, (cond.shape[0], m.latent_dim))
+        # the prior decoding's noise comes from its own key, so that the posterior's noise
+        # (and a model without the hybrid term) is what it always was
+        eps = jnp.stack([eps, jax.random.normal(jax.random.fold_in(k_eps, 1), eps.shape)], 1)
         c = jax.vmap(cvae.encode_condition_image)(cond)
         xi = jax.vmap(lambda t: _prepare_target(t, exp))(target)
         if exp.train.flip_augment:
@@ -115,7 +122,7 @@ def make_eval_step(graphdef, exp: Experiment):
 
     Returns sums over the batch of: the training loss and its two terms (z from the
     posterior; the loss selects the checkpoint), the reconstruction term of the map decoded
-    from z ~ N(0, I) (the test-time use), and the spread of that map over two prior samples
+    from z ~ p(z | c) (the test-time use), and the spread of that map over two prior samples
     (mean absolute difference: 0 when the decoder ignores z).
     """
     m = exp.model
@@ -124,11 +131,11 @@ def make_eval_step(graphdef, exp: Experiment):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         c = cvae.encode_condition_image(cond)
-        logits, mu, logvar = model(c, xi, eps[0])
+        logits, _, (mu, logvar), prior = model.terms(c, xi, eps[0])
         target = cvae.target_on_output(xi, m)
-        loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m)
+        loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m, prior)
         code = model.condition_code(c)
-        prior_logits = jax.vmap(lambda z: model.decoder(code, z))(eps)
+        prior_logits = jax.vmap(lambda z: model.decoder(code, z))(model.sample_z(code, eps))
         prior_rec = cvae.example_loss(prior_logits[0], target, jnp.zeros_like(mu),
                                       jnp.zeros_like(logvar), m)[1]
         probs = jax.nn.sigmoid(prior_logits)
@@ -362,7 +369,7 @@ def write_history(workdir: str, history: list) -> None:
         ax.set_yscale("log")
         ax.set_title({"rec": "reconstruction", "kl": "KL divergence"}[k])
     axes[2].plot(ep, [h["val_prior_rec"] for h in history], "s-", c="tab:green",
-                 label="decoded from z ~ N(0, I)")
+                 label="decoded from z ~ p(z | c)")
     axes[2].plot(ep, [h["val_rec"] for h in history], "o-", c="tab:gray",
                  label="decoded from z ~ q(z | c, xi)")
     axes[2].set_title("validation reconstruction term")

@@ -98,6 +98,52 @@ def test_example_loss_terms(loss, reduction):
                                [ref_rec, ref_kl, ref_rec + 0.5 * ref_kl], rtol=1e-5)
 
 
+def test_kl_against_a_learned_prior_matches_monte_carlo_and_reduces_to_the_standard_one():
+    cfg = ModelConfig(loss="bce", rec_reduction="sum", beta=1.0)
+    rng = np.random.default_rng(0)
+    mu, logvar, pmu, plogvar = (jnp.asarray(rng.normal(0, 0.7, 3), jnp.float32) for _ in range(4))
+    logits = target = jnp.zeros((2, 2))
+    _, _, kl = cvae.example_loss(logits, target, mu, logvar, cfg, (pmu, plogvar))
+    # E_q[log q(z) - log p(z)] by sampling
+    z = np.asarray(mu) + np.exp(0.5 * np.asarray(logvar)) * rng.normal(size=(400_000, 3))
+
+    def log_n(x, m, lv):
+        return (-0.5 * (lv + np.log(2 * np.pi) + (x - m) ** 2 / np.exp(lv))).sum(-1)
+    mc = np.mean(log_n(z, np.asarray(mu), np.asarray(logvar)) - log_n(z, np.asarray(pmu), np.asarray(plogvar)))
+    np.testing.assert_allclose(float(kl), mc, rtol=0.02, atol=0.01)
+    zero = jnp.zeros(3)
+    np.testing.assert_allclose(float(cvae.example_loss(logits, target, mu, logvar, cfg, (zero, zero))[2]),
+                               float(cvae.example_loss(logits, target, mu, logvar, cfg)[2]), rtol=1e-6)
+
+
+def test_learned_prior_and_hybrid_term_train_and_the_prior_moves():
+    cfg = ModelConfig(height=30, width=50, prior="learned", prior_hidden=8, prior_rec_weight=0.5)
+    exp = Experiment(model=cfg, train=TrainConfig(batch_size=8, target="union"))
+    gd, params, stats = checkpoint.split_model(cvae.make_model(cfg))
+    tx = optax.adam(1e-3)
+    state = {"params": params, "stats": stats, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
+    step = training.make_train_step(gd, exp, tx)
+    before = nnx.to_pure_dict(params)["prior_mu_fc"]["bias"].copy()
+    cond, targ = _tiny_data()
+    losses = []
+    for i in range(30):
+        state, m = step(state, cond, targ, jax.random.key(i))
+        losses.append(float(m["loss"]))
+    assert all(np.isfinite(losses)) and np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
+    after = nnx.to_pure_dict(state["params"])["prior_mu_fc"]["bias"]
+    assert np.abs(np.asarray(after) - np.asarray(before)).max() > 1e-4      # the KL trains p(z | c)
+    metrics = training.evaluate_split(gd, state["params"], state["stats"], exp, cond, targ, np.arange(8),
+                                      jax.random.key(0))
+    assert all(np.isfinite(v) for v in metrics.values())
+
+
+@pytest.mark.parametrize("bad", [{"prior": "vamp"}, {"prior_hidden": 0}, {"prior_rec_weight": -1.0}])
+def test_prior_options_are_checked(bad):
+    from nhastar_jax import config, schema
+    with pytest.raises(schema.ConfigError, match=f"model: field '{next(iter(bad))}'"):
+        config.from_dict({"model": bad}, "x.json")
+
+
 def test_logvar_is_capped_above_and_linear_below():
     cfg = ModelConfig(height=30, width=50, logvar_max=3.0)
     model = random_module(cfg, seed=0)

@@ -22,7 +22,8 @@ def _condition(h, w, seed):
     ModelConfig(height=30, width=50),                                   # stride 1, even sizes
     ModelConfig(height=37, width=61, output_stride=2),                  # odd sizes, SAME pads 1 / 2
     ModelConfig(height=29, width=45, kernel=3),                         # kernel 3: the generic paths
-], ids=["stride1", "odd-stride2", "kernel3"])
+    ModelConfig(height=30, width=50, output_stride=2, prior="learned", prior_hidden=8),
+], ids=["stride1", "odd-stride2", "kernel3", "learned-prior"])
 def test_fast_pass_equals_the_flax_module(cfg):
     gd, params, stats = random_model(cfg, seed=3)
     cond = _condition(cfg.height, cfg.width, 0)
@@ -48,6 +49,16 @@ def test_fast_pass_equals_the_flax_module(cfg):
     np.testing.assert_allclose(np.asarray(code), code_ref, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(np.asarray(inference.decode(w, code, z, cfg)), ref_logits, rtol=1e-4, atol=1e-4)
     assert np.abs(ref_logits[0] - ref_logits[1]).max() > 1e-3    # the two z decode differently
+    # z ~ p(z | c): the prior's own mean and spread (N(0, t^2 I) for the paper's prior)
+    m = nnx.merge(gd, params, stats)
+    m.eval()
+    for t in (0.0, 0.5):
+        want = np.asarray(m.sample_z(jax.numpy.asarray(code_ref), z, t))
+        np.testing.assert_allclose(np.asarray(inference.sample_z(w, code, z, cfg, t)), want, rtol=1e-4, atol=1e-4)
+    if cfg.prior == "standard":
+        np.testing.assert_allclose(want, 0.5 * z, rtol=1e-6)
+    else:
+        assert np.abs(np.asarray(m.sample_z(jax.numpy.asarray(code_ref), z, 0.0))).max() > 1e-3
 
 
 @pytest.mark.parametrize("name", ["cvae", "cvae_paper"])        # stride 2 and stride 1 decoders
