@@ -120,8 +120,8 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation,
 def make_eval_step(graphdef, exp: Experiment):
     """Validation metrics with running batch statistics (eval mode), per example, vmapped.
 
-    Returns sums over the batch of: the training loss and its two terms (z from the
-    posterior; the loss selects the checkpoint), the reconstruction term of the map decoded
+    Returns sums over the batch of: the training loss (the objective, with the hybrid term
+    if the model has one; it selects the checkpoint) and its ELBO terms (z from the posterior), the reconstruction term of the map decoded
     from z ~ p(z | c) (the test-time use), and the spread of that map over two prior samples
     (mean absolute difference: 0 when the decoder ignores z).
     """
@@ -139,6 +139,7 @@ def make_eval_step(graphdef, exp: Experiment):
         prior_rec = cvae.example_loss(prior_logits[0], target, jnp.zeros_like(mu),
                                       jnp.zeros_like(logvar), m)[1]
         probs = jax.nn.sigmoid(prior_logits)
+        loss = loss + m.prior_rec_weight * prior_rec          # the training objective
         return loss, rec, kl, prior_rec, jnp.mean(jnp.abs(probs[0] - probs[1]))
 
     @jax.jit
@@ -251,7 +252,8 @@ def check_resumable(saved: dict, exp: Experiment, saved_data_key, data_key, wher
 #: The mesh axis a batch is split along in data-parallel training.
 DATA_AXIS = "data"
 
-#: The checkpoint kept in WORKDIR/best: lowest validation loss (the negative ELBO, eval mode).
+#: The checkpoint kept in WORKDIR/best: lowest validation loss (the training objective in eval
+#: mode: the negative ELBO, plus the hybrid term if the model has one).
 SELECT_METRIC = "val_loss"
 
 
@@ -416,12 +418,16 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
     t, m = exp.train, exp.model
     wall = sum(h["epoch_time_s"] for h in hist)
     best_epoch = min(hist, key=lambda h: h[SELECT_METRIC])["epoch"] if hist else None
-    rule = ("the epoch with the lowest validation loss (eval mode, z from the posterior)"
+    rule = ("the epoch with the lowest validation loss (the training objective in eval mode)"
             if epoch == best_epoch else "the last epoch trained (not the one of lowest validation loss)")
     gen = {k: dmeta["experiment"][k] for k in ("vehicle", "lot", "motion", "search", "costs", "dataset")
            if k in dmeta.get("experiment", {})}
     rec = {"l2": "squared error", "bce": f"binary cross-entropy (target weight {m.pos_weight})"}[m.loss]
     fb = f" (free bits {m.free_bits} nats per latent dimension)" if m.free_bits > 0 else ""
+    prior = ("N(0, I)" if m.prior == "standard" else
+             f"learned, N(mu_p(c), I) with mu_p an MLP ({m.prior_hidden} hidden units) on the condition code")
+    hybrid = (f" + {m.prior_rec_weight} x the reconstruction of the map decoded from z ~ p(z | c)"
+              if m.prior_rec_weight > 0 else "")
     lines = [
         "# CVAE checkpoint card", "",
         f"* Dataset: `{os.path.basename(data_path)}`, {dmeta['num_scenarios']} scenarios (train "
@@ -432,7 +438,8 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
         f"* Model: channels {list(m.channels)}, kernel {m.kernel}, code {m.code_dim}, latent "
         f"{m.latent_dim}, decoder output stride {m.output_stride} "
         f"({m.output_hw[1]} x {m.output_hw[0]} px), log-variance capped smoothly at {m.logvar_max}.",
-        f"* Loss: {rec}, {m.rec_reduction} over pixels, + {m.beta} x KL{fb}; target: "
+        f"* Prior p(z | c): {prior}.",
+        f"* Loss: {rec}, {m.rec_reduction} over pixels, + {m.beta} x KL{fb}{hybrid}; target: "
         f"{'one expert path per step' if t.target == 'single' else 'the union of the expert paths'}"
         f"{f', soft with sigma {t.target_sigma_m} m' if t.target_sigma_m > 0 else ', binary trace'}.",
         f"* Training: seed {t.seed}, batch {t.batch_size}, Adam lr {t.learning_rate}, mirror "
