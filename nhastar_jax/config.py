@@ -186,6 +186,10 @@ class ModelConfig:
     # al.'s hybrid objective with the GSNN term): it trains the decoder on what inference
     # decodes. 0: the ELBO alone (the paper's).
     prior_rec_weight: float = 0.0
+    # U-Net skips: each transposed convolution also reads the condition encoder's features at
+    # its input's resolution (concatenated channels), so the map can follow the lot's geometry
+    # to the pixel instead of what the 32-d code keeps of it. False: the paper's decoder.
+    skips: bool = False
 
     def problems(self):
         out = [(k, "must be at least 8") for k in ("height", "width") if getattr(self, k) < 8]

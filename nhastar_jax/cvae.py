@@ -4,6 +4,8 @@ Condition encoder  c -> conv16/32/64 (k4, s2, BN, ReLU) -> FC -> c~ (32)
 Recognition encoder (c, xi) -> same conv stack -> FC -> mu (32), FC -> log-variance (32)
 Prior p(z | c): N(0, I) (the paper's), or with `prior = "learned"` N(mu_p, I), mu_p an MLP on c~
 Decoder (c~, z) -> FC -> deconv 32/16/1 (k4, s2; BN, ReLU between) -> logits -> crop to H x W
+        (with skips: each deconv also reads the condition encoder's features at its input's
+        resolution, U-Net style)
         (with output_stride 2: deconv 32/1, a map of H/2 x W/2 pixels)
 
 The modules are plain NNX modules; training and inference use them functionally through
@@ -39,9 +41,15 @@ class ConvStack(nnx.Module):
         self.norms = nnx.List([nnx.BatchNorm(b, momentum=cfg.bn_momentum, axis_name=BATCH_AXIS, rngs=rngs) for b in chans[1:]])
 
     def __call__(self, x):
+        return self.levels(x)[-1].reshape(-1)
+
+    def levels(self, x) -> list:
+        """Every layer's output (after ReLU), finest first: (H/2, W/2, c1), ..., the bottleneck."""
+        out = []
         for conv, norm in zip(self.convs, self.norms):
             x = nnx.relu(norm(conv(x)))
-        return x.reshape(-1)
+            out.append(x)
+        return out
 
 
 class Decoder(nnx.Module):
@@ -56,20 +64,32 @@ class Decoder(nnx.Module):
         n_up = len(cfg.channels) - int(math.log2(cfg.output_stride))
         outs = tuple(reversed(cfg.channels[:-1]))[:n_up - 1] + (1,)
         ins = (top,) + outs[:-1]
+        if cfg.skips:
+            # each layer also reads the condition encoder's features at its input's resolution
+            ins = tuple(a + b for a, b in zip(ins, reversed(cfg.channels)))
         k = (cfg.kernel, cfg.kernel)
         self.deconvs = nnx.List([nnx.ConvTranspose(a, b, k, strides=(2, 2), padding="SAME", rngs=rngs)
                                  for a, b in zip(ins, outs)])
         self.norms = nnx.List([nnx.BatchNorm(b, momentum=cfg.bn_momentum, axis_name=BATCH_AXIS, rngs=rngs) for b in outs[:-1]])
 
-    def __call__(self, code, z):
+    def __call__(self, code, z, feats=()):
+        """`feats`: the condition encoder's `levels` (used with cfg.skips)."""
         cfg = self.cfg
         bh, bw = cfg.bottleneck_hw
         x = nnx.relu(self.fc(jnp.concatenate([code, z]))).reshape(bh, bw, cfg.channels[-1])
         for i, deconv in enumerate(self.deconvs):
+            if cfg.skips:
+                x = with_skip(x, feats[len(feats) - 1 - i])
             x = deconv(x)
             if i < len(self.norms):
                 x = nnx.relu(self.norms[i](x))
         return crop(x[..., 0], *cfg.output_hw)
+
+
+def with_skip(x: jax.Array, f: jax.Array) -> jax.Array:
+    """A decoder activation (cropped to the encoder level's size: stride-2 layers round up on
+    the way down, so the way up is up to a pixel larger) with that level's features appended."""
+    return jnp.concatenate([x[..., :f.shape[-3], :f.shape[-2], :], f], axis=-1)
 
 
 def crop(x: jax.Array, height: int, width: int) -> jax.Array:
@@ -147,7 +167,14 @@ class CVAE(nnx.Module):
 
     def condition_code(self, c):
         """c: (H, W, 1) -> (code_dim,)"""
-        return self.cond_fc(self.cond_enc(c))
+        return self.condition(c)[0]
+
+    def condition(self, c):
+        """c: (H, W, 1) -> (code (code_dim,), the features the decoder's skips read: the
+        encoder's levels with cfg.skips, else ())."""
+        levels = self.cond_enc.levels(c)
+        code = self.cond_fc(levels[-1].reshape(-1))
+        return code, (tuple(levels) if self.cfg.skips else ())
 
     def posterior(self, c, xi):
         """c: (H, W, 1), xi: (H, W) -> mu, logvar (latent_dim,)"""
@@ -158,19 +185,23 @@ class CVAE(nnx.Module):
         """Training pass for one example: decoder output (logits), mu, logvar."""
         mu, logvar = self.posterior(c, xi)
         z = mu + jnp.exp(0.5 * logvar) * eps
-        return self.decoder(self.condition_code(c), z), mu, logvar
+        return self.decoder(*self._code_z_feats(c, z)), mu, logvar
+
+    def _code_z_feats(self, c, z):
+        code, feats = self.condition(c)
+        return code, z, feats
 
     def terms(self, c, xi, eps, eps_prior=None):
         """Everything the loss needs for one example: the logits decoded from z ~ q(z | c, xi)
         (noise eps), q's and p's mean and log-variance, and with `eps_prior` the logits
         decoded from z ~ p(z | c) (else None: in training mode a second decoding would also
         move the decoder's BatchNorm statistics). The condition code is computed once."""
-        code = self.condition_code(c)
+        code, feats = self.condition(c)
         mu, logvar = self.posterior(c, xi)
         pmu, plogvar = self.prior(code)
-        logits = self.decoder(code, mu + jnp.exp(0.5 * logvar) * eps)
+        logits = self.decoder(code, mu + jnp.exp(0.5 * logvar) * eps, feats)
         prior_logits = (None if eps_prior is None
-                        else self.decoder(code, pmu + jnp.exp(0.5 * plogvar) * eps_prior))
+                        else self.decoder(code, pmu + jnp.exp(0.5 * plogvar) * eps_prior, feats))
         return logits, prior_logits, (mu, logvar), (pmu, plogvar)
 
     def sample_z(self, code, eps, temperature: float = 1.0):
@@ -182,7 +213,7 @@ class CVAE(nnx.Module):
     def generate(self, c, z):
         """Test-time pass: only the condition encoder and the decoder; probabilities on the
         output grid."""
-        return jax.nn.sigmoid(self.decoder(self.condition_code(c), z))
+        return jax.nn.sigmoid(self.decoder(*self._code_z_feats(c, z)))
 
 
 def cap_logvar(raw, b: float):

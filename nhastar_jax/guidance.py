@@ -126,9 +126,9 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: floa
     def sample(params, stats, condition, key):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
-        code = model.condition_code(cvae.encode_condition_image(condition))
+        code, feats = model.condition(cvae.encode_condition_image(condition))
         z = model.sample_z(code, jax.random.normal(key, (num_samples, cfg.latent_dim)), temperature)
-        logits = jax.vmap(lambda zi: model.decoder(code, zi))(z)
+        logits = jax.vmap(lambda zi: model.decoder(code, zi, feats))(z)
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
     return sample

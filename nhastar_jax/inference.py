@@ -114,16 +114,24 @@ def _deconv(x, kernel, bias):
 
 def condition_code(weights: dict, condition) -> jax.Array:
     """uint8 (H, W) condition image -> (code_dim,); `cvae.CVAE.condition_code` in eval mode."""
+    return condition_levels(weights, condition)[0]
+
+
+def condition_levels(weights: dict, condition):
+    """uint8 (H, W) condition image -> (code, every encoder layer's output, finest first);
+    `cvae.CVAE.condition` (which keeps the levels only for a decoder with skips)."""
     # imported here, not at the top: `guidance` imports this module and must not pull in
     # cvae's training imports (optax; tests/test_motion.py checks it)
     from nhastar_jax import cvae
     x = cvae.encode_condition_image(condition)[..., 0]
     (k0, b0), *rest = weights["convs"]
     x = jax.nn.relu(_conv_one_channel(x, k0, b0))
+    levels = [x]
     for k, b in rest:
         x = jax.nn.relu(_conv(x, k, b))
+        levels.append(x)
     kt, b = weights["cond_fc"]
-    return kt @ x.reshape(-1) + b
+    return kt @ x.reshape(-1) + b, tuple(levels)
 
 
 def sample_z(weights: dict, code, eps, cfg: ModelConfig, temperature: float = 1.0) -> jax.Array:
@@ -135,15 +143,21 @@ def sample_z(weights: dict, code, eps, cfg: ModelConfig, temperature: float = 1.
     return jax.nn.relu(code @ k1 + b1) @ km + bm + temperature * eps
 
 
-def decode(weights: dict, code, z, cfg: ModelConfig) -> jax.Array:
+def decode(weights: dict, code, z, cfg: ModelConfig, levels=()) -> jax.Array:
     """(code_dim,), (K, latent_dim) -> (K, oh, ow) logits on the decoder's output grid:
-    `cvae.Decoder` for each row of z, the K samples in one batch."""
+    `cvae.Decoder` for each row of z, the K samples in one batch; `levels` are the encoder's
+    (`condition_levels`), read by a decoder with skips."""
+    from nhastar_jax import cvae
     bh, bw = cfg.bottleneck_hw
     k, b = weights["dec_fc"]
-    x = jax.nn.relu(jnp.concatenate([jnp.broadcast_to(code, (z.shape[0], code.shape[0])), z], 1) @ k + b)
-    x = x.reshape(z.shape[0], bh, bw, cfg.channels[-1])
+    n_z = z.shape[0]
+    x = jax.nn.relu(jnp.concatenate([jnp.broadcast_to(code, (n_z, code.shape[0])), z], 1) @ k + b)
+    x = x.reshape(n_z, bh, bw, cfg.channels[-1])
     n = len(weights["deconvs"])
     for i, (kernel, bias) in enumerate(weights["deconvs"]):
+        if cfg.skips:
+            f = levels[len(levels) - 1 - i]
+            x = cvae.with_skip(x, jnp.broadcast_to(f, (n_z,) + f.shape))
         x = _deconv(x, kernel, bias)
         if i < n - 1:
             x = jax.nn.relu(x)
@@ -161,11 +175,11 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
 
     @jax.jit
     def sample(weights, condition, key):
-        code = condition_code(weights, condition)
+        code, levels = condition_levels(weights, condition)
         z = sample_z(weights, code, jax.random.normal(key, (num_samples, cfg.latent_dim)), cfg, temperature)
         # the barrier keeps XLA from fusing the mean into the last layer's phase sums, which
         # recomputes them (K = 4, 0.1 m decoder: 12.6 -> 9.9 ms, measured)
-        logits = jax.lax.optimization_barrier(decode(weights, code, z, cfg))
+        logits = jax.lax.optimization_barrier(decode(weights, code, z, cfg, levels))
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
     return sample

@@ -134,8 +134,8 @@ def make_eval_step(graphdef, exp: Experiment):
         logits, _, (mu, logvar), prior = model.terms(c, xi, eps[0])
         target = cvae.target_on_output(xi, m)
         loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m, prior)
-        code = model.condition_code(c)
-        prior_logits = jax.vmap(lambda z: model.decoder(code, z))(model.sample_z(code, eps))
+        code, feats = model.condition(c)
+        prior_logits = jax.vmap(lambda z: model.decoder(code, z, feats))(model.sample_z(code, eps))
         prior_rec = cvae.example_loss(prior_logits[0], target, jnp.zeros_like(mu),
                                       jnp.zeros_like(logvar), m)[1]
         probs = jax.nn.sigmoid(prior_logits)

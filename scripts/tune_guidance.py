@@ -38,7 +38,7 @@ def main(argv=None):
     p.add_argument("--checkpoint", default=guidance.DEFAULT_CHECKPOINT)
     p.add_argument("--samples", type=cli.pos_int, nargs="+", default=[1, 2, 4])
     p.add_argument("--temperatures", type=float, nargs="+", default=[1.0, 0.5, 0.0],
-                   help="z ~ N(0, T^2 I): 1 is the prior (the paper's sampling), 0 its mode")
+                   help="z ~ p(z | c) with its spread scaled by T (N(0, T^2 I) for the paper prior): 1 is the prior (the paper's sampling), 0 its mode")
     p.add_argument("--thresholds", type=float, nargs="+", default=list(evaluate.THRESHOLDS),
                    help="tau values swept (default: %(default)s)")
     p.add_argument("--boosts", type=float, nargs="+",

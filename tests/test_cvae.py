@@ -137,6 +137,31 @@ def test_learned_prior_and_hybrid_term_train_and_the_prior_moves():
     assert all(np.isfinite(v) for v in metrics.values())
 
 
+def test_skips_feed_the_encoders_features_to_the_decoder_and_train():
+    cfg = ModelConfig(height=30, width=50, output_stride=2, skips=True, loss="bce", rec_reduction="sum")
+    model = random_module(cfg, seed=1)
+    model.eval()
+    c = cvae.encode_condition_image(np.zeros((30, 50), np.uint8))
+    code, feats = model.condition(c)
+    chex.assert_shape(list(feats), [(15, 25, 16), (8, 13, 32), (4, 7, 64)])
+    out = model.decoder(code, jnp.zeros(32), feats)
+    chex.assert_shape(out, (15, 25))
+    # the same code with other features decodes another map: the skips are read
+    other = model.decoder(code, jnp.zeros(32), tuple(f + 1.0 for f in feats))
+    assert float(jnp.abs(out - other).max()) > 1e-3
+    exp = Experiment(model=cfg, train=TrainConfig(batch_size=8, target="union"))
+    gd, params, stats = checkpoint.split_model(cvae.make_model(cfg))
+    tx = optax.adam(1e-3)
+    state = {"params": params, "stats": stats, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
+    step = training.make_train_step(gd, exp, tx)
+    cond, targ = _tiny_data()
+    losses = [float(step(state, cond, targ, jax.random.key(0))[1]["loss"])]
+    for i in range(30):
+        state, m = step(state, cond, targ, jax.random.key(i))
+        losses.append(float(m["loss"]))
+    assert all(np.isfinite(losses)) and np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
+
+
 @pytest.mark.parametrize("bad", [{"prior": "vamp"}, {"prior_hidden": 0}, {"prior_rec_weight": -1.0}])
 def test_prior_options_are_checked(bad):
     from nhastar_jax import config, schema

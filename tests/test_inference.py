@@ -23,7 +23,9 @@ def _condition(h, w, seed):
     ModelConfig(height=37, width=61, output_stride=2),                  # odd sizes, SAME pads 1 / 2
     ModelConfig(height=29, width=45, kernel=3),                         # kernel 3: the generic paths
     ModelConfig(height=30, width=50, output_stride=2, prior="learned", prior_hidden=8),
-], ids=["stride1", "odd-stride2", "kernel3", "learned-prior"])
+    ModelConfig(height=37, width=61, output_stride=2, skips=True),      # skips, odd sizes
+    ModelConfig(height=30, width=50, skips=True),                       # skips at every level
+], ids=["stride1", "odd-stride2", "kernel3", "learned-prior", "skips-stride2", "skips-stride1"])
 def test_fast_pass_equals_the_flax_module(cfg):
     gd, params, stats = random_model(cfg, seed=3)
     cond = _condition(cfg.height, cfg.width, 0)
@@ -41,13 +43,14 @@ def test_fast_pass_equals_the_flax_module(cfg):
     def reference(params, stats, cond, z):
         m = nnx.merge(gd, params, stats)
         m.eval()
-        code = m.condition_code(cvae.encode_condition_image(cond))
-        return code, jax.vmap(lambda zi: m.decoder(code, zi))(z)
+        code, feats = m.condition(cvae.encode_condition_image(cond))
+        return code, jax.vmap(lambda zi: m.decoder(code, zi, feats))(z)
 
     code_ref, ref_logits = (np.asarray(a) for a in reference(params, stats, cond, z))
-    code = inference.condition_code(w, cond)
+    code, levels = inference.condition_levels(w, cond)
     np.testing.assert_allclose(np.asarray(code), code_ref, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(np.asarray(inference.decode(w, code, z, cfg)), ref_logits, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(inference.decode(w, code, z, cfg, levels)), ref_logits,
+                               rtol=1e-4, atol=1e-4)
     assert np.abs(ref_logits[0] - ref_logits[1]).max() > 1e-3    # the two z decode differently
     # z ~ p(z | c): the prior's own mean and spread (N(0, t^2 I) for the paper's prior)
     m = nnx.merge(gd, params, stats)
