@@ -2,7 +2,8 @@
 
 `train_and_evaluate` trains on a dataset's train split and validates on its val split;
 `workdir/latest` holds the full state after every epoch and `workdir/best` the epoch with the
-lowest validation error of maps decoded from the prior (the test-time use). Data order and noise
+lowest validation loss (`SELECT_METRIC`; the history also records the error of maps decoded
+from the prior, the test-time use). Data order and noise
 are functions of (seed, epoch, step), so a resumed run reaches the same parameters as an
 uninterrupted one, and `--epochs` may grow on resume.
 """
