@@ -295,6 +295,11 @@ class GuidanceConfig:
       and the start's shot. Measured on validation-stream lots (README, Results), inline was
       faster: the worker's inference took longer than the same call on the search's thread
       (paper lot, K 4: 10.7 against 8.2 ms) and overlapped little.
+    area: with a > 0, tau is set per query from the map itself: the value above which a
+      fraction a of its pixels lie (`guidance.area_threshold`, in the query's time), so every
+      map keeps the same area and `threshold` is not used. 0: the fixed tau (Algorithm 2 as
+      written). On `complex` validation lots the open-list nodes follow the map's area above
+      tau more than its recall (README, Results), which a fixed tau leaves to vary by lot.
     """
     threshold: float = 0.4
     prob: float = 0.8
@@ -305,9 +310,12 @@ class GuidanceConfig:
     resume_fallback: bool = False
     heuristic_boost: float = 0.0
     inference: str = "inline"
+    area: float = 0.0
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]
+        if not 0 <= self.area < 1:
+            out.append(("area", "must lie in [0, 1)"))
         if not self.heuristic_boost >= 0:
             out.append(("heuristic_boost", "must be >= 0"))
         if self.num_samples < 1:

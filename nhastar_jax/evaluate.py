@@ -14,7 +14,7 @@ import numpy as np
 
 from nhastar_jax import checker, dataset, files, levels, problem, search, tpcap, world
 from nhastar_jax.config import Experiment, PlannerConfig
-from nhastar_jax.guidance import Guidance, Guide, pose_recall, ready_map, search_knobs
+from nhastar_jax.guidance import Guidance, Guide, area_threshold, pose_recall, ready_map, search_knobs
 
 #: Held-out scenarios use the entropy words [EVAL_STREAM, i, EVAL_TAG]; every dataset stream
 #: ends in another tag word (dataset.SCENARIO_TAG / SPLIT_TAG), so no `make_dataset --seed`
@@ -172,7 +172,9 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
     cfg = exp.planner
     weak = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, use_holonomic=False))
     tau, p = guide.cfg.threshold, guide.cfg.prob
-    knobs = search_knobs(guide.cfg)           # the ablation maps get the model's fallback and boost
+    # the ablation maps get the model's fallback and boost, and a fixed tau (a per-map one
+    # would be 0 on the constant map, which would then prune nothing)
+    knobs = {**search_knobs(guide.cfg), "area": 0.0}
     rows = []
     for i, sc in enumerate(tqdm(heldout_scenarios(n, exp), desc="held-out", disable=not progress)):
         pr = problem.prepare(sc, cfg)
@@ -180,7 +182,9 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
         neur = neural_run(pr, cfg, guide, seed)
         row = {"i": i, "start_heading_deg": math.degrees(sc.start[2]),
                "hybrid": strip(conv), "neural": strip(neur)}
-        row["recall_of_hybrid_path"] = pose_recall(conv["result"].path, neur["dmap"], tau) \
+        row["recall_of_hybrid_path"] = pose_recall(
+            conv["result"].path, neur["dmap"],
+            area_threshold(neur["dmap"], guide.cfg.area) if guide.cfg.area else tau) \
             if conv["success"] and neur["dmap"] is not None else math.nan
         if "oracle" in which:
             row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p, **knobs), seed))
@@ -453,10 +457,12 @@ THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 
 def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True,
-                   temperatures=(1.0,), guidance_base=None, boosts=None, probs=None) -> dict:
+                   temperatures=(1.0,), guidance_base=None, boosts=None, probs=None, areas=()) -> dict:
     """Map quality, inference latency and a planner sweep over (K, temperature, tau, the
     heuristic boost: `boosts`, default the base config's alone, and the pruning probability:
-    `probs`, default `prob` alone, the paper's 0.8) on the validation split.
+    `probs`, default `prob` alone, the paper's 0.8) on the validation split. `areas` adds
+    settings whose tau each map sets itself (GuidanceConfig.area) beside the fixed thresholds;
+    their rows have tau None and no map-quality columns.
 
     Only validation scenarios are used. Each neural run is paired with a conventional run of
     the same scenario made just before it (the machine's speed drifts). Returns the quality
@@ -488,28 +494,31 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     boosts = tuple(boosts) if boosts else (base.heuristic_boost,)
     probs = tuple(probs) if probs else (prob,)
     sweep = []
-    with tqdm(total=len(settings) * len(thresholds) * len(boosts) * len(probs) * len(problems),
+    levels = [(t, 0.0) for t in thresholds] + [(None, float(a)) for a in areas]
+    with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(problems),
               desc="tau sweep", disable=not progress) as bar:
-        for (k, temp), boost, pp, t in ((st, b, pp, t) for st in settings for b in boosts
-                                        for pp in probs for t in thresholds):
+        for (k, temp), boost, pp, (t, area) in ((st, b, pp, lv) for st in settings for b in boosts
+                                                for pp in probs for lv in levels):
             guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=pp, num_samples=k,
-                                                     temperature=temp, heuristic_boost=boost))
+                                                     temperature=temp, heuristic_boost=boost, area=area))
             rows = []
             for pr in problems:
                 b = run(pr, cfg)
                 rows.append({"hybrid": b, "neural": neural_run(pr, cfg, guide, 0, threshold=t)})
                 bar.update(1)
             pair = paired(rows, "neural")
-            sweep.append({"K": k, "temperature": temp, "tau": t, "boost": boost, "prob": pp,
+            sweep.append({"K": k, "temperature": temp, "tau": t, "area": area, "boost": boost, "prob": pp,
                           "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
                           "baseline_success_rate": float(np.mean([r["hybrid"]["success"] for r in rows])),
                           "median_open_list_ratio": pair["median_open_list_ratio"],
                           "median_time_ratio": pair["median_time_ratio"],
                           "median_cost_ratio": pair["median_cost_ratio"],
                           "fallback_rate": float(np.mean([r["neural"]["fallback"] for r in rows])),
-                          **quality[(k, temp)][t]})
+                          **(quality[(k, temp)][t] if t is not None
+                             else {"recall": math.nan, "free_above": math.nan})})
     best = choose_guidance(sweep)
-    chosen = dataclasses.replace(base, threshold=best["tau"], prob=best["prob"], num_samples=best["K"],
+    chosen = dataclasses.replace(base, threshold=base.threshold if best["tau"] is None else best["tau"],
+                                 area=best["area"], prob=best["prob"], num_samples=best["K"],
                                  temperature=best["temperature"], heuristic_boost=best["boost"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
             "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}

@@ -50,13 +50,23 @@ class Guidance:
     # GuidanceConfig.heuristic_boost: a below-threshold successor that survives pruning gets
     # its heuristic term multiplied by 1 + this
     heuristic_boost: float = 0.0
+    # GuidanceConfig.area: tau from the map's own quantile (0: `threshold`)
+    area: float = 0.0
 
 
 def search_knobs(cfg: GuidanceConfig) -> dict:
     """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
-                heuristic_boost=cfg.heuristic_boost)
+                heuristic_boost=cfg.heuristic_boost, area=cfg.area)
+
+
+def area_threshold(dmap, area: float) -> float:
+    """The map value above which a fraction `area` of the map's pixels lie (GuidanceConfig.area):
+    its (1 - area) quantile, the k-th smallest value for k = floor((1 - area) (n - 1))."""
+    v = np.asarray(dmap, np.float32).ravel()
+    k = int((1.0 - area) * (v.size - 1))
+    return float(np.partition(v, k)[k])
 
 
 class InlineMap(concurrent.futures.Future):

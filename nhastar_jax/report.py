@@ -101,7 +101,8 @@ def results_block(models: dict, t1s: dict | None) -> str:
     md = []
     for name, m in models.items():
         g = m["guidance"]
-        md.append(f"* `{name}`: {m['about']}; tau = {g.threshold}, p = {g.prob}, K = {g.num_samples}, "
+        tau = f"tau per map (the value above which {g.area:g} of its pixels lie)" if g.area else f"tau = {g.threshold}"
+        md.append(f"* `{name}`: {m['about']}; {tau}, p = {g.prob}, K = {g.num_samples}, "
                   f"z temperature {g.temperature}"
                   + (f", heuristic boost {g.heuristic_boost:g}" if g.heuristic_boost else "")
                   + " (chosen on the validation split)"
@@ -135,5 +136,5 @@ def results_block(models: dict, t1s: dict | None) -> str:
                        f"at the highest-recall tau whose area is at most 15 % of free space (tau = "
                        f"{_f(b['tau'], 'g')}) the map covers {_f(b['recall'], '.3f')} of the conventional "
                        f"path's poses over {_f(b['free_above'], '.1f', 100, '%')} of free space.", "",
-                   quality_table(q, m["guidance"].threshold)]
+                   quality_table(q, math.nan if m["guidance"].area else m["guidance"].threshold)]
     return "\n".join(md) + "\n"

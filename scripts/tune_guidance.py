@@ -45,6 +45,9 @@ def main(argv=None):
                    help="guidance.heuristic_boost values swept (default: the base config's alone)")
     p.add_argument("--probs", type=float, nargs="+",
                    help="Algorithm 2's pruning probability p swept (default: the paper's 0.8 alone)")
+    p.add_argument("--areas", type=float, nargs="+",
+                   help="also sweep tau set per map: the value above which this fraction of the "
+                        "map's pixels lie (guidance.area; default: fixed thresholds only)")
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
     p.add_argument("--results", help="sweep JSON (default: docs/results/guidance_sweep_NAME.json, "
                                      "NAME the checkpoint's folder name)")
@@ -64,6 +67,8 @@ def main(argv=None):
         cli.fail("--boosts must be >= 0")
     if a.probs and any(not 0 <= q <= 1 for q in a.probs):
         cli.fail("--probs must lie in [0, 1]")
+    if a.areas and any(not 0 < q < 1 for q in a.areas):
+        cli.fail("--areas must lie in (0, 1)")
     # the planner and the knobs not swept come from --config / --level when given (the planner
     # the knobs will be used with), else from the checkpoint's training experiment
     exp = cli.experiment_from_args(a) if (a.config or a.level) else None
@@ -73,7 +78,7 @@ def main(argv=None):
     exp = exp or model.experiment
     out = evaluate.guidance_sweep(model, data, exp, a.samples, thresholds=tuple(a.thresholds),
                                   n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base,
-                                  boosts=a.boosts, probs=a.probs)
+                                  boosts=a.boosts, probs=a.probs, areas=a.areas or ())
     rows = [{"K": k, "temperature": temp, "tau": t, **q} for (k, temp), qs in out["quality"].items()
             for t, q in qs.items()]
     print("Map quality on the validation split (mean over scenarios; recall of the conventional "
@@ -91,7 +96,7 @@ def main(argv=None):
     if not a.dry_run:
         meta = checkpoint.read_meta(a.checkpoint)
         checkpoint.write_meta(a.checkpoint, {**meta, "guidance": schema.to_dict(chosen)})
-    print(f"\nchosen: tau={chosen.threshold}, p={chosen.prob}, K={chosen.num_samples}, "
+    print(f"\nchosen: {f'area={chosen.area} (tau per map)' if chosen.area else f'tau={chosen.threshold}'}, p={chosen.prob}, K={chosen.num_samples}, "
           f"temperature={chosen.temperature}, heuristic boost={chosen.heuristic_boost}"
           + ("" if a.dry_run else f" -> stored in {a.checkpoint}/meta.json") + f"; wrote {a.results}")
     maps = {(k, i): m for (k, temp, i), m in out["maps"].items() if temp == chosen.temperature}

@@ -66,6 +66,20 @@ def test_the_heuristic_boost_defers_only_the_low_successors_pruning_kept(fixed_p
         config_lib.from_dict({"guidance": {"heuristic_boost": -1.0}}, "x.json")
 
 
+def test_area_sets_tau_per_map_from_its_own_quantile(fixed_problems, config):
+    ramp = np.tile(np.linspace(0.0, 1.0, 250, dtype=np.float32), (150, 1))   # value = x / 24.9 m
+    tau = guidance.area_threshold(ramp, 0.3)
+    assert abs(np.mean(ramp > tau) - 0.3) < 0.01 and 0.69 < tau < 0.71
+    assert guidance.area_threshold(np.ones((150, 250), np.float32), 0.3) == 1.0     # prunes nothing
+    pr = fixed_problems[2]
+    by_area = search.plan(pr, config, guidance=guidance.Guidance(dmap=ramp, threshold=0.05, prob=1.0, area=0.3))
+    by_tau = search.plan(pr, config, guidance=guidance.Guidance(dmap=ramp, threshold=tau, prob=1.0))
+    assert by_area.pruned_successors > 0 and by_area.pruned_successors == by_tau.pruned_successors
+    np.testing.assert_array_equal(by_area.path, by_tau.path)
+    with pytest.raises(config_lib.ConfigError, match="guidance: field 'area' must lie in"):
+        config_lib.from_dict({"guidance": {"area": 1.0}}, "x.json")
+
+
 def test_guided_search_expands_only_high_cells_at_p1(fixed_problems, config):
     pr = fixed_problems[2]                               # starts at x = 20 m heading 170 deg
     g = guidance.Guidance(dmap=_half_map(18.5), threshold=0.5, prob=1.0)
