@@ -183,22 +183,22 @@ class CVAE(nnx.Module):
 
     def __call__(self, c, xi, eps):
         """Training pass for one example: decoder output (logits), mu, logvar."""
-        mu, logvar = self.posterior(c, xi)
-        z = mu + jnp.exp(0.5 * logvar) * eps
-        return self.decoder(*self._code_z_feats(c, z)), mu, logvar
-
-    def _code_z_feats(self, c, z):
         code, feats = self.condition(c)
-        return code, z, feats
+        mu, logvar = self.posterior(c, xi)
+        return self.decoder(code, mu + jnp.exp(0.5 * logvar) * eps, feats), mu, logvar
+
+    def encode(self, c, xi):
+        """One example's encodings, each computed once: the condition code and the features
+        the skips read (`condition`), q's (mean, log-variance) and p's."""
+        code, feats = self.condition(c)
+        return code, feats, self.posterior(c, xi), self.prior(code)
 
     def terms(self, c, xi, eps, eps_prior=None):
         """Everything the loss needs for one example: the logits decoded from z ~ q(z | c, xi)
         (noise eps), q's and p's mean and log-variance, and with `eps_prior` the logits
         decoded from z ~ p(z | c) (else None: in training mode a second decoding would also
-        move the decoder's BatchNorm statistics). The condition code is computed once."""
-        code, feats = self.condition(c)
-        mu, logvar = self.posterior(c, xi)
-        pmu, plogvar = self.prior(code)
+        move the decoder's BatchNorm statistics)."""
+        code, feats, (mu, logvar), (pmu, plogvar) = self.encode(c, xi)
         logits = self.decoder(code, mu + jnp.exp(0.5 * logvar) * eps, feats)
         prior_logits = (None if eps_prior is None
                         else self.decoder(code, pmu + jnp.exp(0.5 * plogvar) * eps_prior, feats))
@@ -213,7 +213,8 @@ class CVAE(nnx.Module):
     def generate(self, c, z):
         """Test-time pass: only the condition encoder and the decoder; probabilities on the
         output grid."""
-        return jax.nn.sigmoid(self.decoder(*self._code_z_feats(c, z)))
+        code, feats = self.condition(c)
+        return jax.nn.sigmoid(self.decoder(code, z, feats))
 
 
 def cap_logvar(raw, b: float):

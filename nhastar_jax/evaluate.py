@@ -14,7 +14,7 @@ import numpy as np
 
 from nhastar_jax import checker, dataset, files, levels, problem, search, tpcap, world
 from nhastar_jax.config import Experiment, PlannerConfig
-from nhastar_jax.guidance import Guidance, Guide, area_threshold, pose_recall, ready_map, search_knobs
+from nhastar_jax.guidance import Guidance, Guide, pose_recall, ready_map, search_knobs, threshold_for
 
 #: Held-out scenarios use the entropy words [EVAL_STREAM, i, EVAL_TAG]; every dataset stream
 #: ends in another tag word (dataset.SCENARIO_TAG / SPLIT_TAG), so no `make_dataset --seed`
@@ -184,7 +184,7 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
                "hybrid": strip(conv), "neural": strip(neur)}
         row["recall_of_hybrid_path"] = pose_recall(
             conv["result"].path, neur["dmap"],
-            area_threshold(neur["dmap"], guide.cfg.area) if guide.cfg.area else tau) \
+            threshold_for(neur["dmap"], tau, guide.cfg.area)) \
             if conv["success"] and neur["dmap"] is not None else math.nan
         if "oracle" in which:
             row["oracle"] = strip(run(pr, cfg, Guidance(oracle_map(pr, exp), 0.5, p, **knobs), seed))

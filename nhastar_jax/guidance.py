@@ -61,6 +61,12 @@ def search_knobs(cfg: GuidanceConfig) -> dict:
                 heuristic_boost=cfg.heuristic_boost, area=cfg.area)
 
 
+def threshold_for(dmap, threshold: float, area: float) -> float:
+    """The tau a query prunes with: `threshold`, or with `area` > 0 the map's own
+    (`area_threshold`)."""
+    return area_threshold(dmap, area) if area > 0 else threshold
+
+
 def area_threshold(dmap, area: float) -> float:
     """The map value above which a fraction `area` of the map's pixels lie (GuidanceConfig.area):
     its (1 - area) quantile, the k-th smallest value for k = floor((1 - area) (n - 1))."""

@@ -20,7 +20,7 @@ import numpy as np
 
 from nhastar_jax import analytic, escape, exact, heuristics, reeds_shepp
 from nhastar_jax.config import PlannerConfig, SearchConfig
-from nhastar_jax.guidance import Guidance, area_threshold, map_low, map_ready, prune_mask, ready_map
+from nhastar_jax.guidance import Guidance, map_low, map_ready, prune_mask, ready_map, threshold_for
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -219,7 +219,7 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
     sc = problem.scenario
     if guidance is not None:
         dmap = jnp.asarray(guidance.dmap, jnp.float32)
-        t = area_threshold(guidance.dmap, guidance.area) if guidance.area > 0 else guidance.threshold
+        t = threshold_for(guidance.dmap, guidance.threshold, guidance.area)
         tau, prob = device_f32(float(t)), device_f32(float(guidance.prob))
         boost = device_f32(float(guidance.heuristic_boost))
     else:

@@ -132,10 +132,11 @@ def make_eval_step(graphdef, exp: Experiment):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         c = cvae.encode_condition_image(cond)
-        logits, _, (mu, logvar), prior = model.terms(c, xi, eps[0])
+        # one encoding for both decodings (terms would encode the condition a second time)
+        code, feats, (mu, logvar), prior = model.encode(c, xi)
+        logits = model.decoder(code, mu + jnp.exp(0.5 * logvar) * eps[0], feats)
         target = cvae.target_on_output(xi, m)
         loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m, prior)
-        code, feats = model.condition(c)
         prior_logits = jax.vmap(lambda z: model.decoder(code, z, feats))(model.sample_z(code, eps))
         prior_rec = cvae.example_loss(prior_logits[0], target, jnp.zeros_like(mu),
                                       jnp.zeros_like(logvar), m)[1]
