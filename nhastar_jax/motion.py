@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from nhastar_jax import geometry
+from nhastar_jax import geometry, runtime
 from nhastar_jax.schema import ConfigError
 
 
@@ -347,6 +347,12 @@ def make_primitives(vehicle: Vehicle = Vehicle(), motion: MotionConfig = MotionC
         between_clearance_m=float(between))
 
 
+#: Point sets at least this large compute their pixel indices apart from the gather
+#: (`points_free_xy`, `runtime.apart`); below it the conditional's own cost (~3 us on the
+#: paper car's 1,800 disc centres) outweighs the gain.
+SPLIT_INDEX_MIN = 4096
+
+
 @struct.dataclass
 class Grid:
     """Collision grid: True where a disc centre is provably clear (see module docstring).
@@ -382,8 +388,21 @@ def points_free_xy(grid: Grid, x: jax.Array, y: jax.Array) -> jax.Array:
     """`points_free` of disc centres given as separate x and y arrays (the same verdicts;
     XLA:CPU vectorises it, see `geometry.pixel_index_xy`)."""
     h, w = grid.free.shape
-    row, col, inside = geometry.pixel_index_xy(x, y, grid.origin_xy, grid.resolution_m, (h, w), jnp)
-    return inside & grid.free.reshape(-1)[row * w + col]
+    shape = jnp.broadcast_shapes(jnp.shape(x), jnp.shape(y))
+
+    def index():
+        row, col, inside = geometry.pixel_index_xy(x, y, grid.origin_xy, grid.resolution_m, (h, w), jnp)
+        return jnp.broadcast_to(row * w + col, shape), jnp.broadcast_to(inside, shape)
+
+    def off_map():      # a non-finite origin puts every point off the map, as `index` would
+        return jnp.zeros(shape, jnp.int32), jnp.zeros(shape, bool)
+
+    if math.prod(shape) < SPLIT_INDEX_MIN:
+        idx, inside = index()
+    else:
+        # not fused into the gather's loop (runtime.apart); the predicate is the grid's only
+        idx, inside = runtime.apart(jnp.all(jnp.isfinite(grid.origin_xy)), index, off_map)
+    return inside & grid.free.reshape(-1)[idx]
 
 
 def _cos_sin(theta: jax.Array):

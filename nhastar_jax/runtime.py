@@ -98,3 +98,18 @@ def device_f32(*values: float):
     a plan needs about twenty (weights, knobs, the goal, the heuristic map's origin)."""
     import jax.numpy as jnp
     return jnp.float32(values[0]) if len(values) == 1 else jnp.asarray(values, jnp.float32)
+
+
+def apart(pred, compute, otherwise):
+    """`compute()` as a computation of its own: `jax.lax.cond(pred, compute, otherwise)`.
+
+    XLA:CPU fuses element-wise work into the reduction or gather that consumes it, and such a
+    fused loop is not vectorised: the collision check's pixel indices cost ~7 ns a point there.
+    A conditional is a fusion boundary, so inside one the same work is a vectorised loop of its
+    own (2-3x faster on a `complex` node: README, Benchmarks). `pred` must be traced (a constant
+    one is folded away, and the boundary with it) and, where this runs under vmap, unbatched,
+    or the conditional becomes a select; `otherwise()` must give what the caller would compute
+    when `pred` is False.
+    """
+    import jax
+    return jax.lax.cond(pred, compute, otherwise)

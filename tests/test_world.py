@@ -194,3 +194,35 @@ def test_pixel_index_is_the_documented_mapping_in_numpy_and_jax():
     got = np.asarray(jax.jit(motion.points_free)(grid, pts))
     np.testing.assert_array_equal(got, inside & free[want[0], want[1]])
     np.testing.assert_array_equal(np.asarray(jax.jit(motion.points_free_xy)(grid, pts[:, 0], pts[:, 1])), got)
+
+
+def test_large_point_sets_give_the_same_verdicts_with_indices_computed_apart():
+    """From `motion.SPLIT_INDEX_MIN` points on, `points_free_xy` computes the pixel indices in a
+    computation of their own (`runtime.apart`): the verdicts are those of the documented
+    mapping, for points on, off and at the edge of the map and non-finite ones, jitted and
+    under vmap (where the conditional must stay one)."""
+    import jax
+    import jax.numpy as jnp
+
+    from nhastar_jax import geometry, motion
+    rng = np.random.default_rng(3)
+    h, w, res, origin = 60, 90, 0.1, np.array([-2.0, 1.0])
+    free = rng.random((h, w)) > 0.4
+    grid = motion.Grid(free=jnp.asarray(free), origin_xy=jnp.asarray(origin, jnp.float32), resolution_m=res)
+    n = motion.SPLIT_INDEX_MIN + 17
+    x = rng.uniform(origin[0] - 1.0, origin[0] + w * res + 1.0, (2, n)).astype(np.float32)
+    y = rng.uniform(origin[1] - 1.0, origin[1] + h * res + 1.0, (2, n)).astype(np.float32)
+    x[:, :3], y[:, 3:6] = [np.nan, np.inf, -np.inf], [np.nan, np.inf, -np.inf]
+    x[:, 6], y[:, 6] = origin[0], origin[1]                                     # the corner pixel
+    row, col, inside = geometry.pixel_index_xy(x.astype(np.float64), y.astype(np.float64), origin, res, (h, w))
+    want = inside & free[row, col]
+    assert 0 < want.mean() < 1 and not want[:, :6].any() and want[:, 6].all() == free[0, 0]
+    one = jax.jit(motion.points_free_xy)
+    for i in range(2):
+        np.testing.assert_array_equal(np.asarray(one(grid, jnp.asarray(x[i]), jnp.asarray(y[i]))), want[i])
+    batched = jax.jit(jax.vmap(motion.points_free_xy, in_axes=(None, 0, 0)))(grid, jnp.asarray(x), jnp.asarray(y))
+    np.testing.assert_array_equal(np.asarray(batched), want)
+    # the fused form (below the threshold) agrees on the same points
+    small = motion.SPLIT_INDEX_MIN // 2
+    np.testing.assert_array_equal(np.asarray(one(grid, jnp.asarray(x[0, :small]), jnp.asarray(y[0, :small]))),
+                                  want[0, :small])
