@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import exact, geometry, reeds_shepp
+from nhastar_jax import exact, geometry, reeds_shepp, runtime
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -119,7 +119,7 @@ def _word_poses(start, seg_m, kinds, s, rho):
     starts, ends = [], []
     acc = jnp.float32(0.0)
     for i in range(5):
-        starts.append((x, y, th, acc))
+        starts.append((x, y, th, acc, jnp.sin(th), jnp.cos(th)))
         l = seg_m[i]
         k = kap[i]
         th2 = th + l * k
@@ -130,15 +130,23 @@ def _word_poses(start, seg_m, kinds, s, rho):
         acc = acc + jnp.abs(l)
         ends.append(acc)
     bounds = jnp.stack(ends)                                         # (5,) cumulative |length|
-    which = jnp.sum(s[:, None] > bounds[None, :4], axis=-1)           # segment of each sample
-    sx, sy, sth, s0 = (jnp.stack([st[j] for st in starts])[which] for j in range(4))
-    sign = jnp.sign(seg_m)[which]
+    # per segment: start x, y, heading, arc length, sin and cos of the heading, sign, curvature
+    table = jnp.stack([jnp.stack([st[j] for st in starts]) for j in range(6)] + [jnp.sign(seg_m), kap])
+
+    def at_samples():                                                # (8, N): each sample's segment
+        return table[:, jnp.sum(s[:, None] > bounds[None, :4], axis=-1)]
+
+    def unknown():         # a non-finite start: every pose below is NaN either way
+        return jnp.full((8,) + s.shape, jnp.nan, jnp.float32)
+
+    # gathered apart from the trigonometry below, which then vectorises (runtime.apart: the
+    # shot's sampling 52 -> 21 us); the predicate is the start's, unbatched over words
+    sx, sy, sth, s0, ssin, scos, sign, k = runtime.apart(jnp.all(jnp.isfinite(start)), at_samples, unknown)
     u = (s - s0) * sign                                              # signed arc within segment
-    k = kap[which]
     safe = jnp.where(k != 0, k, 1.0)
     ths = sth + u * k
-    xs = jnp.where(k != 0, sx + (jnp.sin(ths) - jnp.sin(sth)) / safe, sx + u * jnp.cos(sth))
-    ys = jnp.where(k != 0, sy - (jnp.cos(ths) - jnp.cos(sth)) / safe, sy + u * jnp.sin(sth))
+    xs = jnp.where(k != 0, sx + (jnp.sin(ths) - ssin) / safe, sx + u * scos)
+    ys = jnp.where(k != 0, sy - (jnp.cos(ths) - scos) / safe, sy + u * ssin)
     return jnp.stack([xs, ys, ths], axis=-1), (x, y, th)
 
 
