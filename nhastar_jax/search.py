@@ -551,6 +551,19 @@ class _Nodes:
         return out[::-1]
 
 
+def _pruned_entries(deferred, dir_tab, steer_tab, unboost: float):
+    """The successors pruning removed, in the order they were pruned, as the tuples a resumed
+    search pushes: (f without the boost, pose, g, parent, direction, steer, cell, h_rs, length).
+    Below tau every one of them was boosted, so its f is unboosted."""
+    for nid, g, e in deferred:
+        poses, costs, f_h, cells, h_rs, lengths = (e.pose.tolist(), e.cost.tolist(), e.f_h.tolist(),
+                                                   e.cell.tolist(), e.h_rs.tolist(), e.length.tolist())
+        for a in np.flatnonzero(e.pruned).tolist():
+            g2 = g + costs[a]
+            yield (g2 + f_h[a] / unboost, tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], cells[a],
+                   h_rs[a], lengths[a])
+
+
 def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, seed: int,
             order: np.ndarray | None, max_expansions: int, time_limit_s: float,
             tight: bool = False, resume: bool = False) -> PlanResult:
@@ -599,7 +612,9 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     reason, found = "open list exhausted", None
     k_pop = s.pop_batch
     keep_pruned = resume and guidance is not None
-    deferred = []              # with resume: the pruned successors, as they would have been pushed
+    # with resume: (node, its g, its expansion) of every node pruning removed successors of, made
+    # into open-list entries only if the guided search runs dry (`_pruned_entries`; most never do)
+    deferred = []
     unboost = 1.0 + (guidance.heuristic_boost if guidance is not None else 0.0)
     restored = -1
     while True:
@@ -609,7 +624,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             # and push what pruning removed, where it is still the cheapest way into its cell
             consts = consts._replace(tau=device_f32(0.0))
             early, restored = False, 0
-            for f, pose, g2, parent, d, st, c, hr, ln in deferred:
+            for f, pose, g2, parent, d, st, c, hr, ln in _pruned_entries(deferred, dir_tab, steer_tab, unboost):
                 if closed[c] or g2 >= best_g[c]:
                     continue
                 best_g[c] = g2
@@ -684,10 +699,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a], lengths[a])
                 heapq.heappush(open_list, (g2 + f_h[a], cid))
             if keep_pruned and restored < 0 and e.pruned.any():
-                for a in np.flatnonzero(e.pruned).tolist():   # all below tau: unboost their f
-                    g2 = g + costs[a]
-                    deferred.append((g2 + f_h[a] / unboost, tuple(poses[a]), g2, nid, dir_tab[a],
-                                     steer_tab[a], cells[a], h_rs[a], lengths[a]))
+                deferred.append((nid, g, e))
 
     t_total = time.perf_counter() - t0
     if restored >= 0:
