@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import analytic, escape, exact, heuristics, reeds_shepp
+from nhastar_jax import analytic, escape, exact, heuristics
 from nhastar_jax.config import PlannerConfig, SearchConfig
 from nhastar_jax.guidance import Guidance, map_low, map_ready, prune_mask, ready_map, threshold_for
 from nhastar_jax.motion import (
@@ -572,7 +572,6 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     guidance), an exhausted open list is refilled with the successors pruning removed, and the
     search goes on from there unguided (reported as a fallback)."""
     sc, s = problem.scenario, config.search
-    goal = np.asarray(sc.goal, np.float64)
     t0 = time.perf_counter()
     # An overlapped inference (guidance.t_query set) was started with the query: its time so
     # far counts in the budget and the result, and the map is awaited only when the first
@@ -600,7 +599,10 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     nodes = _Nodes()
     start = tuple(float(v) for v in sc.start)
     start_cell = int(problem.cells.cell_of(np.asarray(start), sc.origin))
-    h0 = float(reeds_shepp.length_m(np.asarray(start), goal, problem.vehicle.min_turn_radius_m))
+    # The start's heuristic decides nothing: it is the only node in the open list, and its shot
+    # is always tried (since_shot starts high). So it is not computed (the exact Reeds-Shepp
+    # length in NumPy took ~0.7 ms of a paper-lot plan).
+    h0 = 0.0
     nodes.add(start, 0.0, -1, 0.0, 0.0, start_cell, h0)
     best_g = [math.inf] * problem.cells.n_cells
     best_g[start_cell] = 0.0
