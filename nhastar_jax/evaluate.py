@@ -35,6 +35,7 @@ def run(pr: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = Non
     return {"case": sc.name, "success": bool(r.success), "valid": valid, "reason": r.reason,
             "time_s": r.time_s, "search_time_s": r.search_time_s,
             "heuristic_time_s": r.heuristic_time_s, "inference_time_s": r.inference_time_s,
+            "step_time_s": r.step_time_s, "shot_time_s": r.shot_time_s,
             "expanded": r.expanded_nodes, "open_list": r.open_list_nodes,
             "analytic_attempts": r.analytic_attempts, "escape_expansions": r.escape_expansions,
             "expansions_per_s": r.expanded_nodes / r.search_time_s if r.search_time_s > 0 else None,
@@ -68,6 +69,22 @@ def neural_run(pr: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int 
 def _median(v):
     v = [x for x in v if x is not None and not (isinstance(x, float) and math.isnan(x))]
     return float(np.median(v)) if v else math.nan
+
+
+def time_split(rows: list[dict]) -> dict:
+    """Where a group's plan time went, per expanded node [us]: the jitted step calls, the
+    analytic shots (and shots per expansion), the heuristic map, the inference, and the rest
+    (the Python search loop, path reconstruction, escapes). Sums over the rows, so long plans
+    weigh more; rows from before these timers existed count their time as the rest."""
+    n = sum(r["expanded"] for r in rows)
+    if not n:
+        return {}
+    total = sum(r["time_s"] for r in rows)
+    part = {k: sum(r.get(f"{k}_time_s") or 0.0 for r in rows) for k in ("step", "shot", "heuristic", "inference")}
+    per = lambda v: 1e6 * v / n          # noqa: E731
+    return {"expanded": n, "total_us": per(total), **{f"{k}_us": per(v) for k, v in part.items()},
+            "shots_per_expansion": sum(r["analytic_attempts"] for r in rows) / n,
+            "rest_us": per(total - sum(part.values()))}
 
 
 def aggregate(rows: list[dict]) -> dict:

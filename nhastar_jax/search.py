@@ -65,6 +65,10 @@ class PlanResult:
     fallback: bool = False
     # expansions of the escape from a boxed-in start or goal (escape.py), included in expanded_nodes
     escape_expansions: int = 0
+    # seconds inside the jitted step and analytic-shot calls (dispatch and transfer included),
+    # part of search_time_s: the rest of it is the Python loop around them
+    step_time_s: float = 0.0
+    shot_time_s: float = 0.0
     expanded_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
 
 
@@ -514,7 +518,7 @@ def _after(first: PlanResult, second: PlanResult) -> PlanResult:
     inference both report is counted once."""
     for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
               "heuristic_time_s", "search_time_s", "pruned_successors", "inference_wait_s",
-              "unpruned_before_map"):
+              "unpruned_before_map", "step_time_s", "shot_time_s"):
         setattr(second, f, getattr(second, f) + getattr(first, f))
     if first.inference_time_s is not None:
         second.time_s -= second.inference_time_s or 0.0
@@ -609,6 +613,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     closed = bytearray(problem.cells.n_cells)
     open_list = [(s.heuristic_weight * h0, 0)]
     expanded = attempts = pruned = 0
+    t_steps = t_shots = 0.0
     since_shot = 10 ** 9
     expanded_xy = []
     reason, found = "open list exhausted", None
@@ -656,7 +661,9 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             if since_shot >= max(1, int(nodes.h_rs[nid] / s.analytic_every_m)):
                 since_shot = 0
                 attempts += 1
+                t_call = time.perf_counter()
                 shot = shoot(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid])
+                t_shots += time.perf_counter() - t_call
                 if shot is not None:
                     found = (nid, shot)
                     break
@@ -680,11 +687,13 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
         packed = [_pack_node(NodeInput(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid],
                                        rng.random(n_act, dtype=np.float32) if guidance is not None else no_draws))
                   for nid in batch]
+        t_call = time.perf_counter()
         if k_pop == 1:
             outs = [np.asarray(step(consts, packed[0]))]
         else:
             packed += [packed[0]] * (k_pop - len(batch))          # fixed shape: pad, ignore
             outs = np.asarray(step(consts, np.stack(packed)))[:len(batch)]
+        t_steps += time.perf_counter() - t_call
         for nid, out in zip(batch, outs):
             e = _unpack_expansion(out)
             pruned += int(np.count_nonzero(e.pruned))
@@ -717,7 +726,8 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                   time_s=t_all, heuristic_time_s=t_heur, inference_wait_s=wait,
                   unpruned_before_map=unguided_early,
                   search_time_s=t_search, inference_time_s=inf_t, pruned_successors=pruned,
-                  expanded_xy=np.asarray(expanded_xy).reshape(-1, 2), fallback=restored >= 0)
+                  expanded_xy=np.asarray(expanded_xy).reshape(-1, 2), fallback=restored >= 0,
+                  step_time_s=t_steps, shot_time_s=t_shots)
     if found is None:
         return PlanResult(success=False, reason=reason, path=np.zeros((0, 4)), path_length_m=0.0,
                           gear_switches=0, cost=math.inf, **common)

@@ -2,8 +2,9 @@
 """Benchmark a planner on the four fixed scenarios, the TPCAP cases present and random lots.
 
 Prints a per-group table and aggregates (success, time, nodes, expansions per second, path
-length, gear switches, validity under the independent checker); --json writes everything.
-Neural times include inference. Each case is planned --repeats times (the same search each
+length, gear switches, validity under the independent checker) and where the time went per
+expanded node (jitted step calls, analytic shots, heuristic map, inference, the Python loop);
+--json writes everything. Neural times include inference. Each case is planned --repeats times (the same search each
 time) and reported by its run of median time: single runs of millisecond plans are noisy.
 
 Example: python scripts/benchmark.py --planner hybrid --json bench.json
@@ -51,6 +52,18 @@ def main(argv=None):
     agg = [{"group": k, **v["aggregate"]} for k, v in res.items() if "aggregate" in v]
     print("\naggregate:")
     print(report.table(agg, list(agg[0])))
+    split = []
+    for k, v in list(res.items()):
+        if isinstance(v, dict) and v.get("rows") and evaluate.time_split(v["rows"]):
+            v["time_split"] = evaluate.time_split(v["rows"])
+            split.append({"group": k, **v["time_split"]})
+    if busy:
+        res["tpcap_busiest"]["time_split"] = evaluate.time_split(busy)
+        split.append({"group": f"tpcap {', '.join(BUSIEST_TPCAP)}", **res["tpcap_busiest"]["time_split"]})
+    if split:
+        print("\nwhere the time went, per expanded node [us] (step and shot calls incl. dispatch; "
+              "rest: the Python loop, path reconstruction and escapes):")
+        print(report.table(split, list(split[0])))
     if a.json:
         files.write_json(a.json, {"planner": a.planner, "groups": res})
         print(f"wrote {a.json}")

@@ -332,3 +332,24 @@ def test_refined_cells_split_by_gear_find_the_reverse_into_a_parallel_slot():
         else:
             assert r.success and checker.check_path(sc, r.path).ok
             assert np.any(np.diff(r.path[:, 3]) != 0)                 # it does switch gear
+
+
+def test_plan_reports_the_time_of_its_step_and_shot_calls(fixed_problems, config):
+    """step_time_s and shot_time_s are measured parts of the search time (both positive when the
+    search expanded nodes and tried shots), and evaluate.time_split turns rows into per-node
+    figures that add up to the plan time."""
+    from nhastar_jax import evaluate
+    cfg, pr = config, fixed_problems[2]
+    search.prewarm(pr, cfg, guided=False)
+    r = search.plan(pr, cfg)
+    assert r.success and r.expanded_nodes > 1 and r.analytic_attempts > 1
+    assert 0 < r.step_time_s and 0 < r.shot_time_s
+    assert r.step_time_s + r.shot_time_s < r.search_time_s <= r.time_s
+    rows = [evaluate.run(pr, cfg), evaluate.run(pr, cfg)]
+    split = evaluate.time_split(rows)
+    assert split["expanded"] == 2 * r.expanded_nodes
+    parts = split["step_us"] + split["shot_us"] + split["heuristic_us"] + split["inference_us"] + split["rest_us"]
+    assert parts == pytest.approx(split["total_us"])
+    assert split["inference_us"] == 0 and split["rest_us"] > 0
+    assert split["shots_per_expansion"] == pytest.approx(r.analytic_attempts / r.expanded_nodes)
+    assert evaluate.time_split([]) == {}
