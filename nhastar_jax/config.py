@@ -300,6 +300,11 @@ class GuidanceConfig:
       map keeps the same area and `threshold` is not used. 0: the fixed tau (Algorithm 2 as
       written). On `complex` validation lots the open-list nodes follow the map's area above
       tau more than its recall (README, Results), which a fixed tau leaves to vary by lot.
+    resume_threshold: with `resume_fallback`, the tau of a first resumed stage: a guided search
+      that runs dry restores only the pruned successors at or above this lower tau and goes on
+      pruning below it; only if that runs dry too does it go on unguided (restoring the rest).
+      The map's wider area guides the fallback. 0 (the default), or a value not below the
+      query's tau: straight to unguided. Complete either way: the last stage prunes nothing.
     """
     threshold: float = 0.4
     prob: float = 0.8
@@ -311,9 +316,11 @@ class GuidanceConfig:
     heuristic_boost: float = 0.0
     inference: str = "inline"
     area: float = 0.0
+    resume_threshold: float = 0.0
 
     def problems(self):
-        out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]
+        out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob", "resume_threshold")
+               if not 0 <= getattr(self, k) <= 1]
         if not 0 <= self.area < 1:
             out.append(("area", "must lie in [0, 1)"))
         if not self.heuristic_boost >= 0:

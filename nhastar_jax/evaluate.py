@@ -164,6 +164,23 @@ def heldout_scenario(i: int, exp: Experiment, check=None, random_heading_fractio
                          start_heading=heading, name=f"eval-{i}")
 
 
+def validation_stream(n: int, exp: Experiment, check=None) -> list[tuple[int, "world.Scenario"]]:
+    """The first `n` validation-stream lots of the experiment's level: the indices the dataset
+    config assigns to validation (`dataset.split_of`), each drawn from its first seed stream
+    ([seed, i, 0, SCENARIO_TAG]) whether or not the dataset kept that draw. Unlike the dataset's
+    validation split, they include the lots its generation resampled (where the conventional
+    planner failed): as hard as the held-out stream, and disjoint from it and from training."""
+    d = exp.dataset
+    check = check or problem.make_pose_check(exp.planner)
+    out, i = [], 0
+    while len(out) < n:
+        if dataset.split_of(d.seed, i, d) == 1:
+            rng = np.random.default_rng([d.seed, i, 0, dataset.SCENARIO_TAG])
+            out.append((i, levels.sample(rng, exp, pose_ok=check, name=f"val-{i}")))
+        i += 1
+    return out
+
+
 def oracle_map(pr: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarray:
     """The rasterised expert trajectories of this scenario (the dataset's recipe), as a map."""
     rng = np.random.default_rng([seed, 99, EVAL_TAG])
@@ -474,12 +491,16 @@ THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 
 def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True,
-                   temperatures=(1.0,), guidance_base=None, boosts=None, probs=None, areas=()) -> dict:
+                   temperatures=(1.0,), guidance_base=None, boosts=None, probs=None, areas=(),
+                   resume_thresholds=None, plan_problems=None) -> dict:
     """Map quality, inference latency and a planner sweep over (K, temperature, tau, the
     heuristic boost: `boosts`, default the base config's alone, and the pruning probability:
     `probs`, default `prob` alone, the paper's 0.8) on the validation split. `areas` adds
     settings whose tau each map sets itself (GuidanceConfig.area) beside the fixed thresholds;
-    their rows have tau None and no map-quality columns.
+    their rows have tau None and no map-quality columns. `resume_thresholds` sweeps
+    GuidanceConfig.resume_threshold (default the base config's alone). `plan_problems`, if given,
+    are planned instead of the first `n_plan` validation scenarios of `data` (for example the
+    `validation_stream` lots, which keep the hard ones the dataset resampled).
 
     Only validation scenarios are used. Each neural run is paired with a conventional run of
     the same scenario made just before it (the machine's speed drifts). Returns the quality
@@ -507,17 +528,20 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     for k in sorted(set(samples) | {1}):
         g = Guide(model, dataclasses.replace(base, num_samples=k))
         latency[k] = {"median_ms": 1e3 * median_of(lambda: g.distribution_map(sc0, 0, problem=pr0), 20)}
-    problems = [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
+    problems = plan_problems if plan_problems is not None else \
+        [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
     boosts = tuple(boosts) if boosts else (base.heuristic_boost,)
     probs = tuple(probs) if probs else (prob,)
+    resumes = tuple(resume_thresholds) if resume_thresholds else (base.resume_threshold,)
     sweep = []
     levels = [(t, 0.0) for t in thresholds] + [(None, float(a)) for a in areas]
-    with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(problems),
+    with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(resumes) * len(problems),
               desc="tau sweep", disable=not progress) as bar:
-        for (k, temp), boost, pp, (t, area) in ((st, b, pp, lv) for st in settings for b in boosts
-                                                for pp in probs for lv in levels):
+        for (k, temp), boost, pp, rt, (t, area) in ((st, b, pp, rt, lv) for st in settings for b in boosts
+                                                    for pp in probs for rt in resumes for lv in levels):
             guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=pp, num_samples=k,
-                                                     temperature=temp, heuristic_boost=boost, area=area))
+                                                     temperature=temp, heuristic_boost=boost, area=area,
+                                                     resume_threshold=rt))
             rows = []
             for pr in problems:
                 b = run(pr, cfg)
@@ -525,6 +549,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                 bar.update(1)
             pair = paired(rows, "neural")
             sweep.append({"K": k, "temperature": temp, "tau": t, "area": area, "boost": boost, "prob": pp,
+                          "resume_threshold": rt,
                           "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
                           "baseline_success_rate": float(np.mean([r["hybrid"]["success"] for r in rows])),
                           "median_open_list_ratio": pair["median_open_list_ratio"],
@@ -536,6 +561,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     best = choose_guidance(sweep)
     chosen = dataclasses.replace(base, threshold=base.threshold if best["tau"] is None else best["tau"],
                                  area=best["area"], prob=best["prob"], num_samples=best["K"],
-                                 temperature=best["temperature"], heuristic_boost=best["boost"])
+                                 temperature=best["temperature"], heuristic_boost=best["boost"],
+                                 resume_threshold=best["resume_threshold"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
             "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}

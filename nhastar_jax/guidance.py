@@ -52,13 +52,15 @@ class Guidance:
     heuristic_boost: float = 0.0
     # GuidanceConfig.area: tau from the map's own quantile (0: `threshold`)
     area: float = 0.0
+    # GuidanceConfig.resume_threshold: a resumed search first goes on at this tau (0: unguided)
+    resume_threshold: float = 0.0
 
 
 def search_knobs(cfg: GuidanceConfig) -> dict:
     """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
-                heuristic_boost=cfg.heuristic_boost, area=cfg.area)
+                heuristic_boost=cfg.heuristic_boost, area=cfg.area, resume_threshold=cfg.resume_threshold)
 
 
 def threshold_for(dmap, threshold: float, area: float) -> float:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import heapq
+import itertools
 import math
 import time
 from typing import NamedTuple
@@ -18,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import analytic, escape, exact, heuristics
+from nhastar_jax import analytic, escape, exact, geometry, heuristics
 from nhastar_jax.config import PlannerConfig, SearchConfig
 from nhastar_jax.guidance import Guidance, map_low, map_ready, prune_mask, ready_map, threshold_for
 from nhastar_jax.motion import (
@@ -555,6 +556,30 @@ class _Nodes:
         return out[::-1]
 
 
+def _has_deferred(deferred: list, held: list) -> bool:
+    """Whether a resumed stage has anything to restore."""
+    return bool(deferred) or bool(held)
+
+
+def _resume_stages(guidance: Guidance, tau: float) -> list[float]:
+    """The tau of each resumed stage after the guided search at `tau` ran dry: the configured
+    resume threshold if it lies strictly between 0 and `tau`, then 0 (unguided)."""
+    t = guidance.resume_threshold
+    return ([t] if 0.0 < t < tau else []) + [0.0]
+
+
+def _map_low_host(guidance: Guidance, sc) -> "callable":
+    """`pose, tau -> bool`: the map is below tau at the pose's pixel (`guidance.map_low` on the
+    host, for the pruned entries a resumed stage restores or holds back)."""
+    dmap = np.asarray(ready_map(guidance.dmap), np.float32)
+    origin = np.asarray(sc.origin, np.float64)
+
+    def low(pose, tau: float) -> bool:
+        row, col, _ = geometry.pixel_index(np.asarray(pose[:2], np.float64), origin, sc.resolution_m, dmap.shape)
+        return bool(dmap[row, col] < np.float32(tau))
+    return low
+
+
 def _pruned_entries(deferred, dir_tab, steer_tab, unboost: float):
     """The successors pruning removed, in the order they were pruned, as the tuples a resumed
     search pushes: (f without the boost, pose, g, parent, direction, steer, cell, h_rs, length).
@@ -624,20 +649,35 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     deferred = []
     unboost = 1.0 + (guidance.heuristic_boost if guidance is not None else 0.0)
     restored = -1
+    # the resumed stages' tau: GuidanceConfig.resume_threshold first (if below the query's tau),
+    # then 0 (unguided); `held` keeps the pruned entries still below the current stage's tau
+    stages, held, stage_log = None, [], []
     while True:
-        if not open_list and keep_pruned and restored < 0 and deferred and found is None \
-                and reason == "open list exhausted":
-            # go on unguided: prune nothing from now on (tau 0, same shapes, no recompile)
-            # and push what pruning removed, where it is still the cheapest way into its cell
-            consts = consts._replace(tau=device_f32(0.0))
-            early, restored = False, 0
-            for f, pose, g2, parent, d, st, c, hr, ln in _pruned_entries(deferred, dir_tab, steer_tab, unboost):
+        while not open_list and keep_pruned and _has_deferred(deferred, held) and found is None \
+                and reason == "open list exhausted":            # a stage that restores nothing: the next
+            if stages is None:
+                stages = _resume_stages(guidance, float(consts.tau))
+            # go on at the next stage's tau (0: prune nothing; same shapes, no recompile) and
+            # push what pruning removed above it, where it is still the cheapest way into its cell
+            tau_next = stages.pop(0)
+            consts = consts._replace(tau=device_f32(tau_next))
+            early, restored = False, max(restored, 0)
+            entries = itertools.chain(held, _pruned_entries(deferred, dir_tab, steer_tab, unboost))
+            held, deferred, n_stage = [], [], 0
+            low = _map_low_host(guidance, sc) if tau_next > 0 else None
+            for entry in entries:
+                f, pose, g2, parent, d, st, c, hr, ln = entry
+                if low is not None and low(pose, tau_next):
+                    held.append(entry)
+                    continue
                 if closed[c] or g2 >= best_g[c]:
                     continue
                 best_g[c] = g2
                 heapq.heappush(open_list, (f, nodes.add(pose, g2, parent, d, st, c, hr, ln)))
-                restored += 1
-            deferred = []
+                n_stage += 1
+            restored += n_stage
+            stage_log.append((tau_next, n_stage))
+            keep_pruned = bool(stages)         # the last stage prunes nothing: nothing to keep
         if not open_list:
             break
         if expanded >= max_expansions:
@@ -709,13 +749,14 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 best_g[c] = g2
                 cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a], lengths[a])
                 heapq.heappush(open_list, (g2 + f_h[a], cid))
-            if keep_pruned and restored < 0 and e.pruned.any():
+            if keep_pruned and e.pruned.any():
                 deferred.append((nid, g, e))
 
     t_total = time.perf_counter() - t0
     if restored >= 0:
-        reason = (f"guided search failed (open list exhausted); unguided from its tree "
-                  f"({restored} pruned successors restored): {reason}")
+        steps = "; ".join(f"unguided from its tree ({n} pruned successors restored)" if t == 0 else
+                          f"at tau {t:g} from its tree ({n} pruned successors restored)" for t, n in stage_log)
+        reason = f"guided search failed (open list exhausted); {steps}: {reason}"
     if pending:     # the wall time from the query; inference = what the search did not hide
         inf_t = before + wait
         t_all, t_search = before + t_total, t_total - t_heur - wait

@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from nhastar_jax import cli, dataset, evaluate, files, guidance, levels, problem
+from nhastar_jax import cli, evaluate, files, guidance, problem
 
 
 def main(argv=None):
@@ -29,14 +29,11 @@ def main(argv=None):
     base = guidance.load_guide(guidance.checkpoint_for(exp.level.name), level=exp.level)
     guides = {m: guidance.Guide(base.model, dataclasses.replace(base.cfg, inference=m), exp.level)
               for m in ("thread", "inline")}
-    cfg, d = exp.planner, exp.dataset
-    check = problem.make_pose_check(cfg)
-    val = [i for i in range(100 * a.num) if dataset.split_of(d.seed, i, d) == 1][:a.num]
+    cfg = exp.planner
     rows = []
     from tqdm.auto import tqdm
-    for j, i in enumerate(tqdm(val, desc="lots")):
-        rng = np.random.default_rng([d.seed, i, 0, dataset.SCENARIO_TAG])
-        pr = problem.prepare(levels.sample(rng, exp, pose_ok=check, name=f"val-{i}"), cfg)
+    for j, (i, sc) in enumerate(tqdm(evaluate.validation_stream(a.num, exp), desc="lots", total=a.num)):
+        pr = problem.prepare(sc, cfg)
         row = {"index": i, "hybrid": evaluate.strip(evaluate.run(pr, cfg, None, 0))}
         for m in (("thread", "inline") if j % 2 == 0 else ("inline", "thread")):
             row[m] = evaluate.strip(evaluate.neural_run(pr, cfg, guides[m], 0))

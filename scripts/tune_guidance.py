@@ -25,6 +25,7 @@ from nhastar_jax import (
     files,
     guidance,
     plot,
+    problem,
     report,
     schema,
 )
@@ -48,7 +49,14 @@ def main(argv=None):
     p.add_argument("--areas", type=float, nargs="+",
                    help="also sweep tau set per map: the value above which this fraction of the "
                         "map's pixels lie (guidance.area; default: fixed thresholds only)")
+    p.add_argument("--resume-thresholds", type=float, nargs="+",
+                   help="guidance.resume_threshold values swept: the tau a resumed fallback first "
+                        "goes on at (default: the base config's alone)")
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
+    p.add_argument("--stream", action="store_true",
+                   help="plan --plan-scenarios validation-stream lots (evaluate.validation_stream: the "
+                        "validation indices' first draws, hard ones included) instead of the dataset's "
+                        "validation scenarios")
     p.add_argument("--results", help="sweep JSON (default: docs/results/guidance_sweep_NAME.json, "
                                      "NAME the checkpoint's folder name)")
     p.add_argument("--figure", help="map figure (default: docs/figures/map_quality_NAME.png)")
@@ -69,6 +77,8 @@ def main(argv=None):
         cli.fail("--probs must lie in [0, 1]")
     if a.areas and any(not 0 < q < 1 for q in a.areas):
         cli.fail("--areas must lie in (0, 1)")
+    if a.resume_thresholds and any(not 0 <= q <= 1 for q in a.resume_thresholds):
+        cli.fail("--resume-thresholds must lie in [0, 1]")
     # the planner and the knobs not swept come from --config / --level when given (the planner
     # the knobs will be used with), else from the checkpoint's training experiment
     exp = cli.experiment_from_args(a) if (a.config or a.level) else None
@@ -78,7 +88,11 @@ def main(argv=None):
     exp = exp or model.experiment
     out = evaluate.guidance_sweep(model, data, exp, a.samples, thresholds=tuple(a.thresholds),
                                   n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base,
-                                  boosts=a.boosts, probs=a.probs, areas=a.areas or ())
+                                  boosts=a.boosts, probs=a.probs, areas=a.areas or (),
+                                  resume_thresholds=a.resume_thresholds,
+                                  plan_problems=[problem.prepare(sc, exp.planner) for _, sc in
+                                                 evaluate.validation_stream(a.plan_scenarios, exp)]
+                                  if a.stream else None)
     rows = [{"K": k, "temperature": temp, "tau": t, **q} for (k, temp), qs in out["quality"].items()
             for t, q in qs.items()]
     print("Map quality on the validation split (mean over scenarios; recall of the conventional "
@@ -86,18 +100,22 @@ def main(argv=None):
     print(report.table(rows, ["K", "temperature", "tau", "recall", "free_above"]))
     print("\nInference latency after compilation (condition image + K decodes + transfer), median of 20:")
     print(report.table([{"K": k, **v} for k, v in out["latency"].items()], ["K", "median_ms"]))
-    print(f"\nPlanner sweep on {out['planned_scenarios']} validation scenarios:")
+    print(f"\nPlanner sweep on {out['planned_scenarios']} validation"
+          f"{'-stream lots' if a.stream else ' scenarios'}:")
     print(report.table(out["sweep"], list(out["sweep"][0])))
     chosen = out["chosen"]
     files.write_json(a.results, {"checkpoint": os.path.abspath(a.checkpoint), "quality": rows,
                                  "latency": out["latency"], "sweep": out["sweep"],
                                  "chosen": schema.to_dict(chosen),
-                                 "validation_scenarios": out["validation_scenarios"]})
+                                 "validation_scenarios": out["validation_scenarios"],
+                                 "planned": ("validation stream" if a.stream else "validation split",
+                                             out["planned_scenarios"])})
     if not a.dry_run:
         meta = checkpoint.read_meta(a.checkpoint)
         checkpoint.write_meta(a.checkpoint, {**meta, "guidance": schema.to_dict(chosen)})
     print(f"\nchosen: {f'area={chosen.area} (tau per map)' if chosen.area else f'tau={chosen.threshold}'}, p={chosen.prob}, K={chosen.num_samples}, "
-          f"temperature={chosen.temperature}, heuristic boost={chosen.heuristic_boost}"
+          f"temperature={chosen.temperature}, heuristic boost={chosen.heuristic_boost}, "
+          f"resume threshold={chosen.resume_threshold}"
           + ("" if a.dry_run else f" -> stored in {a.checkpoint}/meta.json") + f"; wrote {a.results}")
     maps = {(k, i): m for (k, temp, i), m in out["maps"].items() if temp == chosen.temperature}
     plot.map_quality_figure(data, maps, chosen.num_samples, chosen.threshold, a.figure)

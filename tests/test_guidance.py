@@ -129,6 +129,34 @@ def test_a_resumed_fallback_goes_on_in_the_guided_tree(fixed_problems, config):
     assert not off.success and not off.fallback
 
 
+def test_a_resumed_fallback_first_goes_on_at_the_resume_threshold(fixed_problems, config):
+    """resume_threshold: a guided search that runs dry first restores only the pruned successors
+    at or above the lower tau and goes on pruning below it; the rest come back only if that runs
+    dry too. A map of 0.3 everywhere (below tau 0.5, above 0.2): the first stage restores every
+    pruned successor and then prunes nothing, so it is the plain resumed search, without its
+    unguided stage. An all-zero map: the first stage restores nothing and the unguided stage
+    everything, the plain resumed search again. A resume threshold not below tau is no stage."""
+    pr = fixed_problems[4]
+    block = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
+                              inference_time_s=0.01, resume_fallback=True)
+    plain = search.plan(pr, config, guidance=block)
+    assert plain.success and "unguided from its tree" in plain.reason and "at tau" not in plain.reason
+    mid = dataclasses.replace(block, dmap=np.full((150, 250), 0.3, np.float32), resume_threshold=0.2)
+    staged = search.plan(pr, config, guidance=mid)
+    assert staged.success and staged.fallback
+    assert "at tau 0.2 from its tree" in staged.reason and "unguided from its tree" not in staged.reason
+    np.testing.assert_array_equal(staged.path, plain.path)
+    assert staged.expanded_nodes == plain.expanded_nodes
+    assert checker.check_path(pr.scenario, staged.path).ok
+    zero = search.plan(pr, config, guidance=dataclasses.replace(block, resume_threshold=0.2))
+    assert "at tau 0.2 from its tree (0 pruned successors restored); unguided from its tree" in zero.reason
+    np.testing.assert_array_equal(zero.path, plain.path)
+    assert zero.expanded_nodes == plain.expanded_nodes
+    high = search.plan(pr, config, guidance=dataclasses.replace(block, resume_threshold=0.5))
+    assert "at tau" not in high.reason and high.expanded_nodes == plain.expanded_nodes
+    assert dict(config_lib.GuidanceConfig(resume_threshold=1.5).problems()).keys() == {"resume_threshold"}
+
+
 def test_a_resumed_search_that_exhausts_is_followed_by_a_fresh_unguided_one(fixed_problems, config, monkeypatch):
     """A resumed search keeps the cells its guided part closed, so it can run dry where a fresh
     unguided search would not (7 of 200 held-out extreme samples did): plan then runs that
