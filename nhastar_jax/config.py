@@ -305,6 +305,7 @@ class GuidanceConfig:
       pruning below it; only if that runs dry too does it go on unguided (restoring the rest).
       The map's wider area guides the fallback. 0 (the default), or a value not below the
       query's tau: straight to unguided. Complete either way: the last stage prunes nothing.
+      On 60 `extreme` validation-stream lots it made no difference beyond noise (README).
     """
     threshold: float = 0.4
     prob: float = 0.8
