@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import analytic, escape, exact, geometry, heuristics
+from nhastar_jax import analytic, escape, exact, heuristics
 from nhastar_jax.config import PlannerConfig, SearchConfig
 from nhastar_jax.guidance import Guidance, map_low, map_ready, prune_mask, ready_map, threshold_for
 from nhastar_jax.motion import (
@@ -556,28 +556,11 @@ class _Nodes:
         return out[::-1]
 
 
-def _has_deferred(deferred: list, held: list) -> bool:
-    """Whether a resumed stage has anything to restore."""
-    return bool(deferred) or bool(held)
-
-
 def _resume_stages(guidance: Guidance, tau: float) -> list[float]:
     """The tau of each resumed stage after the guided search at `tau` ran dry: the configured
     resume threshold if it lies strictly between 0 and `tau`, then 0 (unguided)."""
     t = guidance.resume_threshold
     return ([t] if 0.0 < t < tau else []) + [0.0]
-
-
-def _map_low_host(guidance: Guidance, sc) -> "callable":
-    """`pose, tau -> bool`: the map is below tau at the pose's pixel (`guidance.map_low` on the
-    host, for the pruned entries a resumed stage restores or holds back)."""
-    dmap = np.asarray(ready_map(guidance.dmap), np.float32)
-    origin = np.asarray(sc.origin, np.float64)
-
-    def low(pose, tau: float) -> bool:
-        row, col, _ = geometry.pixel_index(np.asarray(pose[:2], np.float64), origin, sc.resolution_m, dmap.shape)
-        return bool(dmap[row, col] < np.float32(tau))
-    return low
 
 
 def _pruned_entries(deferred, dir_tab, steer_tab, unboost: float):
@@ -653,8 +636,9 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     # then 0 (unguided); `held` keeps the pruned entries still below the current stage's tau
     stages, held, stage_log = None, [], []
     while True:
-        while not open_list and keep_pruned and _has_deferred(deferred, held) and found is None \
-                and reason == "open list exhausted":            # a stage that restores nothing: the next
+        # (a loop: a stage that restores nothing is followed by the next at once)
+        while not open_list and keep_pruned and (deferred or held) and found is None \
+                and reason == "open list exhausted":
             if stages is None:
                 stages = _resume_stages(guidance, float(consts.tau))
             # go on at the next stage's tau (0: prune nothing; same shapes, no recompile) and
@@ -662,12 +646,15 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             tau_next = stages.pop(0)
             consts = consts._replace(tau=device_f32(tau_next))
             early, restored = False, max(restored, 0)
-            entries = itertools.chain(held, _pruned_entries(deferred, dir_tab, steer_tab, unboost))
+            entries = list(itertools.chain(held, _pruned_entries(deferred, dir_tab, steer_tab, unboost)))
+            # below the stage's tau on the map the step prunes with (the step's own map_low)
+            below = (np.asarray(map_low(consts.dmap, consts.grid.origin_xy, consts.grid.resolution_m,
+                                        jnp.asarray([e[1][:2] for e in entries], jnp.float32), consts.tau))
+                     if tau_next > 0 and entries else np.zeros(len(entries), bool))
             held, deferred, n_stage = [], [], 0
-            low = _map_low_host(guidance, sc) if tau_next > 0 else None
-            for entry in entries:
+            for entry, is_low in zip(entries, below.tolist()):
                 f, pose, g2, parent, d, st, c, hr, ln = entry
-                if low is not None and low(pose, tau_next):
+                if is_low:
                     held.append(entry)
                     continue
                 if closed[c] or g2 >= best_g[c]:

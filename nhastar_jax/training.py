@@ -32,7 +32,7 @@ from nhastar_jax.config import Experiment
 #: the guidance knobs (which play no part in training).
 RESUMABLE_CHANGES = ("description", "train.epochs", "guidance.threshold", "guidance.prob",
                      "guidance.num_samples", "guidance.temperature",
-                     "guidance.wait_for_map", "guidance.area")
+                     "guidance.wait_for_map", "guidance.area", "guidance.resume_threshold")
 
 
 class TrainingError(RuntimeError):

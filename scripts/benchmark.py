@@ -54,9 +54,10 @@ def main(argv=None):
     print(report.table(agg, list(agg[0])))
     split = []
     for k, v in list(res.items()):
-        if isinstance(v, dict) and v.get("rows") and evaluate.time_split(v["rows"]):
-            v["time_split"] = evaluate.time_split(v["rows"])
-            split.append({"group": k, **v["time_split"]})
+        t = evaluate.time_split(v["rows"]) if isinstance(v, dict) and v.get("rows") else {}
+        if t:
+            v["time_split"] = t
+            split.append({"group": k, **t})
     if busy:
         res["tpcap_busiest"]["time_split"] = evaluate.time_split(busy)
         split.append({"group": f"tpcap {', '.join(BUSIEST_TPCAP)}", **res["tpcap_busiest"]["time_split"]})
