@@ -15,6 +15,7 @@ import numpy as np
 from nhastar_jax import checker, dataset, files, levels, problem, search, tpcap, world
 from nhastar_jax.config import Experiment, PlannerConfig
 from nhastar_jax.guidance import Guidance, Guide, pose_recall, ready_map, search_knobs, threshold_for
+from nhastar_jax.schema import ConfigError
 
 #: Held-out scenarios use the entropy words [EVAL_STREAM, i, EVAL_TAG]; every dataset stream
 #: ends in another tag word (dataset.SCENARIO_TAG / SPLIT_TAG), so no `make_dataset --seed`
@@ -169,8 +170,14 @@ def validation_stream(n: int, exp: Experiment, check=None) -> list[tuple[int, "w
     config assigns to validation (`dataset.split_of`), each drawn from its first seed stream
     ([seed, i, 0, SCENARIO_TAG]) whether or not the dataset kept that draw. Unlike the dataset's
     validation split, they include the lots its generation resampled (where the conventional
-    planner failed): as hard as the held-out stream, and disjoint from it and from training."""
+    planner failed): as hard as the held-out stream, and disjoint from it and from training.
+
+    Raises:
+      ConfigError: the dataset config assigns no scenarios to validation.
+    """
     d = exp.dataset
+    if not d.val_fraction > 0:
+        raise ConfigError(f"dataset: field 'val_fraction' is {d.val_fraction:g}: there is no validation stream to plan")
     check = check or problem.make_pose_check(exp.planner)
     out, i = [], 0
     while len(out) < n:

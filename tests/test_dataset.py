@@ -186,3 +186,21 @@ def test_pairwise_overlap_measures_diversity():
     assert dataset.pairwise_overlap([a, a, a], (150, 250), (0, 0), 0.1) == 1.0
     assert dataset.pairwise_overlap([a, b], (150, 250), (0, 0), 0.1) == 0.0
     assert 0.0 < dataset.pairwise_overlap([a, a, b], (150, 250), (0, 0), 0.1) < 1.0
+
+
+def test_the_validation_stream_is_the_validation_indices_first_draws():
+    """evaluate.validation_stream: the first n indices the dataset config puts in validation,
+    each drawn from its first seed stream, the same on every call; a config without a validation
+    split is refused, naming the field (the scan would never end)."""
+    from nhastar_jax import config as config_lib
+    from nhastar_jax.schema import ConfigError
+    exp = config_lib.load("configs/default.json")
+    lots = evaluate.validation_stream(3, exp)
+    d = exp.dataset
+    assert [i for i, _ in lots] == [i for i in range(200) if dataset.split_of(d.seed, i, d) == 1][:3]
+    again = evaluate.validation_stream(3, exp)
+    assert all(np.array_equal(a.start, b.start) and np.array_equal(a.goal, b.goal)
+               for (_, a), (_, b) in zip(lots, again))
+    no_val = dataclasses.replace(exp, dataset=dataclasses.replace(d, val_fraction=0.0))
+    with pytest.raises(ConfigError, match="field 'val_fraction' is 0"):
+        evaluate.validation_stream(1, no_val)
