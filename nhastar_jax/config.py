@@ -306,6 +306,12 @@ class GuidanceConfig:
       The map's wider area guides the fallback. 0 (the default), or a value not below the
       query's tau: straight to unguided. Complete either way: the last stage prunes nothing.
       On 60 `extreme` validation-stream lots it made no difference beyond noise (README).
+    unguided_expansions: the first this many expansions of a query prune nothing, and the map
+      is asked for only at the next one (with "inline" inference a query solved within them
+      never runs the network). Where most plans take about as long as the inference (the
+      paper's open lot), easy queries then cost what the conventional planner's do, and the
+      map is made only for the long ones. 0 (the default): Algorithm 2 from the first
+      expansion. Applies to the query's first search; a search after it prunes from the start.
     """
     threshold: float = 0.4
     prob: float = 0.8
@@ -318,6 +324,7 @@ class GuidanceConfig:
     inference: str = "inline"
     area: float = 0.0
     resume_threshold: float = 0.0
+    unguided_expansions: int = 0
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob", "resume_threshold")
@@ -328,6 +335,8 @@ class GuidanceConfig:
             out.append(("heuristic_boost", "must be >= 0"))
         if self.num_samples < 1:
             out.append(("num_samples", "must be at least 1"))
+        if not (isinstance(self.unguided_expansions, int) and self.unguided_expansions >= 0):
+            out.append(("unguided_expansions", "must be a whole number >= 0"))
         if not self.temperature >= 0:
             out.append(("temperature", "must be >= 0"))
         if self.inference not in ("thread", "inline"):

@@ -499,13 +499,14 @@ THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True,
                    temperatures=(1.0,), guidance_base=None, boosts=None, probs=None, areas=(),
-                   resume_thresholds=None, plan_problems=None) -> dict:
+                   resume_thresholds=None, plan_problems=None, unguided=None) -> dict:
     """Map quality, inference latency and a planner sweep over (K, temperature, tau, the
     heuristic boost: `boosts`, default the base config's alone, and the pruning probability:
     `probs`, default `prob` alone, the paper's 0.8) on the validation split. `areas` adds
     settings whose tau each map sets itself (GuidanceConfig.area) beside the fixed thresholds;
     their rows have tau None and no map-quality columns. `resume_thresholds` sweeps
-    GuidanceConfig.resume_threshold (default the base config's alone). `plan_problems`, if given,
+    GuidanceConfig.resume_threshold (default the base config's alone), `unguided`
+    GuidanceConfig.unguided_expansions (likewise). `plan_problems`, if given,
     are planned instead of the first `n_plan` validation scenarios of `data` (for example the
     `validation_stream` lots, which keep the hard ones the dataset resampled).
 
@@ -540,15 +541,17 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     boosts = tuple(boosts) if boosts else (base.heuristic_boost,)
     probs = tuple(probs) if probs else (prob,)
     resumes = tuple(resume_thresholds) if resume_thresholds else (base.resume_threshold,)
+    gates = tuple(unguided) if unguided else (base.unguided_expansions,)
     sweep = []
     levels = [(t, 0.0) for t in thresholds] + [(None, float(a)) for a in areas]
-    with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(resumes) * len(problems),
-              desc="tau sweep", disable=not progress) as bar:
-        for (k, temp), boost, pp, rt, (t, area) in ((st, b, pp, rt, lv) for st in settings for b in boosts
-                                                    for pp in probs for rt in resumes for lv in levels):
+    with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(resumes) * len(gates)
+              * len(problems), desc="tau sweep", disable=not progress) as bar:
+        for (k, temp), boost, pp, rt, ug, (t, area) in ((st, b, pp, rt, ug, lv) for st in settings for b in boosts
+                                                        for pp in probs for rt in resumes for ug in gates
+                                                        for lv in levels):
             guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=pp, num_samples=k,
                                                      temperature=temp, heuristic_boost=boost, area=area,
-                                                     resume_threshold=rt))
+                                                     resume_threshold=rt, unguided_expansions=ug))
             rows = []
             for pr in problems:
                 b = run(pr, cfg)
@@ -556,7 +559,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                 bar.update(1)
             pair = paired(rows, "neural")
             sweep.append({"K": k, "temperature": temp, "tau": t, "area": area, "boost": boost, "prob": pp,
-                          "resume_threshold": rt,
+                          "resume_threshold": rt, "unguided_expansions": ug,
                           "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
                           "baseline_success_rate": float(np.mean([r["hybrid"]["success"] for r in rows])),
                           "median_open_list_ratio": pair["median_open_list_ratio"],
@@ -569,6 +572,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     chosen = dataclasses.replace(base, threshold=base.threshold if best["tau"] is None else best["tau"],
                                  area=best["area"], prob=best["prob"], num_samples=best["K"],
                                  temperature=best["temperature"], heuristic_boost=best["boost"],
-                                 resume_threshold=best["resume_threshold"])
+                                 resume_threshold=best["resume_threshold"],
+                                 unguided_expansions=best["unguided_expansions"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
             "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}

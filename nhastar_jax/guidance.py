@@ -54,13 +54,17 @@ class Guidance:
     area: float = 0.0
     # GuidanceConfig.resume_threshold: a resumed search first goes on at this tau (0: unguided)
     resume_threshold: float = 0.0
+    # GuidanceConfig.unguided_expansions: the first this many expansions prune nothing (and
+    # ask for no map)
+    unguided_expansions: int = 0
 
 
 def search_knobs(cfg: GuidanceConfig) -> dict:
     """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
-                heuristic_boost=cfg.heuristic_boost, area=cfg.area, resume_threshold=cfg.resume_threshold)
+                heuristic_boost=cfg.heuristic_boost, area=cfg.area, resume_threshold=cfg.resume_threshold,
+                unguided_expansions=cfg.unguided_expansions)
 
 
 def threshold_for(dmap, threshold: float, area: float) -> float:
@@ -231,7 +235,9 @@ class Guide:
         if overlap:
             self.warmup()
             t0 = time.perf_counter()
-            make = lambda: np.asarray(self._dispatch(sc, problem, seed))      # noqa: E731
+            # the map stays on the device, where the search reads it (a copy back would cost
+            # ~40 us); the block keeps the network's time in the inference, not the first step
+            make = lambda: jax.block_until_ready(self._dispatch(sc, problem, seed))      # noqa: E731
             if self.cfg.inference == "inline":
                 return Guidance(dmap=InlineMap(make), threshold=tau, prob=p, inference_time_s=None,
                                 t_query=t0, wait_for_map=True, **search_knobs(self.cfg))

@@ -241,6 +241,12 @@ def _no_map() -> jax.Array:
     return jnp.ones((1, 1), jnp.float32)
 
 
+@functools.lru_cache(maxsize=4)
+def _ones_map(shape_hw) -> jax.Array:
+    """A map that keeps every successor (made once per shape: ~40 us a transfer)."""
+    return jnp.ones(tuple(shape_hw), jnp.float32)
+
+
 def _step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False):
     s = config.search
     m = config.motion
@@ -271,7 +277,7 @@ def _shot_for(problem: Problem, config: PlannerConfig, tight: bool = False):
 
 def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None, tight: bool = False) -> None:
     """Compile every jitted function the search will call for this problem, before the clock."""
-    key = (guidance is not None, dataclasses.astuple(config.search), config.motion, problem.cells, tight)
+    key = (guidance is not None, config.search, config.motion, problem.cells, tight)   # frozen: hashable
     if key in problem.warmed:
         return
     hmap = holonomic_map(problem, config)
@@ -355,8 +361,11 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
     # A resumed search keeps the cells its guided part closed, so it can exhaust where a fresh
     # unguided search would not: then that runs too, with what is left of the budget.
     restart = lambda r: not r.fallback or exhausted(r)                                 # noqa: E731
+    # a search none of whose expansions was guided (all within unguided_expansions) was the
+    # unguided search already: no fallback repeats it
+    guided_some = lambda r: r.unpruned_before_map < r.expanded_nodes                   # noqa: E731
     if guidance is not None and not result.success and fallback and restart(result) \
-            and not (refine_first and exhausted(result)):
+            and guided_some(result) and not (refine_first and exhausted(result)):
         result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided", tight)
         result.fallback = True
     if exhausted(result) and s.refine_cells:
@@ -498,6 +507,8 @@ def _then(first: PlanResult, problem: Problem, config: PlannerConfig, guidance, 
     s = config.search
     spent = first.time_s             # inference included: a fallback gets no extra budget
     guidance = _settled(guidance, first)
+    if guidance is not None:         # the query's first search made the unguided expansions
+        guidance = dataclasses.replace(guidance, unguided_expansions=0)
     warmup(problem, config, guidance, tight)
     second = _search(problem, config, guidance, seed, order, max(0, s.max_expansions - first.expanded_nodes),
                      max(0.0, s.time_limit_s - spent), tight, resume)
@@ -601,6 +612,10 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     # with guidance.wait_for_map False, expansions before the map is ready go unpruned
     early = pending and not guidance.wait_for_map
     unguided_early = 0
+    # GuidanceConfig.unguided_expansions: the first `gate` expansions prune nothing (and, with
+    # the inference inline, ask for no map); `open_consts` is the step's input for them
+    gate = guidance.unguided_expansions if guidance is not None else 0
+    open_consts = None
     shoot = _shot_for(problem, config, tight)
     rng = np.random.default_rng(seed)
     n_act = int(problem.prims.steer.shape[0])
@@ -699,27 +714,30 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             break
         if not batch:
             continue
-        if early and not map_ready(guidance.dmap):
-            # do not wait for the network: prune nothing until its map is there
-            if consts is None:
-                consts = _consts(problem, config, hmap, dataclasses.replace(
-                    guidance, dmap=np.ones(sc.shape_hw, np.float32)), tight)
+        use = consts
+        if expanded - len(batch) < gate or (early and not map_ready(guidance.dmap)):
+            # within the unguided expansions, or not waiting for the network: prune nothing
+            # (a map of ones keeps every successor, unboosted) until the map is there
+            if open_consts is None:
+                open_consts = _consts(problem, config, hmap, dataclasses.replace(
+                    guidance, dmap=_ones_map(sc.shape_hw), area=0.0), tight)
+            use = open_consts
             unguided_early += len(batch)
         elif consts is None or early:                  # the map is needed (or here) now
             t_wait = time.perf_counter()
             guidance = dataclasses.replace(guidance, dmap=ready_map(guidance.dmap))
             wait = time.perf_counter() - t_wait
-            consts = _consts(problem, config, hmap, guidance, tight)
+            use = consts = _consts(problem, config, hmap, guidance, tight)
             early = False
         packed = [_pack_node(NodeInput(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid],
                                        rng.random(n_act, dtype=np.float32) if guidance is not None else no_draws))
                   for nid in batch]
         t_call = time.perf_counter()
         if k_pop == 1:
-            outs = [np.asarray(step(consts, packed[0]))]
+            outs = [np.asarray(step(use, packed[0]))]
         else:
             packed += [packed[0]] * (k_pop - len(batch))          # fixed shape: pad, ignore
-            outs = np.asarray(step(consts, np.stack(packed)))[:len(batch)]
+            outs = np.asarray(step(use, np.stack(packed)))[:len(batch)]
         t_steps += time.perf_counter() - t_call
         for nid, out in zip(batch, outs):
             e = _unpack_expansion(out)

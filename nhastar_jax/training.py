@@ -30,9 +30,8 @@ from nhastar_jax.config import Experiment
 
 #: Sections of the experiment a resumed run may change: more epochs, another description, and
 #: the guidance knobs (which play no part in training).
-RESUMABLE_CHANGES = ("description", "train.epochs", "guidance.threshold", "guidance.prob",
-                     "guidance.num_samples", "guidance.temperature",
-                     "guidance.wait_for_map", "guidance.area", "guidance.resume_threshold")
+RESUMABLE_CHANGES = ("description", "train.epochs") + tuple(
+    f"guidance.{f.name}" for f in dataclasses.fields(config_lib.GuidanceConfig))
 
 
 class TrainingError(RuntimeError):

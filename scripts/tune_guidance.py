@@ -52,6 +52,9 @@ def main(argv=None):
     p.add_argument("--resume-thresholds", type=float, nargs="+",
                    help="guidance.resume_threshold values swept: the tau a resumed fallback first "
                         "goes on at (default: the base config's alone)")
+    p.add_argument("--unguided-expansions", type=int, nargs="+",
+                   help="guidance.unguided_expansions values swept: expansions a query makes unpruned "
+                        "before it asks for the map (default: the base config's alone)")
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
     p.add_argument("--stream", action="store_true",
                    help="plan --plan-scenarios validation-stream lots (evaluate.validation_stream: the "
@@ -79,6 +82,8 @@ def main(argv=None):
         cli.fail("--areas must lie in (0, 1)")
     if a.resume_thresholds and any(not 0 <= q <= 1 for q in a.resume_thresholds):
         cli.fail("--resume-thresholds must lie in [0, 1]")
+    if a.unguided_expansions and any(n < 0 for n in a.unguided_expansions):
+        cli.fail("--unguided-expansions must be >= 0")
     # the planner and the knobs not swept come from --config / --level when given (the planner
     # the knobs will be used with), else from the checkpoint's training experiment
     exp = cli.experiment_from_args(a) if (a.config or a.level) else None
@@ -89,7 +94,7 @@ def main(argv=None):
     out = evaluate.guidance_sweep(model, data, exp, a.samples, thresholds=tuple(a.thresholds),
                                   n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base,
                                   boosts=a.boosts, probs=a.probs, areas=a.areas or (),
-                                  resume_thresholds=a.resume_thresholds,
+                                  resume_thresholds=a.resume_thresholds, unguided=a.unguided_expansions,
                                   plan_problems=[problem.prepare(sc, exp.planner) for _, sc in
                                                  evaluate.validation_stream(a.plan_scenarios, exp)]
                                   if a.stream else None)
@@ -115,7 +120,7 @@ def main(argv=None):
         checkpoint.write_meta(a.checkpoint, {**meta, "guidance": schema.to_dict(chosen)})
     print(f"\nchosen: {f'area={chosen.area} (tau per map)' if chosen.area else f'tau={chosen.threshold}'}, p={chosen.prob}, K={chosen.num_samples}, "
           f"temperature={chosen.temperature}, heuristic boost={chosen.heuristic_boost}, "
-          f"resume threshold={chosen.resume_threshold}"
+          f"resume threshold={chosen.resume_threshold}, unguided expansions={chosen.unguided_expansions}"
           + ("" if a.dry_run else f" -> stored in {a.checkpoint}/meta.json") + f"; wrote {a.results}")
     maps = {(k, i): m for (k, temp, i), m in out["maps"].items() if temp == chosen.temperature}
     plot.map_quality_figure(data, maps, chosen.num_samples, chosen.threshold, a.figure)

@@ -280,6 +280,42 @@ def test_inline_inference_runs_once_when_the_search_first_prunes(fixed_problems,
         dataclasses.replace(guidance.GuidanceConfig(), inference="gpu").problems()
 
 
+def test_unguided_expansions_prune_nothing_and_ask_for_no_map_until_they_are_made(fixed_problems, config):
+    """GuidanceConfig.unguided_expansions = n: the first n expansions prune nothing (and boost
+    nothing), and an inline map is made only at the next one. A query solved within them is the
+    conventional plan and never runs the network; no fallback repeats a search none of whose
+    expansions was guided, even one that fails."""
+    import time
+    pr = fixed_problems[4]
+    search.prewarm(pr, config, guided=True)
+    base = search.plan(pr, config)
+    calls = []
+
+    def make():
+        calls.append(1)
+        return np.zeros((150, 250), np.float32)      # prunes every successor at p = 1
+
+    def query(n, **kw):
+        return guidance.Guidance(dmap=guidance.InlineMap(make), threshold=0.5, prob=1.0, heuristic_boost=4.0,
+                                 inference_time_s=None, t_query=time.perf_counter(), unguided_expansions=n, **kw)
+    r = search.plan(pr, config, guidance=query(10 ** 6))
+    assert calls == [] and r.success and not r.fallback and r.pruned_successors == 0
+    # every expansion unpruned (the last one's shot ended the search before its step)
+    assert r.expanded_nodes == base.expanded_nodes == r.unpruned_before_map + 1
+    np.testing.assert_array_equal(r.path, base.path)
+    assert checker.check_path(pr.scenario, r.path).ok
+    # past the gate the map is made once and prunes
+    r = search.plan(pr, config, guidance=query(3, resume_fallback=True))
+    assert calls == [1] and r.unpruned_before_map == 3 and r.pruned_successors > 0
+    assert r.success and r.fallback and checker.check_path(pr.scenario, r.path).ok
+    # a budget spent within the gate: no guided expansion, so no unguided search repeats it
+    tight = dataclasses.replace(config, search=dataclasses.replace(config.search, max_expansions=5))
+    search.prewarm(pr, tight, guided=True)
+    r = search.plan(pr, tight, guidance=query(10 ** 6))
+    assert not r.success and not r.fallback and r.expanded_nodes == 5 and "budget" in r.reason
+    assert dict(config_lib.GuidanceConfig(unguided_expansions=-1).problems()).keys() == {"unguided_expansions"}
+
+
 def test_random_pruning_is_deterministic_per_seed(fixed_problems, config):
     pr = fixed_problems[2]
     half = np.zeros((150, 250), np.float32)
