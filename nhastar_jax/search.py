@@ -540,6 +540,23 @@ def _after(first: PlanResult, second: PlanResult) -> PlanResult:
     return second
 
 
+class _Draws:
+    """Algorithm 2's U(0, 1) draws, one row of `n` per expanded node, drawn in blocks (64 rows,
+    doubling up to 4,096): the same values in the same order as one `rng.random(n)` per node
+    (NumPy's generators fill a block as consecutive calls would), without a generator call per
+    node (in a plan those cost ~4 % of a paper-lot plan's time, measured)."""
+
+    def __init__(self, rng: np.random.Generator, n: int):
+        self.rng, self.n, self.rows, self.i, self.size = rng, n, None, 0, 64
+
+    def __call__(self) -> np.ndarray:
+        if self.rows is None or self.i == len(self.rows):
+            self.rows, self.i = self.rng.random((self.size, self.n), dtype=np.float32), 0
+            self.size = min(2 * self.size, 4096)
+        self.i += 1
+        return self.rows[self.i - 1]
+
+
 class _Nodes:
     """Search tree, one entry per node id: Python lists (the fastest per-item store in CPython)."""
 
@@ -617,7 +634,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     gate = guidance.unguided_expansions if guidance is not None else 0
     open_consts = None
     shoot = _shot_for(problem, config, tight)
-    rng = np.random.default_rng(seed)
+    draws = _Draws(np.random.default_rng(seed), int(problem.prims.steer.shape[0]))
     n_act = int(problem.prims.steer.shape[0])
     dir_tab = np.asarray(problem.prims.direction, np.float64).tolist()
     steer_tab = np.asarray(problem.prims.steer, np.float64).tolist()
@@ -730,7 +747,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             use = consts = _consts(problem, config, hmap, guidance, tight)
             early = False
         packed = [_pack_node(NodeInput(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid],
-                                       rng.random(n_act, dtype=np.float32) if guidance is not None else no_draws))
+                                       draws() if guidance is not None else no_draws))
                   for nid in batch]
         t_call = time.perf_counter()
         if k_pop == 1:

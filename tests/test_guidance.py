@@ -316,6 +316,16 @@ def test_unguided_expansions_prune_nothing_and_ask_for_no_map_until_they_are_mad
     assert dict(config_lib.GuidanceConfig(unguided_expansions=-1).problems()).keys() == {"unguided_expansions"}
 
 
+def test_the_search_s_block_draws_are_the_per_node_draws():
+    """search._Draws hands out the rows of blocks it draws; they are the values one
+    rng.random(n) per node gives, in order, across block boundaries (64, then 128 rows)."""
+    a, b = np.random.default_rng(11), np.random.default_rng(11)
+    draws = search._Draws(a, 18)
+    got = np.stack([draws().copy() for _ in range(300)])
+    want = np.stack([b.random(18, dtype=np.float32) for _ in range(300)])
+    np.testing.assert_array_equal(got, want)
+
+
 def test_random_pruning_is_deterministic_per_seed(fixed_problems, config):
     pr = fixed_problems[2]
     half = np.zeros((150, 250), np.float32)
