@@ -544,7 +544,7 @@ class _Draws:
     """Algorithm 2's U(0, 1) draws, one row of `n` per expanded node, drawn in blocks (64 rows,
     doubling up to 4,096): the same values in the same order as one `rng.random(n)` per node
     (NumPy's generators fill a block as consecutive calls would), without a generator call per
-    node (in a plan those cost ~4 % of a paper-lot plan's time, measured)."""
+    node (in a plan those cost ~3 % of the time of a paper or `complex` lot's guided plan, measured)."""
 
     def __init__(self, rng: np.random.Generator, n: int):
         self.rng, self.n, self.rows, self.i, self.size = rng, n, None, 0, 64
