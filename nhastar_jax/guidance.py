@@ -235,8 +235,9 @@ class Guide:
         if overlap:
             self.warmup()
             t0 = time.perf_counter()
-            # the map stays on the device, where the search reads it (a copy back would cost
-            # ~40 us); the block keeps the network's time in the inference, not the first step
+            # the map stays on the device, where the search reads it (a host copy would be sent
+            # back by the step's constants, ~40 us); the block keeps the network's time in the
+            # inference, not the first step
             make = lambda: jax.block_until_ready(self._dispatch(sc, problem, seed))      # noqa: E731
             if self.cfg.inference == "inline":
                 return Guidance(dmap=InlineMap(make), threshold=tau, prob=p, inference_time_s=None,

@@ -634,8 +634,8 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     gate = guidance.unguided_expansions if guidance is not None else 0
     open_consts = None
     shoot = _shot_for(problem, config, tight)
-    draws = _Draws(np.random.default_rng(seed), int(problem.prims.steer.shape[0]))
     n_act = int(problem.prims.steer.shape[0])
+    draws = _Draws(np.random.default_rng(seed), n_act)
     dir_tab = np.asarray(problem.prims.direction, np.float64).tolist()
     steer_tab = np.asarray(problem.prims.steer, np.float64).tolist()
     no_draws = np.zeros(n_act, np.float32)
