@@ -110,6 +110,11 @@ class DatasetConfig:
         deterministic search, shuffling the action order alone gave identical paths).
       val_fraction, test_fraction: split by scenario, decided by a hash of (seed, index).
       max_attempts: resamples of an index whose scenario the planner cannot solve.
+      random_heading_fraction: on the paper's lot, the fraction of scenarios whose start gets a
+        uniformly random heading (the held-out stream's mix is 0.5) instead of the paper's 0 or
+        180 degrees; drawn from a stream of its own ([seed, i, attempt, SCENARIO_TAG,
+        HEADING_TAG]), so the lot, goal and start position are the same draws either way. The
+        hard levels draw any heading that fits the aisle already (it does not apply to them).
     """
     num_scenarios: int = 1000
     trajectories: int = 5
@@ -120,6 +125,7 @@ class DatasetConfig:
     val_fraction: float = 0.1
     test_fraction: float = 0.1
     max_attempts: int = 20
+    random_heading_fraction: float = 0.0
 
     def problems(self):
         out = [(k, "must be at least 1") for k in ("num_scenarios", "trajectories", "chunk_size",
@@ -133,6 +139,8 @@ class DatasetConfig:
         if not (0 <= self.val_fraction and 0 <= self.test_fraction
                 and self.val_fraction + self.test_fraction < 1):
             out.append(("val_fraction", "val_fraction + test_fraction must lie in [0, 1)"))
+        if not 0 <= self.random_heading_fraction <= 1:
+            out.append(("random_heading_fraction", "must lie in [0, 1]"))
         return out
 
 
@@ -388,7 +396,9 @@ def load(path: str | os.PathLike | None = None) -> Experiment:
 def dataset_key(exp: Experiment, generator_version: str) -> str:
     """Hash of everything that determines a dataset's bytes but its size: a chunk, a merged
     file and a checkpoint trained on it all carry it, and a mismatch is refused."""
-    ds = dataclasses.replace(exp.dataset, num_scenarios=0)
+    ds = schema.to_dict(dataclasses.replace(exp.dataset, num_scenarios=0))
+    if ds["random_heading_fraction"] == 0.0:     # added later: 0 is the data made before it
+        del ds["random_heading_fraction"]
     planner = schema.to_dict(exp.planner)
     # The escape (escape.py) acts on two kinds of query the planner without it cannot solve.
     # Boxed-in ends: no scenario of the shipped datasets, nor any attempt resampled for them,

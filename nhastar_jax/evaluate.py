@@ -22,7 +22,6 @@ from nhastar_jax.schema import ConfigError
 #: run can ever produce a held-out scenario.
 EVAL_STREAM = 424242
 EVAL_TAG = 0x4556414C                 # "EVAL"
-HEADING_TAG = 0x48454144              # "HEAD": the validation stream's random start headings
 #: The hard subset: scenarios where conventional Hybrid A* expands at least this many nodes
 #: (a property of the search, fixed before any run; never a measured time).
 HARD_EXPANSIONS = 100
@@ -149,8 +148,8 @@ def table1(guide: Guide, cfg: PlannerConfig, runs: int = 5) -> dict:
 def heldout_scenarios(n: int, exp: Experiment, random_heading_fraction: float = 0.5):
     """Held-out scenarios from a seed stream disjoint from every dataset run.
 
-    A fraction gets a uniformly random start heading, outside the training distribution
-    (which only has 0 and 180 degrees).
+    A fraction gets a uniformly random start heading (the paper's lot has only 0 and 180
+    degrees; the default dataset draws the same mix, `DatasetConfig.random_heading_fraction`).
     """
     check = problem.make_pose_check(exp.planner)
     return [heldout_scenario(i, exp, check, random_heading_fraction) for i in range(n)]
@@ -159,16 +158,11 @@ def heldout_scenarios(n: int, exp: Experiment, random_heading_fraction: float = 
 def heldout_scenario(i: int, exp: Experiment, check=None, random_heading_fraction: float = 0.5):
     """Held-out scenario i (see `heldout_scenarios`)."""
     rng = np.random.default_rng([EVAL_STREAM, i, EVAL_TAG])
-    heading = _random_heading(rng, random_heading_fraction)
+    heading = dataset.random_heading(rng, random_heading_fraction)
     if exp.level.name != "paper":
         heading = None                 # the hard levels draw any heading that fits the aisle
     return levels.sample(rng, exp, pose_ok=check or problem.make_pose_check(exp.planner),
                          start_heading=heading, name=f"eval-{i}")
-
-
-def _random_heading(rng: np.random.Generator, fraction: float) -> float | None:
-    """With probability `fraction` a uniformly random start heading, else None (the lot's own)."""
-    return float(rng.uniform(-math.pi, math.pi)) if rng.random() < fraction else None
 
 
 def validation_stream(n: int, exp: Experiment, check=None,
@@ -182,8 +176,9 @@ def validation_stream(n: int, exp: Experiment, check=None,
     On the paper's lot, as in the held-out stream (`heldout_scenario`), a fraction of the lots
     gets a uniformly random start heading (drawn from a stream of its own,
     [seed, i, 0, SCENARIO_TAG, HEADING_TAG], so the goal slot and the parked cars are the same
-    draw either way): knobs are then chosen on the held-out stream's mix of headings, where
-    the dataset has only 0 and 180 degrees. The hard levels draw any heading that fits the
+    draw either way; `dataset.start_heading`, whose draws a dataset made with the same
+    `random_heading_fraction` shares): knobs are then chosen on the held-out stream's mix of
+    headings, whatever mix the dataset has. The hard levels draw any heading that fits the
     aisle already (`random_heading_fraction` does not apply to them).
 
     Raises:
@@ -197,10 +192,7 @@ def validation_stream(n: int, exp: Experiment, check=None,
     while len(out) < n:
         if dataset.split_of(d.seed, i, d) == 1:
             rng = np.random.default_rng([d.seed, i, 0, dataset.SCENARIO_TAG])
-            heading = None
-            if exp.level.name == "paper":
-                heading = _random_heading(np.random.default_rng([d.seed, i, 0, dataset.SCENARIO_TAG, HEADING_TAG]),
-                                          random_heading_fraction)
+            heading = dataset.start_heading(d.seed, i, 0, exp, random_heading_fraction)
             out.append((i, levels.sample(rng, exp, pose_ok=check, start_heading=heading, name=f"val-{i}")))
         i += 1
     return out

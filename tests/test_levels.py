@@ -114,12 +114,18 @@ def test_a_start_parked_in_another_slot_leaves_it_first():
 
 def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
     exp = config.load()
-    assert exp.level.name == "paper"
+    assert exp.level.name == "paper" and exp.dataset.random_heading_fraction == 0.5
+    # the default dataset's heading mix (added later) is the one change of data here
+    assert dataset.dataset_key(exp) != dataset.dataset_key(dataclasses.replace(
+        exp, dataset=dataclasses.replace(exp.dataset, random_heading_fraction=0.0)))
+    exp = dataclasses.replace(exp, dataset=dataclasses.replace(exp.dataset, random_heading_fraction=0.0))
     planner = schema.to_dict(exp.planner)
     del planner["motion"]["short_when"]                   # added with the levels
     del planner["search"]["refine_gears"]                 # added for the extreme level
     del planner["escape"]                                 # added for boxed-in ends (escape.py)
-    old = schema.digest(dataset.GENERATOR_VERSION, dataclasses.replace(exp.dataset, num_scenarios=0),
+    ds = schema.to_dict(dataclasses.replace(exp.dataset, num_scenarios=0))
+    del ds["random_heading_fraction"]
+    old = schema.digest(dataset.GENERATOR_VERSION, ds,
                         exp.vehicle, exp.lot, planner)
     # escaping after an exhausted search changes what generation resamples: a new key; without
     # it the key is the shipped data's (the escape of boxed-in ends alone changes no shipped data)
