@@ -148,8 +148,9 @@ def table1(guide: Guide, cfg: PlannerConfig, runs: int = 5) -> dict:
 def heldout_scenarios(n: int, exp: Experiment, random_heading_fraction: float = 0.5):
     """Held-out scenarios from a seed stream disjoint from every dataset run.
 
-    A fraction gets a uniformly random start heading (the paper's lot has only 0 and 180
-    degrees; the default dataset draws the same mix, `DatasetConfig.random_heading_fraction`).
+    A fraction gets a uniformly random start heading, outside the training distribution of
+    the shipped paper-lot models (0 and 180 degrees only; a dataset can draw the same mix,
+    `DatasetConfig.random_heading_fraction`).
     """
     check = problem.make_pose_check(exp.planner)
     return [heldout_scenario(i, exp, check, random_heading_fraction) for i in range(n)]

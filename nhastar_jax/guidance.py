@@ -166,6 +166,7 @@ class Guide:
         # the fast test-time pass (`inference`), the same function as `make_sampler`'s
         self._weights = inference.device_weights(model)
         self._fast = inference.make_sampler(model.config, cfg.num_samples, cfg.temperature)
+        self._queries = {}          # pixel size -> the sampler that draws the arrows itself
         self._warm = False
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
 
@@ -201,21 +202,40 @@ class Guide:
                 1, thread_name_prefix="nhastar-inference", initializer=runtime.pin_inference_thread)
         return self._executor
 
-    def warmup(self) -> None:
+    def _query_sampler(self, resolution_m: float):
+        q = self._queries.get(resolution_m)
+        if q is None:
+            c = self.cfg
+            q = self._queries[resolution_m] = inference.make_query_sampler(
+                self.model.config, c.num_samples, c.temperature, resolution_m)
+        return q
+
+    def warmup(self, resolution_m: float | None = None) -> None:
+        m = self.model.config
         if not self._warm:
-            m = self.model.config
             np.asarray(self._sample(np.zeros((m.height, m.width), np.uint8), jax.random.key(0)))
             self._warm = True
+        if resolution_m is not None and resolution_m not in self._queries:
+            pose = np.zeros(3, np.float32)
+            np.asarray(self._query_sampler(resolution_m)(
+                self._weights, jnp.zeros((m.height, m.width), jnp.uint8), pose, pose,
+                np.zeros(2, np.float32), jax.random.key(0)))
 
     def _dispatch(self, sc: world.Scenario, problem, seed: int) -> jax.Array:
-        occ = None if problem is None else problem.occupancy
-        return self._sample(world.condition_image(sc, occ), jax.random.key(seed))
+        """The query's map on the device (not waited for). With `problem` (map building made
+        the obstacle raster and put it on the device) the arrows are drawn in the same call
+        as the network (`inference.make_query_sampler`), else in NumPy with the raster."""
+        if problem is None:
+            return self._sample(world.condition_image(sc), jax.random.key(seed))
+        return self._query_sampler(sc.resolution_m)(
+            self._weights, problem.occupancy_device, np.asarray(sc.start, np.float32),
+            np.asarray(sc.goal, np.float32), np.asarray(sc.origin, np.float32), jax.random.key(seed))
 
     def distribution_map(self, sc: world.Scenario, seed: int = 0, problem=None) -> tuple[np.ndarray, float]:
         """(H, W) float32 map and the seconds it took, after warm-up: the condition image
         (only its arrows if `problem`, the map building, gives the obstacle raster), the
         samples and the transfer to the host."""
-        self.warmup()
+        self.warmup(None if problem is None else sc.resolution_m)
         t0 = time.perf_counter()
         dmap = np.asarray(self._dispatch(sc, problem, seed))
         return dmap, time.perf_counter() - t0
@@ -233,7 +253,7 @@ class Guide:
         tau = self.cfg.threshold if threshold is None else threshold
         p = self.cfg.prob if prob is None else prob
         if overlap:
-            self.warmup()
+            self.warmup(None if problem is None else sc.resolution_m)
             t0 = time.perf_counter()
             # the map stays on the device, where the search reads it (a host copy would be sent
             # back by the step's constants, ~40 us); the block keeps the network's time in the

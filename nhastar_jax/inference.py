@@ -165,6 +165,44 @@ def decode(weights: dict, code, z, cfg: ModelConfig, levels=()) -> jax.Array:
     return x[:, :oh, :ow, 0]
 
 
+def condition_image(occupancy, start, goal, origin_xy, resolution_m):
+    """`world.condition_image` in JAX, for a query whose obstacle raster map building made:
+    (H, W) uint8 0/1 raster, (3,) start and goal poses, (2,) origin, pixel size -> (H, W) uint8
+    condition image (2 start arrow, 3 goal arrow, the goal drawn last). Each arrow is burnt in
+    a fixed window around its pose that holds all of it (the arrow reaches 2.8 m from the
+    pose, the window 3 m), so the shapes are static; the same pixels as the NumPy drawing
+    (tests/test_inference.py), in float32."""
+    from nhastar_jax import world
+    img = jnp.asarray(occupancy, jnp.uint8)
+    for pose, value in ((start, 2), (goal, 3)):
+        img = _burn_arrow(img, jnp.asarray(pose, jnp.float32), value,
+                          jnp.asarray(origin_xy, jnp.float32), resolution_m, world)
+    return img
+
+
+def _burn_arrow(img, pose, value: int, origin, res, world):
+    h, w = img.shape
+    pad = world.ARROW_LENGTH_M + world.ARROW_HEAD_M + world.ARROW_RADIUS_M
+    win = int(np.ceil(2 * pad / res)) + 2          # res: a Python float (static)
+    win_r, win_c = min(win, h), min(win, w)
+    x, y, th = pose[0], pose[1], pose[2]
+    tip = jnp.stack([x + world.ARROW_LENGTH_M * jnp.cos(th), y + world.ARROW_LENGTH_M * jnp.sin(th)])
+    segs = [(jnp.stack([x, y]), tip)]
+    for barb in (world.ARROW_BARB_RAD, -world.ARROW_BARB_RAD):
+        segs.append((tip, tip + world.ARROW_HEAD_M * jnp.stack([jnp.cos(th + barb), jnp.sin(th + barb)])))
+    c0 = jnp.clip(jnp.floor((x - pad - origin[0]) / res).astype(jnp.int32), 0, w - win_c)
+    r0 = jnp.clip(jnp.floor((y - pad - origin[1]) / res).astype(jnp.int32), 0, h - win_r)
+    px = (origin[0] + ((c0 + jnp.arange(win_c)) + 0.5) * res)[None, :]
+    py = (origin[1] + ((r0 + jnp.arange(win_r)) + 0.5) * res)[:, None]
+    mask = jnp.hypot(px - x, py - y) <= world.ARROW_RADIUS_M
+    for a, b in segs:
+        d = b - a
+        t = jnp.clip(((px - a[0]) * d[0] + (py - a[1]) * d[1]) / (d @ d), 0.0, 1.0)
+        mask |= jnp.hypot(px - a[0] - t * d[0], py - a[1] - t * d[1]) <= 0.5 * world.ARROW_THICKNESS_M
+    window = jax.lax.dynamic_slice(img, (r0, c0), (win_r, win_c))
+    return jax.lax.dynamic_update_slice(img, jnp.where(mask, jnp.uint8(value), window), (r0, c0))
+
+
 def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     """Jitted test-time sampler: (weights from `prepare`, condition (H, W) uint8, key) -> (H, W)
     map, the mean of `num_samples` decodings with z ~ p(z | c) (spread scaled by the
@@ -183,6 +221,23 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
     return sample
+
+
+def make_query_sampler(cfg: ModelConfig, num_samples: int, temperature: float, resolution_m: float):
+    """`make_sampler` fed by `condition_image` on the device: (weights, (H, W) uint8 obstacle
+    raster on the device, (3,) start, (3,) goal, (2,) origin, key) -> the map (not waited for).
+    A query then transfers two poses instead of drawing its arrows in NumPy and sending the
+    image (0.4 + 0.2 ms of a paper-lot query, measured). Two jitted calls, not one: inside the
+    network's executable the same arrows cost ~0.25 ms more, an optimisation barrier or not
+    (measured, 2026-12-16), against ~0.05 ms as a call of their own."""
+    sample = make_sampler(cfg, num_samples, temperature)
+    draw = jax.jit(lambda occupancy, start, goal, origin: condition_image(occupancy, start, goal, origin,
+                                                                          resolution_m))
+
+    def query(weights, occupancy, start, goal, origin, key):
+        return sample(weights, draw(occupancy, start, goal, origin), key)
+
+    return query
 
 
 def device_weights(model) -> dict:

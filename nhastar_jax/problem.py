@@ -88,6 +88,7 @@ class Problem:
     holo_blocked: np.ndarray
     cells: CellLayout
     occupancy: np.ndarray     # (H, W) bool obstacle raster: the condition image's obstacle layer
+    occupancy_device: jax.Array   # the same raster as uint8 on the device, for the query's network
     map_time_s: float
     # which jitted variants have been compiled for this map (the search compiles before timing)
     warmed: set = dataclasses.field(default_factory=set, repr=False)
@@ -122,8 +123,9 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     if most > MAX_CLOSED_CELLS:
         raise PlanningError(f"{most:,} closed-list cells exceed {MAX_CLOSED_CELLS:,}: "
                             f"use larger search.xy_cell_m or yaw_cell_deg")
+    occupancy_device = jax.device_put(occupancy.astype(np.uint8))
     return Problem(scenario, vehicle, config.motion, prims, grid, fp, blocked, layout, occupancy,
-                   time.perf_counter() - t0)
+                   occupancy_device, time.perf_counter() - t0)
 
 
 def distance_field(scenario: Scenario, with_inside: bool = False):

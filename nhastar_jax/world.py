@@ -194,15 +194,21 @@ def sample_scenario(rng: np.random.Generator, lot: LotConfig = LotConfig(),
 
 # ----------------------------------------------------------------------------- condition image
 
+#: The condition image's arrows (`draw_arrow`; `inference.condition_image` draws the same):
+#: shaft length, barb length, dot radius, line thickness [m], and the barbs' angle to the shaft.
+ARROW_LENGTH_M, ARROW_HEAD_M, ARROW_RADIUS_M, ARROW_THICKNESS_M = 2.0, 0.7, 0.3, 0.2
+ARROW_BARB_RAD = math.pi * 5 / 6
+
+
 def draw_arrow(img: np.ndarray, pose, value: int, origin_xy, resolution_m: float,
-               length_m: float = 2.0, head_m: float = 0.7, radius_m: float = 0.3,
-               thickness_m: float = 0.2) -> None:
+               length_m: float = ARROW_LENGTH_M, head_m: float = ARROW_HEAD_M,
+               radius_m: float = ARROW_RADIUS_M, thickness_m: float = ARROW_THICKNESS_M) -> None:
     """Burn an arrow (dot at the pose, shaft along the heading, two-barb head) into `img`."""
     h, w = img.shape
     x, y, th = (float(v) for v in pose)
     tip = np.array([x + length_m * math.cos(th), y + length_m * math.sin(th)])
     segs = [(np.array([x, y]), tip)]
-    for barb in (math.pi * 5 / 6, -math.pi * 5 / 6):
+    for barb in (ARROW_BARB_RAD, -ARROW_BARB_RAD):
         segs.append((tip, tip + head_m * np.array([math.cos(th + barb), math.sin(th + barb)])))
     xs = origin_xy[0] + (np.arange(w) + 0.5) * resolution_m
     ys = origin_xy[1] + (np.arange(h) + 0.5) * resolution_m

@@ -75,3 +75,34 @@ def test_guide_uses_the_fast_pass_and_it_equals_the_reference_on_the_shipped_mod
     got = np.asarray(g._sample(cond, key))
     assert ref.max() > 0.1
     np.testing.assert_allclose(got, ref, atol=1e-4)
+
+
+def test_the_arrows_drawn_on_the_device_are_world_s_pixel_for_pixel():
+    """inference.condition_image (the query's arrows in JAX, on the raster map building put on
+    the device) against world.condition_image (NumPy): the same image on a paper lot and on
+    random poses, map borders and overlapping arrows included; the Guide's query uses it and
+    decodes the same map as from the NumPy image."""
+    from nhastar_jax import config, levels, problem, world
+    exp = config.load()
+    draw = jax.jit(lambda occ, s, g, o: inference.condition_image(occ, s, g, o, 0.1))
+    rng = np.random.default_rng(5)
+    sc = levels.sample(rng, exp, name="t")
+    pr = problem.prepare(sc, exp.planner)
+    f32 = lambda a: np.asarray(a, np.float32)                                 # noqa: E731
+    ref = world.condition_image(sc, pr.occupancy)
+    assert set(np.unique(ref)) == {0, 1, 2, 3}
+    np.testing.assert_array_equal(np.asarray(draw(pr.occupancy_device, f32(sc.start), f32(sc.goal), f32(sc.origin))), ref)
+    empty = np.zeros((150, 250), bool)
+    for _ in range(60):                               # anywhere, off the map's edges too
+        s = np.array([rng.uniform(-1, 26), rng.uniform(-1, 16), rng.uniform(-4, 4)])
+        g = s + np.r_[rng.normal(0, 1.0, 2), rng.uniform(-4, 4)] if rng.random() < 0.3 else \
+            np.array([rng.uniform(-1, 26), rng.uniform(-1, 16), rng.uniform(-4, 4)])
+        other = world.Scenario(width_m=25.0, height_m=15.0, resolution_m=0.1, obstacles=(), start=s, goal=g)
+        want = world.condition_image(other, empty)
+        got = np.asarray(draw(empty.astype(np.uint8), f32(s), f32(g), np.zeros(2, np.float32)))
+        np.testing.assert_array_equal(got, want)
+    m = checkpoint.load_model("checkpoints/cvae")
+    guide = guidance.Guide(m, m.guidance)
+    key = jax.random.key(0)
+    np.testing.assert_allclose(np.asarray(guide._dispatch(sc, pr, 0)),
+                               np.asarray(guide._sample(ref, key)), atol=1e-6)

@@ -114,11 +114,10 @@ def test_a_start_parked_in_another_slot_leaves_it_first():
 
 def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
     exp = config.load()
-    assert exp.level.name == "paper" and exp.dataset.random_heading_fraction == 0.5
-    # the default dataset's heading mix (added later) is the one change of data here
+    assert exp.level.name == "paper" and exp.dataset.random_heading_fraction == 0.0
+    # a heading mix (added later) is a change of data
     assert dataset.dataset_key(exp) != dataset.dataset_key(dataclasses.replace(
-        exp, dataset=dataclasses.replace(exp.dataset, random_heading_fraction=0.0)))
-    exp = dataclasses.replace(exp, dataset=dataclasses.replace(exp.dataset, random_heading_fraction=0.0))
+        exp, dataset=dataclasses.replace(exp.dataset, random_heading_fraction=0.5)))
     planner = schema.to_dict(exp.planner)
     del planner["motion"]["short_when"]                   # added with the levels
     del planner["search"]["refine_gears"]                 # added for the extreme level
