@@ -167,6 +167,12 @@ class ModelConfig:
     # The decoder's output pixel is output_stride x the map's: 1 is the paper's full-resolution
     # decoder; 2 drops its last transposed convolution (a 0.2 m map, upsampled by repetition).
     output_stride: int = 1
+    # The encoders' input pixel is input_stride x the map's: 2 averages the condition image
+    # (and the recognition encoder's target) over 2 x 2 blocks first, so every layer runs at
+    # half the resolution (a quarter of the multiply-adds, a bottleneck and fully connected
+    # layers a quarter the size), and the decoder gains the transposed convolution that
+    # brings it back to output_stride. 1: the paper's full-resolution input.
+    input_stride: int = 1
     # log-variance of q(z | c, xi) = b - softplus(b - raw), b = logvar_max: linear below b (the
     # KL's gradient, 0.5 (exp(logvar) - 1), never vanishes there), and smoothly capped above,
     # so an eval-mode outlier cannot make exp(logvar) explode. Our first fixes clipped both
@@ -215,6 +221,10 @@ class ModelConfig:
             out.append(("pos_weight", "must be positive"))
         if self.output_stride not in (1, 2, 4) or 2 ** (len(self.channels) - 1) < self.output_stride:
             out.append(("output_stride", "must be 1, 2 or 4, at most 2 ** (len(channels) - 1)"))
+        if self.input_stride not in (1, 2) or self.input_stride > self.output_stride:
+            out.append(("input_stride", "must be 1 or 2, at most output_stride"))
+        elif self.height % self.input_stride or self.width % self.input_stride:
+            out.append(("input_stride", "must divide height and width"))
         if not 0 < self.bn_momentum < 1:
             out.append(("bn_momentum", "must lie in (0, 1)"))
         if not self.free_bits >= 0:
@@ -236,7 +246,7 @@ class ModelConfig:
 
     @property
     def bottleneck_hw(self) -> tuple[int, int]:
-        h, w = self.height, self.width
+        h, w = self.height // self.input_stride, self.width // self.input_stride
         for _ in self.channels:
             h, w = math.ceil(h / 2), math.ceil(w / 2)
         return h, w
@@ -320,6 +330,13 @@ class GuidanceConfig:
       paper's open lot), easy queries then cost what the conventional planner's do, and the
       map is made only for the long ones. 0 (the default): Algorithm 2 from the first
       expansion. Applies to the query's first search; a search after it prunes from the start.
+    keep_best: where Algorithm 2 would prune every successor a node has left (all below tau,
+      all drawn), keep the one the map rates highest (searched later, as any low successor
+      pruning keeps). A guided search then goes on from every node it expands while some
+      motion is free, instead of running dry where the map is low around a node: on the
+      paper's lot, 11 % of guided searches exhausted their open list at the start's very
+      first expansion and searched again unguided. False (the default): Algorithm 2 as
+      written.
     """
     threshold: float = 0.4
     prob: float = 0.8
@@ -333,6 +350,7 @@ class GuidanceConfig:
     area: float = 0.0
     resume_threshold: float = 0.0
     unguided_expansions: int = 0
+    keep_best: bool = False
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob", "resume_threshold")

@@ -6,7 +6,9 @@ Prior p(z | c): N(0, I) (the paper's), or with `prior = "learned"` N(mu_p, I), m
 Decoder (c~, z) -> FC -> deconv 32/16/1 (k4, s2; BN, ReLU between) -> logits -> crop to H x W
         (with skips: each deconv also reads the condition encoder's features at its input's
         resolution, U-Net style)
-        (with output_stride 2: deconv 32/1, a map of H/2 x W/2 pixels)
+        (with output_stride 2: deconv 32/1, a map of H/2 x W/2 pixels; with input_stride 2 as
+        well the encoders read the image averaged over 2 x 2 blocks, and the decoder is
+        deconv 32/16/1 again, from a bottleneck of half the size each way)
 
 The modules are plain NNX modules; training and inference use them functionally through
 `nnx.split` / `nnx.merge`, so a single-example forward pass can be `jax.vmap`-ed with
@@ -30,10 +32,20 @@ def encode_condition_image(condition) -> jax.Array:
     return (jnp.asarray(condition, jnp.float32) / 3.0)[..., None]
 
 
+def pool_input(x: jax.Array, stride: int) -> jax.Array:
+    """(H, W, C) encoder input -> (H/s, W/s, C), the mean over each s x s block
+    (ModelConfig.input_stride; 1 leaves it as it is)."""
+    if stride == 1:
+        return x
+    h, w, c = x.shape
+    return x.reshape(h // stride, stride, w // stride, stride, c).mean(axis=(1, 3))
+
+
 class ConvStack(nnx.Module):
-    """conv (k4, s2, SAME) -> BatchNorm -> ReLU, three times."""
+    """(input pooled by cfg.input_stride) conv (k4, s2, SAME) -> BatchNorm -> ReLU, three times."""
 
     def __init__(self, in_ch: int, cfg: ModelConfig, rngs: nnx.Rngs):
+        self.stride = cfg.input_stride
         chans = (in_ch,) + tuple(cfg.channels)
         k = (cfg.kernel, cfg.kernel)
         self.convs = nnx.List([nnx.Conv(a, b, k, strides=(2, 2), padding="SAME", rngs=rngs)
@@ -46,6 +58,7 @@ class ConvStack(nnx.Module):
     def levels(self, x) -> list:
         """Every layer's output (after ReLU), finest first: (H/2, W/2, c1), ..., the bottleneck."""
         out = []
+        x = pool_input(x, self.stride)
         for conv, norm in zip(self.convs, self.norms):
             x = nnx.relu(norm(conv(x)))
             out.append(x)
@@ -60,8 +73,9 @@ class Decoder(nnx.Module):
         bh, bw = cfg.bottleneck_hw
         top = cfg.channels[-1]
         self.fc = nnx.Linear(cfg.code_dim + cfg.latent_dim, bh * bw * top, rngs=rngs)
-        # Mirror of the encoder (32, 16, 1); output_stride 2 drops the last upsampling.
-        n_up = len(cfg.channels) - int(math.log2(cfg.output_stride))
+        # Mirror of the encoder (32, 16, 1); output_stride 2 drops the last upsampling, and
+        # input_stride 2 adds one back.
+        n_up = len(cfg.channels) - int(math.log2(cfg.output_stride)) + int(math.log2(cfg.input_stride))
         outs = tuple(reversed(cfg.channels[:-1]))[:n_up - 1] + (1,)
         ins = (top,) + outs[:-1]
         if cfg.skips:

@@ -57,6 +57,9 @@ class Guidance:
     # GuidanceConfig.unguided_expansions: the first this many expansions prune nothing (and
     # ask for no map)
     unguided_expansions: int = 0
+    # GuidanceConfig.keep_best: a node whose every successor left would be pruned keeps the
+    # one the map rates highest
+    keep_best: bool = False
 
 
 def search_knobs(cfg: GuidanceConfig) -> dict:
@@ -64,7 +67,7 @@ def search_knobs(cfg: GuidanceConfig) -> dict:
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
                 heuristic_boost=cfg.heuristic_boost, area=cfg.area, resume_threshold=cfg.resume_threshold,
-                unguided_expansions=cfg.unguided_expansions)
+                unguided_expansions=cfg.unguided_expansions, keep_best=cfg.keep_best)
 
 
 def threshold_for(dmap, threshold: float, area: float) -> float:
@@ -127,8 +130,22 @@ def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: j
 def map_low(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array,
             threshold) -> jax.Array:
     """(A,) bool: the map value at each successor position is below the threshold."""
+    return map_values(dmap, origin_xy, resolution_m, xy) < threshold
+
+
+def map_values(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array) -> jax.Array:
+    """(A,) the map value at each successor position (off the map: the nearest edge pixel)."""
     row, col, _ = geometry.pixel_index(xy, origin_xy, resolution_m, dmap.shape, jnp)
-    return dmap[row, col] < threshold
+    return dmap[row, col]
+
+
+def keep_best(keep: jax.Array, pruned: jax.Array, values: jax.Array, on) -> tuple[jax.Array, jax.Array]:
+    """GuidanceConfig.keep_best for all successors at once: where `on` and pruning removed
+    every successor `keep` had left, the pruned one of highest map value is kept instead.
+    Returns (keep, pruned)."""
+    best = jnp.argmax(jnp.where(pruned, values, -jnp.inf))
+    rescue = on & ~jnp.any(keep) & pruned & (jnp.arange(pruned.shape[0]) == best)
+    return keep | rescue, pruned & ~rescue
 
 
 def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0):

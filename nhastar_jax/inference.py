@@ -112,18 +112,19 @@ def _deconv(x, kernel, bias):
     return out.reshape(n, 2 * h, 2 * w, 1) + bias
 
 
-def condition_code(weights: dict, condition) -> jax.Array:
+def condition_code(weights: dict, condition, input_stride: int = 1) -> jax.Array:
     """uint8 (H, W) condition image -> (code_dim,); `cvae.CVAE.condition_code` in eval mode."""
-    return condition_levels(weights, condition)[0]
+    return condition_levels(weights, condition, input_stride)[0]
 
 
-def condition_levels(weights: dict, condition):
+def condition_levels(weights: dict, condition, input_stride: int = 1):
     """uint8 (H, W) condition image -> (code, every encoder layer's output, finest first);
-    `cvae.CVAE.condition` (which keeps the levels only for a decoder with skips)."""
+    `cvae.CVAE.condition` (which keeps the levels only for a decoder with skips).
+    `input_stride`: the model's ModelConfig.input_stride."""
     # imported here, not at the top: `guidance` imports this module and must not pull in
     # cvae's training imports (optax; tests/test_motion.py checks it)
     from nhastar_jax import cvae
-    x = cvae.encode_condition_image(condition)[..., 0]
+    x = cvae.pool_input(cvae.encode_condition_image(condition), input_stride)[..., 0]
     (k0, b0), *rest = weights["convs"]
     x = jax.nn.relu(_conv_one_channel(x, k0, b0))
     levels = [x]
@@ -213,7 +214,7 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
 
     @jax.jit
     def sample(weights, condition, key):
-        code, levels = condition_levels(weights, condition)
+        code, levels = condition_levels(weights, condition, cfg.input_stride)
         z = sample_z(weights, code, jax.random.normal(key, (num_samples, cfg.latent_dim)), cfg, temperature)
         # the barrier keeps XLA from fusing the mean into the last layer's phase sums, which
         # recomputes them (K = 4, 0.1 m decoder: 12.6 -> 9.9 ms, measured)

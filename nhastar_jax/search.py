@@ -21,7 +21,7 @@ import numpy as np
 
 from nhastar_jax import analytic, escape, exact, heuristics
 from nhastar_jax.config import PlannerConfig, SearchConfig
-from nhastar_jax.guidance import Guidance, map_low, map_ready, prune_mask, ready_map, threshold_for
+from nhastar_jax.guidance import Guidance, keep_best, map_low, map_ready, map_values, ready_map, threshold_for
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -108,6 +108,7 @@ class StepConsts(NamedTuple):
     tau: jax.Array
     prob: jax.Array
     boost: jax.Array       # () GuidanceConfig.heuristic_boost (0: Algorithm 2 as written)
+    keep_best: jax.Array   # () 1.0: GuidanceConfig.keep_best (0: Algorithm 2 as written)
     footprint: exact.Footprint | None   # the exact test of tight mode (None otherwise)
 
 
@@ -183,11 +184,12 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
         pruned = jnp.zeros_like(keep)
         f_h = k.weight * h
         if guided:
-            pruned = keep & prune_mask(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2],
-                                       k.tau, k.prob, node.uniform)
-            keep = keep & ~pruned
-            # the low successors pruning kept are searched later (XLA shares the map lookup)
-            low = map_low(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2], k.tau)
+            # Algorithm 2, lines 15-17 (`guidance.prune_mask`), on one lookup of the map
+            values = map_values(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2])
+            low = values < k.tau
+            pruned = keep & low & (node.uniform < k.prob)
+            keep, pruned = keep_best(keep & ~pruned, pruned, values, k.keep_best > 0.5)
+            # the low successors pruning kept are searched later
             f_h = f_h * jnp.where(low, 1.0 + k.boost, 1.0)
         cell = cells.cell_of(p, k.grid.origin_xy, jnp, k.prims.direction)
         return Expansion(p, succ.cost, f_h, h_rs, cell, keep, pruned, length)
@@ -227,12 +229,13 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
         t = threshold_for(guidance.dmap, guidance.threshold, guidance.area)
         tau, prob = device_f32(float(t)), device_f32(float(guidance.prob))
         boost = device_f32(float(guidance.heuristic_boost))
+        best = device_f32(1.0 if guidance.keep_best else 0.0)
     else:
         dmap = _no_map()
-        tau = prob = boost = device_f32(0.0)
+        tau = prob = boost = best = device_f32(0.0)
     return StepConsts(problem.prims, problem.grid, hmap, rs_table(), device_f32(*map(float, sc.goal)),
                       _device_costs(config.costs), device_f32(float(config.search.heuristic_weight)),
-                      dmap, tau, prob, boost,
+                      dmap, tau, prob, boost, best,
                       problem.footprint if tight else None)    # its shapes vary by map: only when used
 
 

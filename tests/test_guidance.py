@@ -66,6 +66,40 @@ def test_the_heuristic_boost_defers_only_the_low_successors_pruning_kept(fixed_p
         config_lib.from_dict({"guidance": {"heuristic_boost": -1.0}}, "x.json")
 
 
+def test_keep_best_keeps_the_highest_rated_successor_only_where_pruning_would_take_them_all(fixed_problems, config):
+    """GuidanceConfig.keep_best: with every successor below tau and p = 1, Algorithm 2 prunes
+    all of a node's successors; keep_best keeps the one of highest map value (and only it),
+    and changes nothing at a node that keeps some successor anyway."""
+    pr = fixed_problems[1]
+    hmap = search.holonomic_map(pr, config)
+    step = search._step_for(pr, config, guided=True)
+    node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.zeros(18, np.float32))
+    ramp = np.tile(np.linspace(0.0, 0.4, 250, dtype=np.float32), (150, 1))     # all below 0.5, rising with x
+    run = lambda g: search._unpack_expansion(np.asarray(step(search._consts(pr, config, hmap, g),   # noqa: E731
+                                                            search._pack_node(node))))
+    plain = guidance.Guidance(dmap=ramp, threshold=0.5, prob=1.0)
+    e0, e1 = run(plain), run(dataclasses.replace(plain, keep_best=True))
+    assert not e0.keep.any() and e0.pruned.sum() >= 2
+    assert e1.keep.sum() == 1 and e1.pruned.sum() == e0.pruned.sum() - 1
+    kept = int(np.flatnonzero(e1.keep)[0])
+    values = np.asarray(guidance.map_values(jnp.asarray(ramp), jnp.zeros(2), 0.1, jnp.asarray(e0.pose[:, :2])))
+    assert e0.pruned[kept] and values[kept] == values[e0.pruned].max() > values[e0.pruned].min()
+    half = guidance.Guidance(dmap=_half_map(), threshold=0.5, prob=1.0)        # some kept: no change
+    h0, h1 = run(half), run(dataclasses.replace(half, keep_best=True))
+    assert h0.keep.any() and h0.pruned.any()
+    np.testing.assert_array_equal(h1.keep, h0.keep)
+    np.testing.assert_array_equal(h1.pruned, h0.pruned)
+    # a map that prunes everything: Algorithm 2 runs dry at the start's expansion; keep_best
+    # goes on from every node it expands (one successor each, where the map is highest)
+    zero = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0)
+    r0 = search.plan(pr, config, guidance=zero, fallback=False)
+    r1 = search.plan(pr, config, guidance=dataclasses.replace(plain, keep_best=True), fallback=False)
+    assert not r0.success and r0.expanded_nodes <= 2              # the start (once per cell size)
+    assert r1.expanded_nodes > 2 * r0.expanded_nodes
+    r = search.plan(pr, config, guidance=dataclasses.replace(plain, keep_best=True))
+    assert r.success and checker.check_path(pr.scenario, r.path).ok
+
+
 def test_area_sets_tau_per_map_from_its_own_quantile(fixed_problems, config):
     ramp = np.tile(np.linspace(0.0, 1.0, 250, dtype=np.float32), (150, 1))   # value = x / 24.9 m
     tau = guidance.area_threshold(ramp, 0.3)

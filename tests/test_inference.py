@@ -25,7 +25,10 @@ def _condition(h, w, seed):
     ModelConfig(height=30, width=50, output_stride=2, prior="learned", prior_hidden=8),
     ModelConfig(height=37, width=61, output_stride=2, skips=True),      # skips, odd sizes
     ModelConfig(height=30, width=50, skips=True),                       # skips at every level
-], ids=["stride1", "odd-stride2", "kernel3", "learned-prior", "skips-stride2", "skips-stride1"])
+    ModelConfig(height=30, width=50, output_stride=2, input_stride=2),  # 2 x 2 pooled input
+    ModelConfig(height=38, width=62, output_stride=2, input_stride=2, skips=True),
+], ids=["stride1", "odd-stride2", "kernel3", "learned-prior", "skips-stride2", "skips-stride1",
+        "input-stride2", "input-stride2-skips"])
 def test_fast_pass_equals_the_flax_module(cfg):
     gd, params, stats = random_model(cfg, seed=3)
     cond = _condition(cfg.height, cfg.width, 0)
@@ -47,7 +50,7 @@ def test_fast_pass_equals_the_flax_module(cfg):
         return code, jax.vmap(lambda zi: m.decoder(code, zi, feats))(z)
 
     code_ref, ref_logits = (np.asarray(a) for a in reference(params, stats, cond, z))
-    code, levels = inference.condition_levels(w, cond)
+    code, levels = inference.condition_levels(w, cond, cfg.input_stride)
     np.testing.assert_allclose(np.asarray(code), code_ref, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(np.asarray(inference.decode(w, code, z, cfg, levels)), ref_logits,
                                rtol=1e-4, atol=1e-4)
