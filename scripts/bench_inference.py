@@ -4,11 +4,14 @@
 For each checkpoint (default: the two shipped models) and each K it prints the median over
 --reps queries after compilation of:
   * `query_ms`: what a guided plan pays (`Guide.distribution_map` with the planner's map
-    building given): the two arrows drawn on the obstacle raster map building made, the
-    condition encoder once, K decoder samples in one batched call, the mean, the transfer;
+    building given): the two arrows drawn on the device on the obstacle raster map building
+    put there (`inference.condition_image`, a jitted call of its own), the condition encoder
+    once, K decoder samples in one batched call, the mean, the transfer;
   * `query_raster_ms`: the same when the obstacle raster is rasterised again (no map building
     at hand: the polygons are tested per pixel);
-  * the parts: `condition_ms` (arrows only), `raster_ms` (the obstacle raster alone) and
+  * the parts: `arrows_device_ms` (the query's arrows, on the device), `condition_ms` (the
+    same arrows drawn in NumPy, `world.condition_image`, as queries did before 2026-12-16's
+    twelfth session, and as `query_raster_ms` still does), `raster_ms` (the obstacle raster alone) and
     `network_ms` (encoder + K decodes + transfer: the fast pass of `nhastar_jax.inference`)
     and `flax_network_ms` (the same function through the Flax modules, `guidance.make_sampler`,
     in the same run).
@@ -25,7 +28,7 @@ import os
 import jax
 import numpy as np
 
-from nhastar_jax import checkpoint, cli, files, geometry, guidance, problem, world
+from nhastar_jax import checkpoint, cli, files, geometry, guidance, inference, problem, world
 from nhastar_jax.benchmarking import median_of, medians_interleaved
 from nhastar_jax.config import REPO, GuidanceConfig
 
@@ -41,6 +44,9 @@ def bench(path: str, samples, reps: int, scenario: int) -> dict:
                sc.shape_hw, sc.origin, sc.resolution_m, list(sc.obstacles), list(sc.polylines)), reps),
            "condition_ms": 1e3 * median_of(lambda: world.condition_image(sc, pr.occupancy), reps),
            "by_K": {}}
+    draw = jax.jit(lambda occ, s, g, o: inference.condition_image(occ, s, g, o, sc.resolution_m))
+    poses = [np.asarray(v, np.float32) for v in (sc.start, sc.goal, sc.origin)]
+    out["arrows_device_ms"] = 1e3 * median_of(lambda: np.asarray(draw(pr.occupancy_device, *poses)), reps)
     cond = world.condition_image(sc, pr.occupancy)
     for k in samples:
         g = guidance.Guide(model, GuidanceConfig(num_samples=k))
@@ -73,7 +79,7 @@ def main(argv=None):
     for name, r in res["models"].items():
         print(f"{name} ({r['checkpoint']}, decoder output {r['decoder_output_hw'][1]} x "
               f"{r['decoder_output_hw'][0]}): raster {r['raster_ms']:.2f} ms (map building), "
-              f"arrows {r['condition_ms']:.2f} ms")
+              f"arrows {r['arrows_device_ms']:.2f} ms on the device ({r['condition_ms']:.2f} ms in NumPy)")
         for k, v in r["by_K"].items():
             print(f"  K={k}: query {v['query_ms']:.2f} ms (network {v['network_ms']:.2f} ms; the Flax "
                   f"reference pass {v['flax_network_ms']:.2f} ms, ratio "
