@@ -120,14 +120,14 @@ def _word_poses(start, seg_m, kinds, s, rho):
     acc = jnp.float32(0.0)
     for i in range(5):
         starts.append((x, y, th, acc, jnp.sin(th), jnp.cos(th)))
-        l = seg_m[i]
+        seg = seg_m[i]
         k = kap[i]
-        th2 = th + l * k
+        th2 = th + seg * k
         safe = jnp.where(k != 0, k, 1.0)
-        x2 = jnp.where(k != 0, x + (jnp.sin(th2) - jnp.sin(th)) / safe, x + l * jnp.cos(th))
-        y2 = jnp.where(k != 0, y - (jnp.cos(th2) - jnp.cos(th)) / safe, y + l * jnp.sin(th))
+        x2 = jnp.where(k != 0, x + (jnp.sin(th2) - jnp.sin(th)) / safe, x + seg * jnp.cos(th))
+        y2 = jnp.where(k != 0, y - (jnp.cos(th2) - jnp.cos(th)) / safe, y + seg * jnp.sin(th))
         x, y, th = x2, y2, th2
-        acc = acc + jnp.abs(l)
+        acc = acc + jnp.abs(seg)
         ends.append(acc)
     bounds = jnp.stack(ends)                                         # (5,) cumulative |length|
     # per segment: start x, y, heading, arc length, sin and cos of the heading, sign, curvature
@@ -184,11 +184,11 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
         pd = jnp.broadcast_to(prev_dir, (n_words,))
         ps = jnp.broadcast_to(prev_steer, (n_words,))
         for i in range(5):
-            l = seg_k[:, i]
-            used = jnp.abs(l) >= MIN_SEGMENT_M
-            d = jnp.where(l > 0, 1.0, -1.0)
+            part = seg_k[:, i]
+            used = jnp.abs(part) >= MIN_SEGMENT_M
+            d = jnp.where(part > 0, 1.0, -1.0)
             st = kinds_k[:, i].astype(jnp.float32) * max_steer_rad
-            c = segment_cost(k.costs, jnp.abs(l), d, st, pd, ps, max_steer_rad)
+            c = segment_cost(k.costs, jnp.abs(part), d, st, pd, ps, max_steer_rad)
             cost = cost + jnp.where(used, c, 0.0)
             pd, ps = jnp.where(used, d, pd), jnp.where(used, st, ps)
         s = jnp.minimum(jnp.arange(1, n_samples + 1) * substep_m, len_k[:, None])   # (n, N)

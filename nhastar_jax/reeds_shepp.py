@@ -252,13 +252,13 @@ def sample_path(start, segments_m, kinds, turn_radius_m: float, step_m: float = 
     # pose at the start of every segment
     x, y, th = (float(v) for v in start)
     starts = []
-    for l, k in zip(seg, kinds):
+    for length, k in zip(seg, kinds):
         starts.append((x, y, th))
         if k == 0:
-            x, y = x + l * math.cos(th), y + l * math.sin(th)
+            x, y = x + length * math.cos(th), y + length * math.sin(th)
         else:
             kap = k / turn_radius_m
-            th2 = th + l * kap
+            th2 = th + length * kap
             x, y = x + (math.sin(th2) - math.sin(th)) / kap, y - (math.cos(th2) - math.cos(th)) / kap
             th = th2
     which = np.repeat(np.arange(len(seg)), n)
