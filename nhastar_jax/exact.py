@@ -160,6 +160,9 @@ LOCAL_EDGES = 32
 #: Cell size [m] of the table of nearest edges (`edge_table`).
 TABLE_CELL_M = 1.0
 
+#: Slack [m] against float32 rounding where the table decides which edges need testing.
+TABLE_EPS_M = 0.01
+
 
 def edge_table(a: np.ndarray, b: np.ndarray, origin, size_xy, cell_m: float, radius_m: float,
                n_edges: int = LOCAL_EDGES):
@@ -175,10 +178,6 @@ def edge_table(a: np.ndarray, b: np.ndarray, origin, size_xy, cell_m: float, rad
     idx = np.argsort(d, axis=1, kind="stable")[:, :n_edges].astype(np.int32)
     within = (d <= radius_m + cell_m / math.sqrt(2.0) + TABLE_EPS_M).sum(1)
     return idx.reshape(hc, wc, n_edges), (within <= n_edges).reshape(hc, wc)
-
-
-#: Slack [m] against float32 rounding where the table decides which edges need testing.
-TABLE_EPS_M = 0.01
 
 
 def reach_m(fp: Footprint, arc_m: float) -> float:

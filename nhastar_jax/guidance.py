@@ -124,7 +124,13 @@ def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: j
     Returns:
       (A,) bool, True for successors skipped: map value below `threshold` and uniform < prob.
     """
-    return map_low(dmap, origin_xy, resolution_m, xy, threshold) & (uniform < prob)
+    return prune_low(map_low(dmap, origin_xy, resolution_m, xy, threshold), prob, uniform)
+
+
+def prune_low(low: jax.Array, prob, uniform: jax.Array) -> jax.Array:
+    """`prune_mask` from the successors already known to be below tau (`low`): those whose
+    draw falls below p (Algorithm 2's Rand() > 1 - p)."""
+    return low & (uniform < prob)
 
 
 def map_low(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array,
@@ -183,7 +189,7 @@ class Guide:
         # the fast test-time pass (`inference`), the same function as `make_sampler`'s
         self._weights = inference.device_weights(model)
         self._fast = inference.make_sampler(model.config, cfg.num_samples, cfg.temperature)
-        self._queries = {}          # pixel size -> the sampler that draws the arrows itself
+        self._arrows = {}           # pixel size -> the query's arrows on the device (inference.make_arrows)
         self._warm = False
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
 
@@ -219,34 +225,30 @@ class Guide:
                 1, thread_name_prefix="nhastar-inference", initializer=runtime.pin_inference_thread)
         return self._executor
 
-    def _query_sampler(self, resolution_m: float):
-        q = self._queries.get(resolution_m)
-        if q is None:
-            c = self.cfg
-            q = self._queries[resolution_m] = inference.make_query_sampler(
-                self.model.config, c.num_samples, c.temperature, resolution_m)
-        return q
+    def _draw_arrows(self, resolution_m: float):
+        if resolution_m not in self._arrows:
+            self._arrows[resolution_m] = inference.make_arrows(resolution_m)
+        return self._arrows[resolution_m]
 
     def warmup(self, resolution_m: float | None = None) -> None:
         m = self.model.config
         if not self._warm:
             np.asarray(self._sample(np.zeros((m.height, m.width), np.uint8), jax.random.key(0)))
             self._warm = True
-        if resolution_m is not None and resolution_m not in self._queries:
+        if resolution_m is not None and resolution_m not in self._arrows:
             pose = np.zeros(3, np.float32)
-            np.asarray(self._query_sampler(resolution_m)(
-                self._weights, jnp.zeros((m.height, m.width), jnp.uint8), pose, pose,
-                np.zeros(2, np.float32), jax.random.key(0)))
+            np.asarray(self._draw_arrows(resolution_m)(jnp.zeros((m.height, m.width), jnp.uint8), pose, pose,
+                                                       np.zeros(2, np.float32)))
 
     def _dispatch(self, sc: world.Scenario, problem, seed: int) -> jax.Array:
         """The query's map on the device (not waited for). With `problem` (map building made
-        the obstacle raster and put it on the device) the arrows are drawn in the same call
-        as the network (`inference.make_query_sampler`), else in NumPy with the raster."""
+        the obstacle raster and put it on the device) the arrows are drawn there
+        (`inference.make_arrows`), else in NumPy on a raster made again."""
         if problem is None:
             return self._sample(world.condition_image(sc), jax.random.key(seed))
-        return self._query_sampler(sc.resolution_m)(
-            self._weights, problem.occupancy_device, np.asarray(sc.start, np.float32),
-            np.asarray(sc.goal, np.float32), np.asarray(sc.origin, np.float32), jax.random.key(seed))
+        condition = self._draw_arrows(sc.resolution_m)(
+            problem.occupancy_device, *(np.asarray(v, np.float32) for v in (sc.start, sc.goal, sc.origin)))
+        return self._sample(condition, jax.random.key(seed))
 
     def distribution_map(self, sc: world.Scenario, seed: int = 0, problem=None) -> tuple[np.ndarray, float]:
         """(H, W) float32 map and the seconds it took, after warm-up: the condition image

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nhastar_jax import world
 from nhastar_jax.config import ModelConfig
 
 _DN = ("NHWC", "HWIO", "NHWC")
@@ -173,15 +174,14 @@ def condition_image(occupancy, start, goal, origin_xy, resolution_m):
     a fixed window around its pose that holds all of it (the arrow reaches 2.8 m from the
     pose, the window 3 m), so the shapes are static; the same pixels as the NumPy drawing
     (tests/test_inference.py), in float32."""
-    from nhastar_jax import world
     img = jnp.asarray(occupancy, jnp.uint8)
     for pose, value in ((start, 2), (goal, 3)):
         img = _burn_arrow(img, jnp.asarray(pose, jnp.float32), value,
-                          jnp.asarray(origin_xy, jnp.float32), resolution_m, world)
+                          jnp.asarray(origin_xy, jnp.float32), resolution_m)
     return img
 
 
-def _burn_arrow(img, pose, value: int, origin, res, world):
+def _burn_arrow(img, pose, value: int, origin, res):
     h, w = img.shape
     pad = world.ARROW_LENGTH_M + world.ARROW_HEAD_M + world.ARROW_RADIUS_M
     win = int(np.ceil(2 * pad / res)) + 2          # res: a Python float (static)
@@ -204,6 +204,17 @@ def _burn_arrow(img, pose, value: int, origin, res, world):
     return jax.lax.dynamic_update_slice(img, jnp.where(mask, jnp.uint8(value), window), (r0, c0))
 
 
+def make_arrows(resolution_m: float):
+    """`condition_image` jitted for one pixel size: ((H, W) uint8 obstacle raster on the
+    device, (3,) start, (3,) goal, (2,) origin) -> the query's condition image, to feed a
+    `make_sampler` sampler. A query then transfers two poses instead of drawing its arrows in
+    NumPy and sending the image (0.4 + 0.2 ms of a paper-lot query, measured). A call of its
+    own, not part of the sampler's: inside the network's executable the same arrows cost
+    ~0.25 ms more, an optimisation barrier or not (measured, 2026-12-16), against ~0.05 ms."""
+    return jax.jit(lambda occupancy, start, goal, origin: condition_image(occupancy, start, goal, origin,
+                                                                          resolution_m))
+
+
 def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     """Jitted test-time sampler: (weights from `prepare`, condition (H, W) uint8, key) -> (H, W)
     map, the mean of `num_samples` decodings with z ~ p(z | c) (spread scaled by the
@@ -222,23 +233,6 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
     return sample
-
-
-def make_query_sampler(cfg: ModelConfig, num_samples: int, temperature: float, resolution_m: float):
-    """`make_sampler` fed by `condition_image` on the device: (weights, (H, W) uint8 obstacle
-    raster on the device, (3,) start, (3,) goal, (2,) origin, key) -> the map (not waited for).
-    A query then transfers two poses instead of drawing its arrows in NumPy and sending the
-    image (0.4 + 0.2 ms of a paper-lot query, measured). Two jitted calls, not one: inside the
-    network's executable the same arrows cost ~0.25 ms more, an optimisation barrier or not
-    (measured, 2026-12-16), against ~0.05 ms as a call of their own."""
-    sample = make_sampler(cfg, num_samples, temperature)
-    draw = jax.jit(lambda occupancy, start, goal, origin: condition_image(occupancy, start, goal, origin,
-                                                                          resolution_m))
-
-    def query(weights, occupancy, start, goal, origin, key):
-        return sample(weights, draw(occupancy, start, goal, origin), key)
-
-    return query
 
 
 def device_weights(model) -> dict:

@@ -21,7 +21,8 @@ import numpy as np
 
 from nhastar_jax import analytic, escape, exact, heuristics
 from nhastar_jax.config import PlannerConfig, SearchConfig
-from nhastar_jax.guidance import Guidance, keep_best, map_low, map_ready, map_values, ready_map, threshold_for
+from nhastar_jax.guidance import (Guidance, keep_best, map_low, map_ready, map_values, prune_low, ready_map,
+                                  threshold_for)
 from nhastar_jax.motion import (
     Costs,
     Grid,
@@ -187,7 +188,7 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
             # Algorithm 2, lines 15-17 (`guidance.prune_mask`), on one lookup of the map
             values = map_values(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2])
             low = values < k.tau
-            pruned = keep & low & (node.uniform < k.prob)
+            pruned = keep & prune_low(low, k.prob, node.uniform)
             keep, pruned = keep_best(keep & ~pruned, pruned, values, k.keep_best > 0.5)
             # the low successors pruning kept are searched later
             f_h = f_h * jnp.where(low, 1.0 + k.boost, 1.0)

@@ -5,7 +5,7 @@ For each checkpoint (default: the two shipped models) and each K it prints the m
 --reps queries after compilation of:
   * `query_ms`: what a guided plan pays (`Guide.distribution_map` with the planner's map
     building given): the two arrows drawn on the device on the obstacle raster map building
-    put there (`inference.condition_image`, a jitted call of its own), the condition encoder
+    put there (`inference.make_arrows`, a jitted call of its own), the condition encoder
     once, K decoder samples in one batched call, the mean, the transfer;
   * `query_raster_ms`: the same when the obstacle raster is rasterised again (no map building
     at hand: the polygons are tested per pixel);
@@ -44,7 +44,7 @@ def bench(path: str, samples, reps: int, scenario: int) -> dict:
                sc.shape_hw, sc.origin, sc.resolution_m, list(sc.obstacles), list(sc.polylines)), reps),
            "condition_ms": 1e3 * median_of(lambda: world.condition_image(sc, pr.occupancy), reps),
            "by_K": {}}
-    draw = jax.jit(lambda occ, s, g, o: inference.condition_image(occ, s, g, o, sc.resolution_m))
+    draw = inference.make_arrows(sc.resolution_m)
     poses = [np.asarray(v, np.float32) for v in (sc.start, sc.goal, sc.origin)]
     out["arrows_device_ms"] = 1e3 * median_of(lambda: np.asarray(draw(pr.occupancy_device, *poses)), reps)
     cond = world.condition_image(sc, pr.occupancy)

@@ -87,7 +87,7 @@ def test_the_arrows_drawn_on_the_device_are_world_s_pixel_for_pixel():
     decodes the same map as from the NumPy image."""
     from nhastar_jax import config, levels, problem, world
     exp = config.load()
-    draw = jax.jit(lambda occ, s, g, o: inference.condition_image(occ, s, g, o, 0.1))
+    draw = inference.make_arrows(0.1)
     rng = np.random.default_rng(5)
     sc = levels.sample(rng, exp, name="t")
     pr = problem.prepare(sc, exp.planner)
