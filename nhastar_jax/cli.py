@@ -7,6 +7,7 @@ stderr, `error: ...`, and exit code 2; no traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
@@ -33,6 +34,17 @@ def pos_int(text: str) -> int:
     v = nonneg_int(text)
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def pos_float(text: str) -> float:
+    """argparse type: a finite number > 0 (seconds, lengths)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return v
 
 

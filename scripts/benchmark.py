@@ -8,6 +8,13 @@ expanded node (jitted step calls, analytic shots, heuristic map, inference, the 
 time) and reported by its run of median time: single runs of millisecond plans are noisy.
 
 Example: python scripts/benchmark.py --planner hybrid --json bench.json
+
+Side by side with PythonRobotics' Hybrid A* (issue 10's speed-up figure): clone it once,
+  git clone https://github.com/AtsushiSakai/PythonRobotics ../PythonRobotics
+  python scripts/benchmark.py --random 0 --pythonrobotics ../PythonRobotics
+and its planner runs on the fixed scenarios and the TPCAP cases in the same run, each case in a
+child process on the same core, with its own resolutions and costs and the scenario's car
+(nhastar_jax/pythonrobotics.py says what is adapted). Nothing of it is copied here.
 """
 import os
 
@@ -27,10 +34,20 @@ def main(argv=None):
     p.add_argument("--tpcap-dir", default=os.path.join(config.REPO, "..", "shared", "tpcap"))
     p.add_argument("--seed", type=cli.nonneg_int, default=0)
     p.add_argument("--repeats", type=cli.pos_int, default=3, help="runs per case (the median is reported)")
+    p.add_argument("--pythonrobotics", metavar="DIR",
+                   help="a PythonRobotics checkout: run its Hybrid A* on the fixed and TPCAP cases too")
+    p.add_argument("--pr-timeout", type=cli.pos_float, default=60.0,
+                   help="seconds before a PythonRobotics plan is stopped (default 60)")
     p.add_argument("--json")
     a = p.parse_args(argv)
     if a.json:
         files.check_output(a.json)
+    if a.pythonrobotics:
+        from nhastar_jax import pythonrobotics
+        try:
+            pythonrobotics.check_checkout(a.pythonrobotics)
+        except pythonrobotics.CheckoutError as e:
+            cli.fail(f"--pythonrobotics {e}")
     exp = cli.experiment_from_args(a)
     guide = None
     if a.planner == "neural":
@@ -65,8 +82,20 @@ def main(argv=None):
         print("\nwhere the time went, per expanded node [us] (step and shot calls incl. dispatch; "
               "rest: the Python loop, path reconstruction and escapes):")
         print(report.table(split, list(split[0])))
+    out = {"planner": a.planner, "groups": res}
+    if a.pythonrobotics:
+        cmp = pythonrobotics.compare(a.pythonrobotics, groups, res, timeout_s=a.pr_timeout)
+        out["pythonrobotics"] = cmp
+        print(f"\nPythonRobotics' Hybrid A* beside ours, same run (obstacles as points every "
+              f"{cmp['point_spacing_m']} m; stopped at {a.pr_timeout:g} s):")
+        print(report.table(cmp["rows"], ["group", "case", "ours_time_s", "pr_time_s", "speedup", "pr_success",
+                                         "pr_valid", "pr_reason"]))
+        print(f"it solved {cmp['pr_solved']} / {cmp['cases']} ({cmp['pr_valid']} valid under our checker); "
+              f"median speed-up {cmp['median_speedup_solved']:.1f}x on the cases both solved, "
+              f"{cmp['median_speedup_all_lower_bound']:.1f}x on all (stopped runs at the timeout: a lower bound); "
+              f"ratio of median times {cmp['ratio_of_medians_solved']:.1f}x")
     if a.json:
-        files.write_json(a.json, {"planner": a.planner, "groups": res})
+        files.write_json(a.json, out)
         print(f"wrote {a.json}")
 
 

@@ -171,6 +171,7 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
         ("train.py", ["--data", tmp_path / "bad.npz"], "not a readable .npz dataset"),
         ("train.py", ["--data", tmp_path / "none.npz"], "no dataset there"),
         ("evaluate.py", ["--json", tmp_path / "adir"], "path is a directory"),
+        ("benchmark.py", ["--random", 0, "--pythonrobotics", tmp_path / "adir"], "not a PythonRobotics checkout"),
     ]
     for name, args, needle in cases:
         code, _, err = script(name, *args, capsys=capsys)
