@@ -171,6 +171,16 @@ def run(root: str, scenario, vehicle, timeout_s: float = 60.0, spacing_m: float 
     return r
 
 
+def path_length(path) -> float:
+    """Length [m] of an (N, >= 2) path (NaN for None)."""
+    return math.nan if path is None else float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T)))
+
+
+def gear_switches(path) -> float:
+    """Direction changes along an (N, 4) path (NaN for None)."""
+    return math.nan if path is None else float(np.count_nonzero(np.diff(path[:, 3]) != 0))
+
+
 def compare(root: str, groups: dict, results: dict, names=("fixed", "tpcap"), timeout_s: float = 60.0,
             progress: bool = True) -> dict:
     """PythonRobotics on the cases of `groups[name]` beside our rows in `results[name]` (from
@@ -191,7 +201,9 @@ def compare(root: str, groups: dict, results: dict, names=("fixed", "tpcap"), ti
         solved = r["success"] and ours["success"]
         rows.append({"group": name, "case": ours["case"], "ours_time_s": ours["time_s"],
                      "ours_valid": ours["valid"], "pr_time_s": r["time_s"], "pr_success": r["success"],
-                     "pr_valid": valid, "pr_reason": r["reason"],
+                     "pr_valid": valid, "pr_reason": r["reason"], "ours_length_m": ours["length_m"],
+                     "pr_length_m": path_length(r["path"]), "ours_gear_switches": ours["gear_switches"],
+                     "pr_gear_switches": gear_switches(r["path"]),
                      "speedup": r["time_s"] / ours["time_s"] if (solved or r["timed_out"]) and ours["success"]
                      else math.nan, "pr_timed_out": r["timed_out"]})
     solved = [x["speedup"] for x in rows if x["pr_success"] and not math.isnan(x["speedup"])]

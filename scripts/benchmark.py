@@ -89,7 +89,8 @@ def main(argv=None):
         print(f"\nPythonRobotics' Hybrid A* beside ours, same run (obstacles as points every "
               f"{cmp['point_spacing_m']} m; stopped at {a.pr_timeout:g} s):")
         print(report.table(cmp["rows"], ["group", "case", "ours_time_s", "pr_time_s", "speedup", "pr_success",
-                                         "pr_valid", "pr_reason"]))
+                                         "pr_valid", "ours_length_m", "pr_length_m", "ours_gear_switches",
+                                         "pr_gear_switches", "pr_reason"]))
         print(f"it solved {cmp['pr_solved']} / {cmp['cases']} ({cmp['pr_valid']} valid under our checker); "
               f"median speed-up {cmp['median_speedup_solved']:.1f}x on the cases both solved, "
               f"{cmp['median_speedup_all_lower_bound']:.1f}x on all (stopped runs at the timeout: a lower bound); "

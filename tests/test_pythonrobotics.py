@@ -133,3 +133,9 @@ def test_run_stops_a_plan_at_its_timeout_and_reports_errors(tmp_path):
     assert not bad["success"] and not bad["timed_out"] and "RuntimeError: boom" in bad["reason"]
     with pytest.raises(pythonrobotics.CheckoutError, match="not a PythonRobotics checkout"):
         pythonrobotics.run(str(tmp_path), sc, v)
+
+
+def test_path_measures():
+    p = pythonrobotics.with_directions(np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 0, 0]], float))
+    assert pythonrobotics.path_length(p) == pytest.approx(3.0) and pythonrobotics.gear_switches(p) == 1
+    assert math.isnan(pythonrobotics.path_length(None)) and math.isnan(pythonrobotics.gear_switches(None))
