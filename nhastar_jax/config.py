@@ -312,7 +312,12 @@ class GuidanceConfig:
       not apply. "thread": on a worker thread started with the query, beside the heuristic map
       and the start's shot. Measured on validation-stream lots (README, Results), inline was
       faster: the worker's inference took longer than the same call on the search's thread
-      (paper lot, K 4: 10.7 against 8.2 ms) and overlapped little.
+      (paper lot, K 4: 10.7 against 8.2 ms) and overlapped little: XLA:CPU runs one process's
+      computations one after another, so the worker's network and the search's jitted calls
+      take turns (`nhastar_jax.inference_process` has the measurements). "process": in a
+      spawned process of its own on the spare cores, fed through shared memory, so the
+      network really runs beside the heuristic map and the start's shot (it uses a second
+      core; `wait_for_map` applies).
     area: with a > 0, tau is set per query from the map itself: the value above which a
       fraction a of its pixels lie (`guidance.area_threshold`, in the query's time), so every
       map keeps the same area and `threshold` is not used. 0: the fixed tau (Algorithm 2 as
@@ -365,8 +370,8 @@ class GuidanceConfig:
             out.append(("unguided_expansions", "must be a whole number >= 0"))
         if not self.temperature >= 0:
             out.append(("temperature", "must be >= 0"))
-        if self.inference not in ("thread", "inline"):
-            out.append(("inference", "must be 'thread' or 'inline'"))
+        if self.inference not in ("thread", "inline", "process"):
+            out.append(("inference", "must be 'thread', 'inline' or 'process'"))
         return out
 
 

@@ -192,6 +192,7 @@ class Guide:
         self._arrows = {}           # pixel size -> the query's arrows on the device (inference.make_arrows)
         self._warm = False
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
+        self._process = None        # GuidanceConfig.inference "process": an InferenceProcess
 
     def _sample(self, condition, key) -> jax.Array:
         """(H, W) uint8 condition image, key -> the (H, W) map on the device (not waited for)."""
@@ -225,6 +226,25 @@ class Guide:
                 1, thread_name_prefix="nhastar-inference", initializer=runtime.pin_inference_thread)
         return self._executor
 
+    def inference_process(self):
+        """The worker process of GuidanceConfig.inference "process" (started on first use,
+        on the cores `runtime.pin_search` left free; ended with the Guide or `close`)."""
+        if self._process is None:
+            from nhastar_jax import inference_process, runtime
+            self._process = inference_process.InferenceProcess(
+                self.model.config, jax.tree.map(np.asarray, self._weights), self.cfg.num_samples,
+                self.cfg.temperature, runtime.spare_cores())
+        return self._process
+
+    def close(self) -> None:
+        """End the Guide's worker thread and process, if it started them."""
+        if self._process is not None:
+            self._process.close()
+            self._process = None
+        if self._executor is not None:
+            self._executor.shutdown()
+            self._executor = None
+
     def _draw_arrows(self, resolution_m: float):
         if resolution_m not in self._arrows:
             self._arrows[resolution_m] = inference.make_arrows(resolution_m)
@@ -232,6 +252,8 @@ class Guide:
 
     def warmup(self, resolution_m: float | None = None) -> None:
         m = self.model.config
+        if self.cfg.inference == "process":
+            self.inference_process()
         if not self._warm:
             np.asarray(self._sample(np.zeros((m.height, m.width), np.uint8), jax.random.key(0)))
             self._warm = True
@@ -281,6 +303,13 @@ class Guide:
             if self.cfg.inference == "inline":
                 return Guidance(dmap=InlineMap(make), threshold=tau, prob=p, inference_time_s=None,
                                 t_query=t0, wait_for_map=True, **search_knobs(self.cfg))
+            if self.cfg.inference == "process":
+                poses = (sc.start, sc.goal, np.asarray(sc.origin, np.float64))
+                proc = self.inference_process()
+                fut = (proc.submit(problem.occupancy, poses, sc.resolution_m, seed) if problem is not None
+                       else proc.submit(world.condition_image(sc), poses, sc.resolution_m, seed, is_image=True))
+                return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0,
+                                wait_for_map=self.cfg.wait_for_map, **search_knobs(self.cfg))
             return Guidance(dmap=self._pool().submit(make), threshold=tau, prob=p, inference_time_s=None,
                             t_query=t0, wait_for_map=self.cfg.wait_for_map, **search_knobs(self.cfg))
         dmap, t = self.distribution_map(sc, seed, problem)

@@ -310,7 +310,7 @@ def test_inline_inference_runs_once_when_the_search_first_prunes(fixed_problems,
                                                              prob=1.0, inference_time_s=None,
                                                              t_query=time.perf_counter()))
     assert r.success and r.expanded_nodes == 1 and calls == []
-    assert ("inference", "must be 'thread' or 'inline'") in \
+    assert ("inference", "must be 'thread', 'inline' or 'process'") in \
         dataclasses.replace(guidance.GuidanceConfig(), inference="gpu").problems()
 
 

@@ -1,4 +1,6 @@
 """The fast test-time pass (`inference`) against the Flax module it rewrites (`guidance.make_sampler`)."""
+import concurrent.futures
+
 import chex
 import jax
 import numpy as np
@@ -109,3 +111,48 @@ def test_the_arrows_drawn_on_the_device_are_world_s_pixel_for_pixel():
     key = jax.random.key(0)
     np.testing.assert_allclose(np.asarray(guide._dispatch(sc, pr, 0)),
                                np.asarray(guide._sample(ref, key)), atol=1e-6)
+
+
+def test_inference_process_makes_the_guide_s_map_and_plans(tmp_path):
+    """GuidanceConfig.inference "process": the spawned worker's map is the Guide's own (same
+    weights, same jitted pass), from the raster or from a whole condition image; a guided plan
+    awaits it as a future and is valid; a second query reuses the process; close ends it."""
+    import dataclasses
+
+    from nhastar_jax import checker, config, evaluate, levels, problem, search, world
+    exp = config.load()
+    m = checkpoint.load_model("checkpoints/cvae")
+    inline = guidance.Guide(m, m.guidance)
+    g = guidance.Guide(m, dataclasses.replace(m.guidance, inference="process"))
+    try:
+        rng = np.random.default_rng(11)
+        for k in range(2):
+            sc = levels.sample(rng, exp, name=f"t{k}")
+            pr = problem.prepare(sc, exp.planner)
+            want = np.asarray(inline._dispatch(sc, pr, 3))
+            q = g.guidance_for(sc, seed=3, problem=pr, overlap=True)
+            assert isinstance(q.dmap, concurrent.futures.Future) and q.t_query is not None
+            np.testing.assert_allclose(guidance.ready_map(q.dmap), want, atol=1e-6)
+            img = g.inference_process().submit(world.condition_image(sc, pr.occupancy),
+                                               (sc.start, sc.goal, np.zeros(2)), 0.1, 3, is_image=True)
+            np.testing.assert_allclose(img.result(), want, atol=1e-6)
+        pid = g.inference_process().pid
+        row = evaluate.neural_run(pr, exp.planner, g, seed=0)
+        assert g.inference_process().pid == pid                  # the same worker answered
+        assert row["success"] and row["valid"] and row["inference_time_s"] > 0
+        want0 = np.asarray(inline._dispatch(sc, pr, 0))            # neural_run's seed
+        ref = search.plan(pr, exp.planner, guidance=guidance.Guidance(dmap=want0, threshold=g.cfg.threshold,
+                                                                      prob=g.cfg.prob,
+                                                                      **guidance.search_knobs(g.cfg)))
+        assert row["expanded"] == ref.expanded_nodes                # the same map, the same search
+        assert checker.check_path(sc, row["result"].path).ok
+        proc = g.inference_process()._proc
+    finally:
+        g.close()
+    assert not proc.is_alive()
+
+
+def test_inference_process_that_cannot_start_says_why():
+    from nhastar_jax import inference_process
+    with pytest.raises(inference_process.InferenceProcessError, match="failed to start: KeyError"):
+        inference_process.InferenceProcess(ModelConfig(height=30, width=50), {}, 1, 1.0)
