@@ -498,3 +498,50 @@ expand_jit = jax.jit(expand)
 
 expand_batch = jax.jit(jax.vmap(expand, in_axes=(None, None, 0, 0, 0, None)))
 """Batched `expand`: poses (B, 3), prev_dir (B,), prev_steer (B,) -> Successors with a leading B."""
+
+
+class NodeExpander:
+    """`expand` (or `expand_batch`) with the primitives, the grid and the cost weights bound:
+    for code that expands many nodes on one map, as a search does.
+
+    `expander(pose, prev_dir, prev_steer)` returns the same `Successors` as `expand_jit(prims,
+    grid, pose, prev_dir, prev_steer, costs)`, as NumPy arrays (views of one buffer). It goes
+    in as one (5,) vector and comes back as one buffer, and the bound tables are not flattened
+    again on every call. Each argument and result array of a jitted call costs dispatch time:
+    one paper-car node takes ~20 us this way against ~35 us for `expand_jit` (same run,
+    `scripts/bench_expand.py`). `expander.batch(poses (B, 3), prev_dir (B,), prev_steer (B,))`
+    does the same for B nodes; a batch is bound by its grid lookups, so it gains nothing there.
+    Either compiles once per map and per batch size.
+    """
+
+    def __init__(self, prims: Primitives, grid: Grid, costs: Costs = Costs()):
+        self.prims, self.grid, self.costs = prims, grid, costs
+        n_act, n_sub = int(prims.local_poses.shape[0]), int(prims.local_poses.shape[1])
+        self._shape = (n_act, n_sub)
+        w = jax.tree_util.tree_map(jnp.float32, costs)
+
+        def packed(q):                           # q (5,): x, y, heading, prev_dir, prev_steer
+            s = expand(prims, grid, q[:3], q[3], q[4], w)
+            return jnp.concatenate([s.pose.ravel(), s.path.ravel(), s.cost, s.valid.astype(jnp.float32)])
+        self._fn = jax.jit(packed)
+        # a batch is bound by its grid lookups, not by dispatch: its fields come back apart
+        # (one buffer would cost a copy of every path: 6.4 against 5.7 us per node at 256)
+        self._batch = jax.jit(jax.vmap(lambda q: expand(prims, grid, q[:3], q[3], q[4], w)))
+
+    def _unpack(self, flat: np.ndarray) -> Successors:
+        a, k = self._shape
+        i = [0, 3 * a, 3 * a + 3 * a * k, 3 * a + 3 * a * k + a]
+        return Successors(pose=flat[:i[1]].reshape(a, 3), path=flat[i[1]:i[2]].reshape(a, k, 3),
+                          cost=flat[i[2]:i[3]], valid=flat[i[3]:] > 0.5)
+
+    def __call__(self, pose, prev_dir, prev_steer) -> Successors:
+        q = np.empty(5, np.float32)
+        q[:3] = pose
+        q[3], q[4] = prev_dir, prev_steer
+        return self._unpack(np.asarray(self._fn(q)))
+
+    def batch(self, poses, prev_dir, prev_steer) -> Successors:
+        poses = np.asarray(poses, np.float32)
+        q = np.empty((poses.shape[0], 5), np.float32)
+        q[:, :3], q[:, 3], q[:, 4] = poses, prev_dir, prev_steer
+        return Successors(*(np.asarray(v) for v in self._batch(q)))

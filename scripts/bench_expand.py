@@ -4,7 +4,10 @@
 Prints and optionally writes (--json) microseconds per node: one node per call including the
 transfer back to NumPy, and per node for batches of 16, 64 and 256; the same for the NumPy
 reference (arrays over nodes, actions, substeps and discs: no per-element Python loop) in the
-same run. Every figure includes checking all intermediate poses. Figures, not tests.
+same run. Every figure includes checking all intermediate poses. Two JAX entry points are
+timed: the generic `expand_jit` / `expand_batch` (tables passed on every call) and
+`motion.NodeExpander` (tables bound once per map, one packed input and output), the one to use
+for many nodes on one map. Figures, not tests.
 """
 import jax
 import numpy as np
@@ -37,7 +40,9 @@ def main(argv=None):
 
     def single():
         return [np.asarray(x) for x in motion.expand_jit(prims, grid, one, np.float32(1.0), np.float32(0.0), costs)]
-    res = {"single_us": 1e6 * best_of(single, a.reps), "batch_us": {}, "numpy_batch_us": {}}
+    bound = motion.NodeExpander(prims, grid, exp.costs)
+    res = {"single_us": 1e6 * best_of(single, a.reps), "batch_us": {}, "numpy_batch_us": {},
+           "bound_single_us": 1e6 * best_of(lambda: bound(one, 1.0, 0.0), a.reps), "bound_batch_us": {}}
     ref = dict(free=free, origin_xy=(0.0, 0.0), resolution_m=sc.resolution_m, vehicle=exp.vehicle,
                motion=exp.motion, costs=exp.costs)
     res["numpy_single_us"] = 1e6 * best_of(lambda: reference.expand_np(one, 1.0, 0.0, **ref), max(20, a.reps // 5))
@@ -47,17 +52,20 @@ def main(argv=None):
         def batch():
             return [np.asarray(v) for v in motion.expand_batch(prims, grid, x, d, s, costs)]
         res["batch_us"][str(b)] = 1e6 * best_of(batch, max(5, a.reps // b * 4)) / b
+        res["bound_batch_us"][str(b)] = 1e6 * best_of(lambda: bound.batch(x, d, s), max(5, a.reps // b * 4)) / b
         x64 = x.astype(np.float64)
         res["numpy_batch_us"][str(b)] = 1e6 * best_of(lambda: reference.expand_np(x64, d, s, **ref),
                                                       max(3, a.reps // b)) / b
-    res["speedup_vs_numpy_at_256"] = res["numpy_batch_us"]["256"] / res["batch_us"]["256"]
+    res["speedup_vs_numpy_at_256"] = res["numpy_batch_us"]["256"] / min(res["batch_us"]["256"],
+                                                                       res["bound_batch_us"]["256"])
     res["config"] = {"actions": int(prims.steer.shape[0]), "substeps": exp.motion.n_substeps,
                      "discs": exp.motion.n_discs, "grid": list(free.shape),
                      "jax": jax.__version__, "device": str(jax.devices()[0])}
-    print(f"single node per call (incl. transfer): {res['single_us']:.1f} us   "
-          f"NumPy reference: {res['numpy_single_us']:.1f} us")
+    print(f"single node per call (incl. transfer): expand_jit {res['single_us']:.1f} us, "
+          f"NodeExpander {res['bound_single_us']:.1f} us   NumPy reference: {res['numpy_single_us']:.1f} us")
     for b in ("16", "64", "256"):
-        print(f"batch {b:>3}: {res['batch_us'][b]:.2f} us/node   NumPy: {res['numpy_batch_us'][b]:.1f} us/node")
+        print(f"batch {b:>3}: expand_batch {res['batch_us'][b]:.2f} us/node, NodeExpander.batch "
+              f"{res['bound_batch_us'][b]:.2f} us/node   NumPy: {res['numpy_batch_us'][b]:.1f} us/node")
     print(f"speed-up over vectorised NumPy at batch 256: {res['speedup_vs_numpy_at_256']:.1f}x")
     if a.json:
         files.write_json(a.json, res)

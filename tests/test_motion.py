@@ -64,6 +64,27 @@ def test_batch_rows_equal_single_calls_for_distinct_nodes():
         chex.assert_trees_all_close(jax.tree_util.tree_map(lambda x: x[i], b), one, atol=1e-6)
 
 
+def test_bound_expander_equals_expand_single_and_batch():
+    """motion.NodeExpander (tables bound, one packed input and output) gives `expand`'s
+    successors, for one node and for a batch, mixed validity, previous directions and costs."""
+    costs = motion.Costs(reverse_factor=2.0, switch_m=3.0, steer_w=0.3, steer_change_w=0.7)
+    e = motion.NodeExpander(PRIMS, LOT_GRID, costs)
+    rng = np.random.default_rng(9)
+    poses = np.c_[rng.uniform(1, 24, 12), rng.uniform(1, 14, 12), rng.uniform(-3, 3, 12)].astype(np.float32)
+    dirs = np.array([1, -1, 0] * 4, np.float32)
+    steers = rng.uniform(-0.6, 0.6, 12).astype(np.float32)
+    b = e.batch(poses, dirs, steers)
+    chex.assert_shape([b.pose, b.path, b.cost, b.valid], [(12, A, 3), (12, A, K, 3), (12, A), (12, A)])
+    assert b.valid.dtype == bool and 0 < b.valid.sum() < b.valid.size           # some of each
+    for i in range(12):
+        ref = motion.expand_jit(PRIMS, LOT_GRID, poses[i], dirs[i], steers[i], costs)
+        got = e(poses[i], dirs[i], steers[i])
+        for g in (got, jax.tree_util.tree_map(lambda x: x[i], b)):
+            np.testing.assert_array_equal(g.valid, np.asarray(ref.valid))
+            for f in ("pose", "path", "cost"):
+                np.testing.assert_allclose(getattr(g, f), np.asarray(getattr(ref, f)), atol=1e-5)
+
+
 def test_jit_equals_plain():
     pose = jnp.array([10.0, 6.0, -2.0])
     jitted = motion.expand_jit(PRIMS, LOT_GRID, pose, -1.0, 0.2)
