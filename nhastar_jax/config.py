@@ -342,6 +342,9 @@ class GuidanceConfig:
       paper's lot, 11 % of guided searches exhausted their open list at the start's very
       first expansion and searched again unguided. False (the default): Algorithm 2 as
       written.
+    keep_all: at such a node, keep all of them instead: prune nothing where pruning would
+      end the search there (the map is low all around the node), and go on pruning after it.
+      Not with keep_best. False (the default): Algorithm 2 as written.
     """
     threshold: float = 0.4
     prob: float = 0.8
@@ -356,6 +359,7 @@ class GuidanceConfig:
     resume_threshold: float = 0.0
     unguided_expansions: int = 0
     keep_best: bool = False
+    keep_all: bool = False
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob", "resume_threshold")
@@ -370,6 +374,8 @@ class GuidanceConfig:
             out.append(("unguided_expansions", "must be a whole number >= 0"))
         if not self.temperature >= 0:
             out.append(("temperature", "must be >= 0"))
+        if self.keep_best and self.keep_all:
+            out.append(("keep_all", "cannot be set with keep_best"))
         if self.inference not in ("thread", "inline", "process"):
             out.append(("inference", "must be 'thread', 'inline' or 'process'"))
         return out

@@ -60,6 +60,8 @@ class Guidance:
     # GuidanceConfig.keep_best: a node whose every successor left would be pruned keeps the
     # one the map rates highest
     keep_best: bool = False
+    # GuidanceConfig.keep_all: such a node keeps all of them (prunes nothing there)
+    keep_all: bool = False
 
 
 def search_knobs(cfg: GuidanceConfig) -> dict:
@@ -67,7 +69,8 @@ def search_knobs(cfg: GuidanceConfig) -> dict:
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
                 heuristic_boost=cfg.heuristic_boost, area=cfg.area, resume_threshold=cfg.resume_threshold,
-                unguided_expansions=cfg.unguided_expansions, keep_best=cfg.keep_best)
+                unguided_expansions=cfg.unguided_expansions, keep_best=cfg.keep_best,
+                keep_all=cfg.keep_all)
 
 
 def threshold_for(dmap, threshold: float, area: float) -> float:
@@ -145,12 +148,12 @@ def map_values(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: j
     return dmap[row, col]
 
 
-def keep_best(keep: jax.Array, pruned: jax.Array, values: jax.Array, on) -> tuple[jax.Array, jax.Array]:
-    """GuidanceConfig.keep_best for all successors at once: where `on` and pruning removed
-    every successor `keep` had left, the pruned one of highest map value is kept instead.
-    Returns (keep, pruned)."""
+def keep_best(keep: jax.Array, pruned: jax.Array, values: jax.Array, on, every=False) -> tuple[jax.Array, jax.Array]:
+    """GuidanceConfig.keep_best (and keep_all) for all successors at once: where `on` and
+    pruning removed every successor `keep` had left, the pruned one of highest map value is
+    kept instead (with `every`: all the pruned ones). Returns (keep, pruned)."""
     best = jnp.argmax(jnp.where(pruned, values, -jnp.inf))
-    rescue = on & ~jnp.any(keep) & pruned & (jnp.arange(pruned.shape[0]) == best)
+    rescue = on & ~jnp.any(keep) & pruned & ((jnp.arange(pruned.shape[0]) == best) | every)
     return keep | rescue, pruned & ~rescue
 
 

@@ -109,7 +109,7 @@ class StepConsts(NamedTuple):
     tau: jax.Array
     prob: jax.Array
     boost: jax.Array       # () GuidanceConfig.heuristic_boost (0: Algorithm 2 as written)
-    keep_best: jax.Array   # () 1.0: GuidanceConfig.keep_best (0: Algorithm 2 as written)
+    keep_best: jax.Array   # () 1: GuidanceConfig.keep_best, 2: keep_all (0: Algorithm 2 as written)
     footprint: exact.Footprint | None   # the exact test of tight mode (None otherwise)
 
 
@@ -189,7 +189,7 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
             values = map_values(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2])
             low = values < k.tau
             pruned = keep & prune_low(low, k.prob, node.uniform)
-            keep, pruned = keep_best(keep & ~pruned, pruned, values, k.keep_best > 0.5)
+            keep, pruned = keep_best(keep & ~pruned, pruned, values, k.keep_best > 0.5, k.keep_best > 1.5)
             # the low successors pruning kept are searched later
             f_h = f_h * jnp.where(low, 1.0 + k.boost, 1.0)
         cell = cells.cell_of(p, k.grid.origin_xy, jnp, k.prims.direction)
@@ -230,7 +230,7 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
         t = threshold_for(guidance.dmap, guidance.threshold, guidance.area)
         tau, prob = device_f32(float(t)), device_f32(float(guidance.prob))
         boost = device_f32(float(guidance.heuristic_boost))
-        best = device_f32(1.0 if guidance.keep_best else 0.0)
+        best = device_f32(2.0 if guidance.keep_all else 1.0 if guidance.keep_best else 0.0)
     else:
         dmap = _no_map()
         tau = prob = boost = best = device_f32(0.0)

@@ -98,6 +98,18 @@ def test_keep_best_keeps_the_highest_rated_successor_only_where_pruning_would_ta
     assert r1.expanded_nodes > 2 * r0.expanded_nodes
     r = search.plan(pr, config, guidance=dataclasses.replace(plain, keep_best=True))
     assert r.success and checker.check_path(pr.scenario, r.path).ok
+    # keep_all: such a node keeps every successor pruning would have taken (prunes nothing
+    # there); a node that keeps some is pruned as before
+    e2 = run(dataclasses.replace(plain, keep_all=True))
+    np.testing.assert_array_equal(e2.keep, e0.pruned)
+    assert not e2.pruned.any()
+    h2 = run(dataclasses.replace(half, keep_all=True))
+    np.testing.assert_array_equal(h2.keep, h0.keep)
+    np.testing.assert_array_equal(h2.pruned, h0.pruned)
+    r2 = search.plan(pr, config, guidance=dataclasses.replace(zero, keep_all=True), fallback=False)
+    assert r2.success and r2.pruned_successors == 0 and checker.check_path(pr.scenario, r2.path).ok
+    assert ("keep_all", "cannot be set with keep_best") in \
+        dataclasses.replace(guidance.GuidanceConfig(), keep_best=True, keep_all=True).problems()
 
 
 def test_area_sets_tau_per_map_from_its_own_quantile(fixed_problems, config):
