@@ -105,7 +105,8 @@ class ShotConsts(NamedTuple):
 
 
 class ShotOut(NamedTuple):
-    """The jitted shot's verdict; the word is re-sampled in float64 on the host when found."""
+    """The jitted shot's verdict; the word is re-sampled in float64 on the host when found.
+    It leaves the jitted call packed (`pack_shot`) and is unpacked on the host."""
     found: jax.Array          # () bool
     cost: jax.Array           # () cost of the chosen word (inf if none)
     segments: jax.Array       # (5,) its signed segment lengths [m]
@@ -154,7 +155,7 @@ def _word_poses(start, seg_m, kinds, s, rho):
 def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_words: int,
               max_length_m: float, tight: bool = False):
     """The analytic expansion as one jitted call: `(ShotConsts, pose (3,), prev_dir, prev_steer)
-    -> ShotOut`.
+    -> ShotOut` packed in one buffer (`pack_shot`; `unpack_shot` reads it).
 
     All 44 Reeds-Shepp words from the pose to the goal are solved at once; the `n_words`
     shortest distinct ones are priced with the search's costs, sampled every `substep_m` along
@@ -223,17 +224,33 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
         ok = jnp.isfinite(len_k) & (len_k <= max_length_m) & free & (end_err < 1e-2) & (end_yaw < 1e-2)
         cost = jnp.where(ok, cost, jnp.inf)
         best = jnp.argmin(cost)
-        return ShotOut(ok[best], cost[best], seg_k[best], kinds_k[best])
+        return pack_shot(ShotOut(ok[best], cost[best], seg_k[best], kinds_k[best]))
 
     return jax.jit(reeds_shepp_shot)
+
+
+def pack_shot(out: ShotOut) -> jax.Array:
+    """The shot's verdict as one (12,) float32 buffer: found, cost, 5 segments, 5 kinds. One
+    result array is one transfer: four of them, read as `bool(found)`, `float(cost)` and two
+    arrays, cost ~40-60 us of dispatch per shot (cProfile of the fixed scenarios)."""
+    f32 = jnp.float32
+    return jnp.concatenate([out.found.astype(f32)[None], out.cost.astype(f32)[None],
+                            out.segments.astype(f32), out.kinds.astype(f32)])
+
+
+def unpack_shot(a: np.ndarray) -> ShotOut:
+    """`pack_shot`'s buffer on the host -> ShotOut of NumPy values (kinds as the words' ints)."""
+    a = np.asarray(a)
+    return ShotOut(found=bool(a[0] > 0.5), cost=float(a[1]), segments=a[2:7],
+                   kinds=a[7:12].astype(reeds_shepp.WORDS.dtype))
 
 
 def shot_jax(shot_fn, consts: ShotConsts, rho: float, substep_m: float, pose, prev_dir: float,
              prev_steer: float) -> Shot | None:
     """Run the jitted shot; a found word is sampled again in float64 for the returned path."""
-    out = shot_fn(consts, np.asarray(pose, np.float32), np.float32(prev_dir), np.float32(prev_steer))
-    if not bool(out.found):
+    out = unpack_shot(shot_fn(consts, np.asarray(pose, np.float32), np.float32(prev_dir), np.float32(prev_steer)))
+    if not out.found:
         return None
-    seg, kinds = np.asarray(out.segments, np.float64), np.asarray(out.kinds)
+    seg, kinds = np.asarray(out.segments, np.float64), out.kinds
     poses, dirs, _ = reeds_shepp.sample_path(pose, seg, kinds, rho, substep_m)
     return Shot(float(out.cost), poses, dirs, float(np.abs(seg).sum()))

@@ -258,7 +258,7 @@ def test_a_shot_is_refused_when_only_its_cusp_comes_too_close():
                                 cfg.search.analytic_max_m)
         k = analytic.ShotConsts(pr.prims, pr.grid, jnp.asarray(goal, jnp.float32),
                                 jax.tree_util.tree_map(jnp.float32, cfg.costs), None)
-        return fn(k, jnp.asarray(start, jnp.float32), jnp.float32(0.0), jnp.float32(0.0))
+        return analytic.unpack_shot(fn(k, jnp.asarray(start, jnp.float32), jnp.float32(0.0), jnp.float32(0.0)))
 
     def dense(out):
         poses, dirs, _ = reeds_shepp.sample_path(start, np.asarray(out.segments, np.float64),
