@@ -114,6 +114,9 @@ class StepConsts(NamedTuple):
 
 
 _WIDTHS = {"pose": 3, "cost": 1, "f_h": 1, "h_rs": 1, "cell": 1, "keep": 1, "pruned": 1, "length": 1}
+#: each field's first column in a packed expansion row (the search loop reads rows by these)
+_COL = {k: sum(list(_WIDTHS.values())[:i]) for i, k in enumerate(_WIDTHS)}
+_COST, _FH, _HRS, _CELL, _KEEP, _PRUNED, _LEN = (_COL[k] for k in ("cost", "f_h", "h_rs", "cell", "keep", "pruned", "length"))
 
 
 def _pack_node(node: NodeInput) -> np.ndarray:
@@ -639,6 +642,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     open_consts = None
     shoot = _shot_for(problem, config, tight)
     n_act = int(problem.prims.steer.shape[0])
+    actions = list(range(n_act)) if order is None else order.tolist()     # the order successors are pushed in
     draws = _Draws(np.random.default_rng(seed), n_act)
     dir_tab = np.asarray(problem.prims.direction, np.float64).tolist()
     steer_tab = np.asarray(problem.prims.steer, np.float64).tolist()
@@ -750,33 +754,41 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             wait = time.perf_counter() - t_wait
             use = consts = _consts(problem, config, hmap, guidance, tight)
             early = False
-        packed = [_pack_node(NodeInput(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid],
-                                       draws() if guidance is not None else no_draws))
-                  for nid in batch]
+        # the step's input, `_pack_node`'s layout filled in place (a fresh array per call);
+        # a batch is padded to its fixed size with copies of its first node (ignored)
+        packed = np.empty((k_pop, 5 + n_act), np.float32)
+        for i, nid in enumerate(batch):
+            row = packed[i]
+            row[:3] = nodes.pose[nid]
+            row[3], row[4] = nodes.dir[nid], nodes.steer[nid]
+            row[5:] = draws() if guidance is not None else no_draws
+        packed[len(batch):] = packed[0]
         t_call = time.perf_counter()
         if k_pop == 1:
             outs = [np.asarray(step(use, packed[0]))]
         else:
-            packed += [packed[0]] * (k_pop - len(batch))          # fixed shape: pad, ignore
-            outs = np.asarray(step(use, np.stack(packed)))[:len(batch)]
+            outs = np.asarray(step(use, packed))[:len(batch)]
         t_steps += time.perf_counter() - t_call
         for nid, out in zip(batch, outs):
-            e = _unpack_expansion(out)
-            pruned += int(np.count_nonzero(e.pruned))
-            kept = np.flatnonzero(e.keep) if order is None else order[e.keep[order]]
+            # the packed rows as Python floats, read by column (_COL): one conversion per node
+            rows = out.tolist()
             g = nodes.g[nid]
-            poses, costs, f_h, cells, h_rs, lengths = (e.pose.tolist(), e.cost.tolist(), e.f_h.tolist(),
-                                                       e.cell.tolist(), e.h_rs.tolist(), e.length.tolist())
-            for a in kept.tolist():
-                c = cells[a]
-                g2 = g + costs[a]
+            for a in actions:
+                r = rows[a]
+                if r[_KEEP] < 0.5:
+                    continue
+                c = int(r[_CELL])
+                g2 = g + r[_COST]
                 if closed[c] or g2 >= best_g[c]:
                     continue
                 best_g[c] = g2
-                cid = nodes.add(tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], c, h_rs[a], lengths[a])
-                heapq.heappush(open_list, (g2 + f_h[a], cid))
-            if keep_pruned and e.pruned.any():
-                deferred.append((nid, g, e))
+                cid = nodes.add((r[0], r[1], r[2]), g2, nid, dir_tab[a], steer_tab[a], c, r[_HRS], r[_LEN])
+                heapq.heappush(open_list, (g2 + r[_FH], cid))
+            if guidance is not None:
+                n_pruned = sum(r[_PRUNED] > 0.5 for r in rows)
+                pruned += n_pruned
+                if keep_pruned and n_pruned:
+                    deferred.append((nid, g, _unpack_expansion(out)))
 
     t_total = time.perf_counter() - t0
     if restored >= 0:
