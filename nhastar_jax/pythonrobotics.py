@@ -177,12 +177,13 @@ def path_length(path) -> float:
 
 
 def gear_switches(path) -> float:
-    """Direction changes along an (N, 4) path (NaN for None)."""
-    return math.nan if path is None else float(np.count_nonzero(np.diff(path[:, 3]) != 0))
+    """Direction changes along an (N, 4) path (`search.gear_switches`; NaN for None)."""
+    from nhastar_jax import search
+    return math.nan if path is None else float(search.gear_switches(path))
 
 
 def compare(root: str, groups: dict, results: dict, names=("fixed", "tpcap"), timeout_s: float = 60.0,
-            progress: bool = True) -> dict:
+            progress: bool = True, spacing_m: float = 0.1) -> dict:
     """PythonRobotics on the cases of `groups[name]` beside our rows in `results[name]` (from
     `evaluate.run_benchmark` in the same process): per case its time, success, validity under
     our checker and the speed-up (its time / ours). Summary: the median speed-up over the cases
@@ -196,24 +197,23 @@ def compare(root: str, groups: dict, results: dict, names=("fixed", "tpcap"), ti
     rows = []
     for name, sc, ours in tqdm(cases, desc="PythonRobotics", disable=not progress):
         v = sc.vehicle_or_default
-        r = run(root, sc, v, timeout_s)
+        r = run(root, sc, v, timeout_s, spacing_m)
         valid = bool(r["success"] and checker.check_path(sc, r["path"], v).ok)
-        solved = r["success"] and ours["success"]
+        both = r["success"] and ours["success"]
         rows.append({"group": name, "case": ours["case"], "ours_time_s": ours["time_s"],
                      "ours_valid": ours["valid"], "pr_time_s": r["time_s"], "pr_success": r["success"],
                      "pr_valid": valid, "pr_reason": r["reason"], "ours_length_m": ours["length_m"],
                      "pr_length_m": path_length(r["path"]), "ours_gear_switches": ours["gear_switches"],
                      "pr_gear_switches": gear_switches(r["path"]),
-                     "speedup": r["time_s"] / ours["time_s"] if (solved or r["timed_out"]) and ours["success"]
-                     else math.nan, "pr_timed_out": r["timed_out"]})
-    solved = [x["speedup"] for x in rows if x["pr_success"] and not math.isnan(x["speedup"])]
+                     "speedup": r["time_s"] / ours["time_s"] if (both or r["timed_out"]) and ours["success"]
+                     else math.nan, "pr_timed_out": r["timed_out"], "both_solved": both})
+    solved = [x for x in rows if x["both_solved"]]
     every = [x["speedup"] for x in rows if not math.isnan(x["speedup"])]
-    pr_t = [x["pr_time_s"] for x in rows if x["pr_success"]]
-    ours_t = [x["ours_time_s"] for x in rows if x["pr_success"] and x["ours_valid"]]
-    return {"rows": rows, "timeout_s": timeout_s, "point_spacing_m": 0.1,
+    return {"rows": rows, "timeout_s": timeout_s, "point_spacing_m": spacing_m,
             "cases": len(rows), "pr_solved": sum(x["pr_success"] for x in rows),
             "pr_valid": sum(x["pr_valid"] for x in rows),
-            "median_speedup_solved": float(np.median(solved)) if solved else math.nan,
+            "median_speedup_solved": float(np.median([x["speedup"] for x in solved])) if solved else math.nan,
             "median_speedup_all_lower_bound": float(np.median(every)) if every else math.nan,
-            "ratio_of_medians_solved": (float(np.median(pr_t)) / float(np.median(ours_t))
-                                        if pr_t and ours_t else math.nan)}
+            "ratio_of_medians_solved": (float(np.median([x["pr_time_s"] for x in solved]))
+                                        / float(np.median([x["ours_time_s"] for x in solved]))
+                                        if solved else math.nan)}

@@ -120,9 +120,17 @@ _COST, _FH, _HRS, _CELL, _KEEP, _PRUNED, _LEN = (_COL[k] for k in ("cost", "f_h"
 
 
 def _pack_node(node: NodeInput) -> np.ndarray:
-    return np.concatenate([np.asarray(node.pose, np.float32).reshape(3),
-                           np.float32([node.prev_dir, node.prev_steer]),
-                           np.asarray(node.uniform, np.float32)])
+    """The step's input row: pose (3), prev_dir, prev_steer, the A uniform draws."""
+    return _fill_node(np.empty(5 + len(node.uniform), np.float32), *node)
+
+
+def _fill_node(out: np.ndarray, pose, prev_dir, prev_steer, uniform) -> np.ndarray:
+    """`_pack_node`'s layout written into a float32 row `out` (the search loop fills its batch
+    this way, without a NodeInput per node)."""
+    out[:3] = pose
+    out[3], out[4] = prev_dir, prev_steer
+    out[5:] = uniform
+    return out
 
 
 def _unpack_node(v: jax.Array) -> NodeInput:
@@ -136,10 +144,7 @@ def _pack_expansion(e: Expansion) -> jax.Array:
 
 def _unpack_expansion(a: np.ndarray) -> Expansion:
     """(A, sum of _WIDTHS) packed array -> Expansion of NumPy views (cells as ints, flags as bools)."""
-    cols, i = {}, 0
-    for k, w in _WIDTHS.items():
-        cols[k] = a[:, i] if w == 1 else a[:, i:i + w]
-        i += w
+    cols = {k: a[:, _COL[k]] if w == 1 else a[:, _COL[k]:_COL[k] + w] for k, w in _WIDTHS.items()}
     return Expansion(cols["pose"], cols["cost"], cols["f_h"], cols["h_rs"],
                      cols["cell"].astype(np.int64), cols["keep"] > 0.5, cols["pruned"] > 0.5, cols["length"])
 
@@ -499,7 +504,12 @@ def _join_pieces(r: PlanResult, problem: Problem, config: PlannerConfig, found: 
     cost += config.costs.switch_m * sum(1 for j in joins if path[j, 3] != path[j + 1, 3])
     path[0, :3], path[-1, :3] = sc.start, sc.goal
     r.path, r.cost, r.path_length_m = path, cost, length
-    r.gear_switches = int(np.count_nonzero(np.diff(path[:, 3]) != 0))
+    r.gear_switches = gear_switches(path)
+
+
+def gear_switches(path: np.ndarray) -> int:
+    """Direction changes along an (N, 4) path (x, y, heading, direction)."""
+    return int(np.count_nonzero(np.diff(path[:, 3]) != 0))
 
 
 def refined(problem: Problem, config: PlannerConfig) -> Problem:
@@ -754,14 +764,12 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             wait = time.perf_counter() - t_wait
             use = consts = _consts(problem, config, hmap, guidance, tight)
             early = False
-        # the step's input, `_pack_node`'s layout filled in place (a fresh array per call);
+        # the step's input, each row filled in place by `_fill_node` (a fresh array per call);
         # a batch is padded to its fixed size with copies of its first node (ignored)
         packed = np.empty((k_pop, 5 + n_act), np.float32)
         for i, nid in enumerate(batch):
-            row = packed[i]
-            row[:3] = nodes.pose[nid]
-            row[3], row[4] = nodes.dir[nid], nodes.steer[nid]
-            row[5:] = draws() if guidance is not None else no_draws
+            _fill_node(packed[i], nodes.pose[nid], nodes.dir[nid], nodes.steer[nid],
+                       draws() if guidance is not None else no_draws)
         packed[len(batch):] = packed[0]
         t_call = time.perf_counter()
         if k_pop == 1:
@@ -818,7 +826,6 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                                 np.asarray([nodes.length[i] for i in chain[1:]]), config.motion.substep_m)
     if len(path) < 2:                                  # start == goal: a trivial, valid path
         path = np.concatenate([path, path])
-    switches = int(np.count_nonzero(np.diff(path[:, 3]) != 0))
     return PlanResult(success=True, reason=reason, path=path,
                       path_length_m=sum(nodes.length[i] for i in chain[1:]) + shot.length_m,
-                      gear_switches=switches, cost=nodes.g[nid] + shot.cost, **common)
+                      gear_switches=gear_switches(path), cost=nodes.g[nid] + shot.cost, **common)
