@@ -121,6 +121,8 @@ def user_errors() -> tuple:
     errors = [schema.ConfigError, problem.PlanningError]     # search.PlanningError is the same class
     if "nhastar_jax.training" in sys.modules:
         errors.append(sys.modules["nhastar_jax.training"].TrainingError)
+    if "nhastar_jax.inference_process" in sys.modules:      # guidance.inference = "process"
+        errors.append(sys.modules["nhastar_jax.inference_process"].InferenceProcessError)
     return tuple(errors)
 
 

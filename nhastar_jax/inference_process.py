@@ -41,7 +41,12 @@ _READY_TIMEOUT_S = 300.0
 
 
 class InferenceProcessError(RuntimeError):
-    """The inference process failed to start or to answer a query."""
+    """The inference process failed to start or to answer a query. Scripts report it in one
+    line that names the config field that chose the process (`cli.run_main`, exit code 2)."""
+
+    def __init__(self, msg: str):
+        super().__init__(f"guidance: field 'inference' is 'process', and {msg} (set it to 'inline' to run "
+                         f"the network on the search's thread)")
 
 
 def _serve(conn, model_config, weights, num_samples, temperature, shape_hw, shm_in, shm_out, cores) -> None:

@@ -156,3 +156,17 @@ def test_inference_process_that_cannot_start_says_why():
     from nhastar_jax import inference_process
     with pytest.raises(inference_process.InferenceProcessError, match="failed to start: KeyError"):
         inference_process.InferenceProcess(ModelConfig(height=30, width=50), {}, 1, 1.0)
+
+
+def test_inference_process_error_is_one_line_for_scripts(capsys):
+    from nhastar_jax import cli, inference_process
+
+    def main(argv):
+        raise inference_process.InferenceProcessError("the inference process ended (exit code -9)")
+
+    with pytest.raises(SystemExit) as e:
+        cli.run_main(main, [])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: guidance: field 'inference' is 'process'")
+    assert "ended (exit code -9)" in err and "'inline'" in err
