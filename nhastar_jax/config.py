@@ -45,7 +45,7 @@ class SearchConfig:
       pop_batch: nodes popped from the open list and expanded in one jitted call (1: the
         paper's one at a time). With k > 1 the k best live nodes are closed and expanded
         together, so a node may be expanded before the children of a better one in its batch
-        are pushed: a bounded reordering, measured in the README.
+        are pushed: a bounded reordering, measured in the README (The planner).
       refine_cells: when the open list runs dry, search once more with closed-list cells of
         half the size (what is left of the budget): the 2 m cells are only resolution-complete.
       refine_gears: the refined cells are also split by the gear that reached a pose, so a
@@ -310,7 +310,7 @@ class GuidanceConfig:
       thread, when the first expansion that prunes needs the map (after the heuristic map and
       the start's analytic shot; a query that shot solves never runs it); `wait_for_map` does
       not apply. "thread": on a worker thread started with the query, beside the heuristic map
-      and the start's shot. Measured on validation-stream lots (README, Results), inline was
+      and the start's shot. Measured on validation-stream lots (docs/experiments.md, the paper's lot), inline was
       faster: the worker's inference took longer than the same call on the search's thread
       (paper lot, K 4: 10.7 against 8.2 ms) and overlapped little: XLA:CPU runs one process's
       computations one after another, so the worker's network and the search's jitted calls
@@ -322,13 +322,13 @@ class GuidanceConfig:
       fraction a of its pixels lie (`guidance.area_threshold`, in the query's time), so every
       map keeps the same area and `threshold` is not used. 0: the fixed tau (Algorithm 2 as
       written). On `complex` validation lots the open-list nodes follow the map's area above
-      tau more than its recall (README, Results), which a fixed tau leaves to vary by lot.
+      tau more than its recall (docs/experiments.md, hard levels), which a fixed tau leaves to vary by lot.
     resume_threshold: with `resume_fallback`, the tau of a first resumed stage: a guided search
       that runs dry restores only the pruned successors at or above this lower tau and goes on
       pruning below it; only if that runs dry too does it go on unguided (restoring the rest).
       The map's wider area guides the fallback. 0 (the default), or a value not below the
       query's tau: straight to unguided. Complete either way: the last stage prunes nothing.
-      On 60 `extreme` validation-stream lots it made no difference beyond noise (README).
+      On 60 `extreme` validation-stream lots it made no difference beyond noise (docs/experiments.md).
     unguided_expansions: the first this many expansions of a query prune nothing, and the map
       is asked for only at the next one (with "inline" inference a query solved within them
       never runs the network). Where most plans take about as long as the inference (the

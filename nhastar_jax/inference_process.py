@@ -12,7 +12,7 @@ search pinned, `out/s28` probes):
 
 A second process has its own XLA runtime on its own core. So the network can run while the
 search builds its heuristic map and tries the start's analytic shot (`search.plan` awaits the
-map only at its first pruning expansion). Here it does not pay (README, Results:
+map only at its first pruning expansion). Here it does not pay (docs/experiments.md, the paper's lot:
 `scripts/compare_inference.py --modes inline process`, 60 paper validation-stream lots: time
 ratio 1.516 against 1.396 inline, the same expansions). The overlap it buys is ~0.6 ms, the
 heuristic map and the start's shot. A query that reaches a core that went idle takes ~1 ms

@@ -106,7 +106,7 @@ def apart(pred, compute, otherwise):
     XLA:CPU fuses element-wise work into the reduction or gather that consumes it, and such a
     fused loop is not vectorised: the collision check's pixel indices cost ~7 ns a point there.
     A conditional is a fusion boundary, so inside one the same work is a vectorised loop of its
-    own (2-3x faster on a `complex` node: README, Benchmarks). `pred` must be traced (a constant
+    own (2-3x faster on a `complex` node: docs/experiments.md, Benchmarks). `pred` must be traced (a constant
     one is folded away, and the boundary with it) and, where this runs under vmap, unbatched,
     or the conditional becomes a select; `otherwise()` must give what the caller would compute
     when `pred` is False.
