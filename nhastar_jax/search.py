@@ -611,14 +611,14 @@ def _resume_stages(guidance: Guidance, tau: float) -> list[float]:
 def _pruned_entries(deferred, dir_tab, steer_tab, unboost: float):
     """The successors pruning removed, in the order they were pruned, as the tuples a resumed
     search pushes: (f without the boost, pose, g, parent, direction, steer, cell, h_rs, length).
-    Below tau every one of them was boosted, so its f is unboosted."""
-    for nid, g, e in deferred:
-        poses, costs, f_h, cells, h_rs, lengths = (e.pose.tolist(), e.cost.tolist(), e.f_h.tolist(),
-                                                   e.cell.tolist(), e.h_rs.tolist(), e.length.tolist())
-        for a in np.flatnonzero(e.pruned).tolist():
-            g2 = g + costs[a]
-            yield (g2 + f_h[a] / unboost, tuple(poses[a]), g2, nid, dir_tab[a], steer_tab[a], cells[a],
-                   h_rs[a], lengths[a])
+    `deferred` holds (node, its g, its expansion's packed rows as the loop read them: lists of
+    floats, `_COL`). Below tau every one of them was boosted, so its f is unboosted."""
+    for nid, g, rows in deferred:
+        for a, r in enumerate(rows):
+            if r[_PRUNED] > 0.5:
+                g2 = g + r[_COST]
+                yield (g2 + r[_FH] / unboost, (r[0], r[1], r[2]), g2, nid, dir_tab[a], steer_tab[a],
+                       int(r[_CELL]), r[_HRS], r[_LEN])
 
 
 def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, seed: int,
@@ -796,7 +796,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 n_pruned = sum(r[_PRUNED] > 0.5 for r in rows)
                 pruned += n_pruned
                 if keep_pruned and n_pruned:
-                    deferred.append((nid, g, _unpack_expansion(out)))
+                    deferred.append((nid, g, rows))     # made into entries only on a fallback
 
     t_total = time.perf_counter() - t0
     if restored >= 0:
