@@ -436,6 +436,7 @@ def test_the_complex_level_model_is_picked_for_its_level_and_refuses_the_others(
     assert guidance.checkpoint_for("complex") == COMPLEX_MODEL
     guide = guidance.load_guide(COMPLEX_MODEL, level=exp.level)
     assert guide.experiment.level == exp.level and guide.experiment.train.target_sigma_m == 0.25
+    assert guide.experiment.train.target == exp.train.target == "union"     # the shipped recipe
     sc = levels.sample(np.random.default_rng([21, 0]), exp)
     assert guide.why_unsupported(sc) is None
     extreme = config_lib.load(config_lib.level_config("extreme"))
