@@ -155,7 +155,17 @@ def _word_poses(start, seg_m, kinds, s, rho):
 def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_words: int,
               max_length_m: float, tight: bool = False):
     """The analytic expansion as one jitted call: `(ShotConsts, pose (3,), prev_dir, prev_steer)
-    -> ShotOut` packed in one buffer (`pack_shot`; `unpack_shot` reads it).
+    -> ShotOut` packed in one buffer (`pack_shot`; `unpack_shot` reads it). `shot_body` is
+    the same function unjitted, for a caller that fuses it into a jitted call of its own (the
+    search's step does)."""
+    return jax.jit(shot_body(turn_radius_m, max_steer_rad, substep_m, n_words, max_length_m, tight))
+
+
+@functools.lru_cache(maxsize=32)
+def shot_body(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_words: int,
+              max_length_m: float, tight: bool = False):
+    """`make_shot`'s function before `jax.jit`: `(ShotConsts, pose, prev_dir, prev_steer) ->
+    (PACKED_SHOT,) float32`.
 
     All 44 Reeds-Shepp words from the pose to the goal are solved at once; the `n_words`
     shortest distinct ones are priced with the search's costs, sampled every `substep_m` along
@@ -226,7 +236,11 @@ def make_shot(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
         best = jnp.argmin(cost)
         return pack_shot(ShotOut(ok[best], cost[best], seg_k[best], kinds_k[best]))
 
-    return jax.jit(reeds_shepp_shot)
+    return reeds_shepp_shot
+
+
+#: length of `pack_shot`'s buffer: found, cost, 5 segments, 5 kinds
+PACKED_SHOT = 12
 
 
 def pack_shot(out: ShotOut) -> jax.Array:
@@ -249,6 +263,12 @@ def shot_jax(shot_fn, consts: ShotConsts, rho: float, substep_m: float, pose, pr
              prev_steer: float) -> Shot | None:
     """Run the jitted shot; a found word is sampled again in float64 for the returned path."""
     out = unpack_shot(shot_fn(consts, np.asarray(pose, np.float32), np.float32(prev_dir), np.float32(prev_steer)))
+    return found_shot(out, pose, rho, substep_m)
+
+
+def found_shot(out: ShotOut, pose, rho: float, substep_m: float) -> Shot | None:
+    """The Shot of an unpacked verdict from `pose` (None if no word was free): the word is
+    sampled again in float64 on the host."""
     if not out.found:
         return None
     seg, kinds = np.asarray(out.segments, np.float64), out.kinds

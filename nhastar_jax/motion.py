@@ -244,15 +244,19 @@ def arc_rows(poses: np.ndarray, direction, steer, length, spacing_m: float, whee
     """Rows (N, 4) of x, y, heading (unwrapped), direction along the arcs that leave poses[i]
     with direction[i], steer[i] for length[i] [m], at most `spacing_m` apart; poses[0] itself
     is not a row."""
-    rows = [np.zeros((0, 4))]
-    for (px, py, pth), d, delta, ln in zip(poses[:-1], direction, steer, length):
-        k = max(1, math.ceil(ln / spacing_m - 1e-9))
-        s = ln * np.arange(1, k + 1) / k
-        local = arc_poses(np.full(k, delta), np.full(k, d), s, wheelbase_m)
-        c, sn = math.cos(pth), math.sin(pth)
-        rows.append(np.stack([px + c * local[:, 0] - sn * local[:, 1], py + sn * local[:, 0] + c * local[:, 1],
-                              pth + local[:, 2], np.full(k, d)], -1))
-    return np.concatenate(rows)
+    length = np.asarray(length, np.float64).reshape(-1)
+    if len(length) == 0:
+        return np.zeros((0, 4))
+    # one vectorised pass over every arc's samples (a loop per arc cost ~20 us each)
+    k = np.maximum(1, np.ceil(length / spacing_m - 1e-9)).astype(np.int64)
+    which = np.repeat(np.arange(len(k)), k)
+    i = np.arange(1, len(which) + 1) - np.repeat(np.cumsum(k) - k, k)     # 1..k within each arc
+    d = np.asarray(direction, np.float64).reshape(-1)[which]
+    local = arc_poses(np.asarray(steer, np.float64).reshape(-1)[which], d, length[which] * i / k[which], wheelbase_m)
+    p = np.asarray(poses, np.float64)[:-1][which]
+    c, sn = np.cos(p[:, 2]), np.sin(p[:, 2])
+    return np.stack([p[:, 0] + c * local[:, 0] - sn * local[:, 1], p[:, 1] + sn * local[:, 0] + c * local[:, 1],
+                     p[:, 2] + local[:, 2], d], -1)
 
 
 def steering_angles(vehicle: Vehicle, motion: MotionConfig) -> np.ndarray:

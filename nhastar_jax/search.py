@@ -3,7 +3,8 @@
 The Python loop owns all mutable state. Each popped node costs one jitted call, `step`, that
 expands every action, looks up both heuristics for all successors, computes their closed-list
 cells and (when guided) the pruning mask; its inputs and outputs are NamedTuples, packed into
-one array each way only at the jit boundary (one transfer instead of seven).
+one array each way only at the jit boundary (one transfer instead of seven). A node whose
+analytic shot is due gets it in the same call.
 """
 from __future__ import annotations
 
@@ -68,7 +69,8 @@ class PlanResult:
     # expansions of the escape from a boxed-in start or goal (escape.py), included in expanded_nodes
     escape_expansions: int = 0
     # seconds inside the jitted step and analytic-shot calls (dispatch and transfer included),
-    # part of search_time_s: the rest of it is the Python loop around them
+    # part of search_time_s: the rest of it is the Python loop around them. A shot that rides
+    # in its node's step call (one node per call, the default) counts that call as shot time.
     step_time_s: float = 0.0
     shot_time_s: float = 0.0
     expanded_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
@@ -97,20 +99,56 @@ class Expansion(NamedTuple):
 
 
 class StepConsts(NamedTuple):
-    """Inputs fixed for one query."""
+    """Inputs fixed for one query. The per-query scalars travel as one vector (each leaf of
+    a jitted call's arguments costs ~0.3 us of dispatch: 13 leaves instead of 21) and are read
+    by name through the properties below."""
     prims: Primitives
     grid: Grid
     hmap: heuristics.HoloMap
     rs_table: heuristics.RSTable
-    goal: jax.Array        # (3,)
-    costs: Costs
-    weight: jax.Array      # () heuristic weight
     dmap: jax.Array        # (H, W) distribution map (ones when unguided)
-    tau: jax.Array
-    prob: jax.Array
-    boost: jax.Array       # () GuidanceConfig.heuristic_boost (0: Algorithm 2 as written)
-    keep_best: jax.Array   # () 1: GuidanceConfig.keep_best, 2: keep_all (0: Algorithm 2 as written)
+    scalars: jax.Array     # (12,) float32, `_SCALARS`' layout
     footprint: exact.Footprint | None   # the exact test of tight mode (None otherwise)
+
+    @property
+    def goal(self) -> jax.Array:       # (3,)
+        return self.scalars[0:3]
+
+    @property
+    def costs(self) -> Costs:
+        return Costs(*(self.scalars[3 + i] for i in range(4)))
+
+    @property
+    def weight(self) -> jax.Array:     # () heuristic weight
+        return self.scalars[7]
+
+    @property
+    def tau(self) -> jax.Array:        # () Algorithm 2's threshold on the map
+        return self.scalars[8]
+
+    @property
+    def prob(self) -> jax.Array:       # () Algorithm 2's pruning probability
+        return self.scalars[9]
+
+    @property
+    def boost(self) -> jax.Array:      # () GuidanceConfig.heuristic_boost (0: Algorithm 2 as written)
+        return self.scalars[10]
+
+    @property
+    def keep_best(self) -> jax.Array:  # () 1: GuidanceConfig.keep_best, 2: keep_all (0: as written)
+        return self.scalars[11]
+
+    def with_tau(self, tau: float) -> "StepConsts":
+        """The same constants at another threshold (host side: one small transfer)."""
+        v = np.asarray(self.scalars).copy()
+        v[8] = tau
+        return self._replace(scalars=device_f32(*map(float, v)))
+
+
+#: StepConsts.scalars: goal (3), the four Costs weights (their field order), heuristic weight,
+#: tau, prob, boost, keep_best
+_SCALARS = ("goal_x", "goal_y", "goal_theta", *(f.name for f in dataclasses.fields(Costs)),
+            "weight", "tau", "prob", "boost", "keep_best")
 
 
 _WIDTHS = {"pose": 3, "cost": 1, "f_h": 1, "h_rs": 1, "cell": 1, "keep": 1, "pruned": 1, "length": 1}
@@ -129,7 +167,7 @@ def _fill_node(out: np.ndarray, pose, prev_dir, prev_steer, uniform) -> np.ndarr
     this way, without a NodeInput per node)."""
     out[:3] = pose
     out[3], out[4] = prev_dir, prev_steer
-    out[5:] = uniform
+    out[5:5 + len(uniform)] = uniform
     return out
 
 
@@ -149,11 +187,29 @@ def _unpack_expansion(a: np.ndarray) -> Expansion:
                      cols["cell"].astype(np.int64), cols["keep"] > 0.5, cols["pruned"] > 0.5, cols["length"])
 
 
+class ShotSpec(NamedTuple):
+    """The static settings of the analytic shot a one-node step may carry (`make_step`)."""
+    max_steer_rad: float
+    substep_m: float
+    n_words: int
+    max_length_m: float
+
+
+#: rows of a fused step's output that carry the shot's packed verdict (`analytic.pack_shot`)
+_SHOT_ROWS = -(-analytic.PACKED_SHOT // sum(_WIDTHS.values()))
+
+
 @functools.lru_cache(maxsize=64)
 def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: bool, guided: bool,
               batch: int = 1, tight: bool = False, short_substeps: int = 0,
-              short_any: bool = False):
+              short_any: bool = False, shot: ShotSpec | None = None):
     """The per-expansion jitted function `(StepConsts, packed NodeInput) -> packed Expansion`.
+
+    With `shot` (one node per call only) the step also tries the node's analytic shot
+    (`analytic.shot_body`, with the step's goal, costs and collision model), and its output has
+    `_SHOT_ROWS` more rows holding the shot's packed verdict. The search calls it for a node
+    whose shot is due, and the plain step otherwise: one call instead of two, with the same
+    results (a shot behind a `lax.cond` in every call cost ~30 us even when not taken).
 
     With `batch` > 1 it expands that many nodes at once (packed inputs (batch, 5 + A), outputs
     (batch, A, sum of _WIDTHS)): the step vmapped over nodes, as `motion.expand_batch` is. With `tight`, an
@@ -209,7 +265,21 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
     def hybrid_astar_step(k: StepConsts, packed: jax.Array) -> jax.Array:
         return one(k, packed) if batch == 1 else jax.vmap(one, in_axes=(None, 0))(k, packed)
 
-    return jax.jit(hybrid_astar_step)
+    if shot is None:
+        return jax.jit(hybrid_astar_step)
+    if batch != 1:
+        raise ValueError("make_step: a shot is carried by one-node steps only (batch 1)")
+    shoot = analytic.shot_body(turn_radius_m, *shot, tight)
+    width = sum(_WIDTHS.values())
+
+    def hybrid_astar_step_and_shot(k: StepConsts, packed: jax.Array) -> jax.Array:
+        out = one(k, packed)
+        sk = analytic.ShotConsts(k.prims, k.grid, k.goal, k.costs, k.footprint)
+        verdict = shoot(sk, packed[:3], packed[3], packed[4])
+        verdict = jnp.pad(verdict, (0, _SHOT_ROWS * width - analytic.PACKED_SHOT)).reshape(_SHOT_ROWS, width)
+        return jnp.concatenate([out, verdict], axis=0)
+
+    return jax.jit(hybrid_astar_step_and_shot)
 
 
 def _prefixes(k: StepConsts, node: NodeInput, succ, free, m: int):
@@ -235,16 +305,16 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
     sc = problem.scenario
     if guidance is not None:
         dmap = jnp.asarray(guidance.dmap, jnp.float32)
-        t = threshold_for(guidance.dmap, guidance.threshold, guidance.area)
-        tau, prob = device_f32(float(t)), device_f32(float(guidance.prob))
-        boost = device_f32(float(guidance.heuristic_boost))
-        best = device_f32(2.0 if guidance.keep_all else 1.0 if guidance.keep_best else 0.0)
+        tau = threshold_for(guidance.dmap, guidance.threshold, guidance.area)
+        prob, boost = guidance.prob, guidance.heuristic_boost
+        best = 2.0 if guidance.keep_all else 1.0 if guidance.keep_best else 0.0
     else:
         dmap = _no_map()
-        tau = prob = boost = best = device_f32(0.0)
-    return StepConsts(problem.prims, problem.grid, hmap, rs_table(), device_f32(*map(float, sc.goal)),
-                      _device_costs(config.costs), device_f32(float(config.search.heuristic_weight)),
-                      dmap, tau, prob, boost, best,
+        tau = prob = boost = best = 0.0
+    c = config.costs
+    scalars = (*map(float, sc.goal), *(float(getattr(c, f.name)) for f in dataclasses.fields(Costs)),
+               float(config.search.heuristic_weight), float(tau), float(prob), float(boost), float(best))
+    return StepConsts(problem.prims, problem.grid, hmap, rs_table(), dmap, device_f32(*scalars),
                       problem.footprint if tight else None)    # its shapes vary by map: only when used
 
 
@@ -255,15 +325,26 @@ def _no_map() -> jax.Array:
 
 @functools.lru_cache(maxsize=4)
 def _ones_map(shape_hw) -> jax.Array:
-    """A map that keeps every successor (made once per shape: ~40 us a transfer)."""
-    return jnp.ones(tuple(shape_hw), jnp.float32)
+    """A map that keeps every successor (made once per shape: ~40 us a transfer; from a host
+    array, since `jnp.ones` compiles two small programs the first time, ~40 ms)."""
+    return jnp.asarray(np.ones(tuple(shape_hw), np.float32))
 
 
-def _step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False):
+def _step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False,
+              fused: bool = False):
+    """The search's step; `fused` (one node per call only): the step that also carries the
+    node's analytic shot (`make_step`'s `shot`)."""
     s = config.search
     m = config.motion
+    spec = _shot_spec(problem, config) if fused and s.pop_batch == 1 else None
     return make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_rs, s.use_holonomic, guided,
-                     s.pop_batch, tight, m.short_substeps, m.short_when == "any_blocked")
+                     s.pop_batch, tight, m.short_substeps, m.short_when == "any_blocked", spec)
+
+
+def _shot_spec(problem: Problem, config: PlannerConfig) -> ShotSpec:
+    s = config.search
+    return ShotSpec(float(problem.vehicle.max_steer_rad), float(config.motion.substep_m), int(s.analytic_paths),
+                    float(s.analytic_max_m))
 
 
 @functools.lru_cache(maxsize=1)
@@ -278,9 +359,8 @@ def holonomic_map(problem: Problem, config: PlannerConfig) -> heuristics.HoloMap
 
 
 def _shot_for(problem: Problem, config: PlannerConfig, tight: bool = False):
-    s, v = config.search, problem.vehicle
-    fn = analytic.make_shot(v.min_turn_radius_m, v.max_steer_rad, config.motion.substep_m,
-                            s.analytic_paths, s.analytic_max_m, tight)
+    v = problem.vehicle
+    fn = analytic.make_shot(v.min_turn_radius_m, *_shot_spec(problem, config), tight)
     consts = analytic.ShotConsts(problem.prims, problem.grid, device_f32(*map(float, problem.scenario.goal)),
                                  _device_costs(config.costs), problem.footprint if tight else None)
     return lambda pose, prev_dir, prev_steer: analytic.shot_jax(
@@ -297,9 +377,14 @@ def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None, t
     n_act = int(problem.prims.steer.shape[0])
     node = _pack_node(NodeInput(problem.scenario.start, 0.0, 0.0, np.zeros(n_act, np.float32)))
     batch = config.search.pop_batch
-    np.asarray(step(_consts(problem, config, hmap, guidance, tight),
-                    node if batch == 1 else np.tile(node, (batch, 1))))
-    _shot_for(problem, config, tight)(problem.scenario.start, 0.0, 0.0)
+    consts = _consts(problem, config, hmap, guidance, tight)
+    np.asarray(step(consts, node if batch == 1 else np.tile(node, (batch, 1))))
+    if guidance is not None:
+        _ones_map(problem.scenario.shape_hw)     # the map an overlapped query's first shot uses
+    if batch == 1:      # (its shots ride in the step with the shot: the search calls no other)
+        np.asarray(_step_for(problem, config, guidance is not None, tight, fused=True)(consts, node))
+    else:
+        _shot_for(problem, config, tight)(problem.scenario.start, 0.0, 0.0)
     problem.warmed.add(key)
 
 
@@ -467,8 +552,12 @@ def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance |
     r.search_time_s += t_escape
     if not pending:
         r.time_s += t_escape
-    if r.success:
+    if r.success:                    # joining the pieces is part of the plan's time
+        t_join = time.perf_counter()
         _join_pieces(r, problem, config, found)
+        t_join = time.perf_counter() - t_join
+        r.search_time_s += t_join
+        r.time_s += t_join
     return _joined(first, r)
 
 
@@ -601,6 +690,13 @@ class _Nodes:
         return out[::-1]
 
 
+def _shot_of(rows: list, pose, n_act: int, problem: Problem, config: PlannerConfig) -> analytic.Shot | None:
+    """The shot in a step-with-shot's output rows (`make_step`'s `shot`; the lists of floats
+    the loop read), sampled again from `pose` in float64 (None if no word was free)."""
+    verdict = analytic.unpack_shot(list(itertools.chain(*rows[n_act:]))[:analytic.PACKED_SHOT])
+    return analytic.found_shot(verdict, pose, problem.vehicle.min_turn_radius_m, config.motion.substep_m)
+
+
 def _resume_stages(guidance: Guidance, tau: float) -> list[float]:
     """The tau of each resumed stage after the guided search at `tau` ran dry: the configured
     resume threshold if it lies strictly between 0 and `tau`, then 0 (unguided)."""
@@ -642,15 +738,25 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     t_heur = time.perf_counter() - t0
     wait = 0.0
     step = _step_for(problem, config, guidance is not None, tight)
+    # one node per call: a node whose shot is due gets it in its step's call (`make_step`'s `shot`)
+    fused = _step_for(problem, config, guidance is not None, tight, fused=True) if s.pop_batch == 1 else None
     consts = None if pending else _consts(problem, config, hmap, guidance, tight)
     # with guidance.wait_for_map False, expansions before the map is ready go unpruned
     early = pending and not guidance.wait_for_map
     unguided_early = 0
     # GuidanceConfig.unguided_expansions: the first `gate` expansions prune nothing (and, with
-    # the inference inline, ask for no map); `open_consts` is the step's input for them
+    # the inference inline, ask for no map); `ones_consts()` is the step's input for them
     gate = guidance.unguided_expansions if guidance is not None else 0
-    open_consts = None
-    shoot = _shot_for(problem, config, tight)
+    open_consts = []
+
+    def ones_consts() -> StepConsts:
+        """The guided step's input with a map that keeps every successor, unboosted (made once)."""
+        if not open_consts:
+            open_consts.append(_consts(problem, config, hmap, dataclasses.replace(
+                guidance, dmap=_ones_map(sc.shape_hw), area=0.0), tight))
+        return open_consts[0]
+
+    shoot = _shot_for(problem, config, tight) if fused is None else None
     n_act = int(problem.prims.steer.shape[0])
     actions = list(range(n_act)) if order is None else order.tolist()     # the order successors are pushed in
     draws = _Draws(np.random.default_rng(seed), n_act)
@@ -694,7 +800,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             # go on at the next stage's tau (0: prune nothing; same shapes, no recompile) and
             # push what pruning removed above it, where it is still the cheapest way into its cell
             tau_next = stages.pop(0)
-            consts = consts._replace(tau=device_f32(tau_next))
+            consts = consts.with_tau(tau_next)
             early, restored = False, max(restored, 0)
             entries = list(itertools.chain(held, _pruned_entries(deferred, dir_tab, steer_tab, unboost)))
             # below the stage's tau on the map the step prunes with (the step's own map_low)
@@ -731,6 +837,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 continue                               # superseded by a cheaper duplicate
             closed[cell] = 1
             batch.append(nid)
+        shot_due = False                               # the shot is tried in the step's call
         for nid in batch:                              # in f order: the first shot found wins
             expanded += 1
             expanded_xy.append(nodes.pose[nid][:2])
@@ -738,8 +845,20 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             if since_shot >= max(1, int(nodes.h_rs[nid] / s.analytic_every_m)):
                 since_shot = 0
                 attempts += 1
+                if fused is not None and consts is not None:
+                    shot_due = True                    # tried in the node's step call below
+                    break                              # (the batch's only node)
                 t_call = time.perf_counter()
-                shot = shoot(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid])
+                if fused is None:                      # batched pops: the shot alone
+                    shot = shoot(nodes.pose[nid], nodes.dir[nid], nodes.steer[nid])
+                else:
+                    # An overlapped map not awaited yet: the shot runs first, so that a query it
+                    # solves never waits for the map. Its call's expansion (with a map that
+                    # prunes nothing) is dropped; the node is expanded with the map below.
+                    row = _fill_node(np.empty(5 + n_act, np.float32), nodes.pose[nid], nodes.dir[nid],
+                                     nodes.steer[nid], no_draws)
+                    shot = _shot_of(np.asarray(fused(ones_consts(), row)).tolist(), nodes.pose[nid], n_act,
+                                    problem, config)
                 t_shots += time.perf_counter() - t_call
                 if shot is not None:
                     found = (nid, shot)
@@ -753,10 +872,7 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
         if expanded - len(batch) < gate or (early and not map_ready(guidance.dmap)):
             # within the unguided expansions, or not waiting for the network: prune nothing
             # (a map of ones keeps every successor, unboosted) until the map is there
-            if open_consts is None:
-                open_consts = _consts(problem, config, hmap, dataclasses.replace(
-                    guidance, dmap=_ones_map(sc.shape_hw), area=0.0), tight)
-            use = open_consts
+            use = ones_consts()
             unguided_early += len(batch)
         elif consts is None or early:                  # the map is needed (or here) now
             t_wait = time.perf_counter()
@@ -772,14 +888,25 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                        draws() if guidance is not None else no_draws)
         packed[len(batch):] = packed[0]
         t_call = time.perf_counter()
-        if k_pop == 1:
+        if shot_due:
+            outs = [np.asarray(fused(use, packed[0]))]
+        elif k_pop == 1:
             outs = [np.asarray(step(use, packed[0]))]
         else:
             outs = np.asarray(step(use, packed))[:len(batch)]
-        t_steps += time.perf_counter() - t_call
+        if shot_due:            # the call's time: the shot's and the node's expansion
+            t_shots += time.perf_counter() - t_call
+        else:
+            t_steps += time.perf_counter() - t_call
         for nid, out in zip(batch, outs):
             # the packed rows as Python floats, read by column (_COL): one conversion per node
             rows = out.tolist()
+            if shot_due:
+                shot = _shot_of(rows, nodes.pose[nid], n_act, problem, config)
+                if shot is not None:
+                    found = (nid, shot)
+                    break
+                del rows[n_act:]
             g = nodes.g[nid]
             for a in actions:
                 r = rows[a]
@@ -797,7 +924,19 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
                 pruned += n_pruned
                 if keep_pruned and n_pruned:
                     deferred.append((nid, g, rows))     # made into entries only on a fallback
+        if found is not None:
+            reason = "reached goal"
+            break
 
+    if found is not None:            # the dense path is part of the plan, and of its time
+        nid, shot = found
+        chain = nodes.chain(nid)
+        path = analytic.reconstruct(problem, np.asarray([nodes.pose[i] for i in chain]),
+                                    np.asarray([nodes.dir[i] for i in chain[1:]]),
+                                    np.asarray([nodes.steer[i] for i in chain[1:]]), shot,
+                                    np.asarray([nodes.length[i] for i in chain[1:]]), config.motion.substep_m)
+        if len(path) < 2:                              # start == goal: a trivial, valid path
+            path = np.concatenate([path, path])
     t_total = time.perf_counter() - t0
     if restored >= 0:
         steps = "; ".join(f"unguided from its tree ({n} pruned successors restored)" if t == 0 else
@@ -818,14 +957,6 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
     if found is None:
         return PlanResult(success=False, reason=reason, path=np.zeros((0, 4)), path_length_m=0.0,
                           gear_switches=0, cost=math.inf, **common)
-    nid, shot = found
-    chain = nodes.chain(nid)
-    path = analytic.reconstruct(problem, np.asarray([nodes.pose[i] for i in chain]),
-                                np.asarray([nodes.dir[i] for i in chain[1:]]),
-                                np.asarray([nodes.steer[i] for i in chain[1:]]), shot,
-                                np.asarray([nodes.length[i] for i in chain[1:]]), config.motion.substep_m)
-    if len(path) < 2:                                  # start == goal: a trivial, valid path
-        path = np.concatenate([path, path])
     return PlanResult(success=True, reason=reason, path=path,
                       path_length_m=sum(nodes.length[i] for i in chain[1:]) + shot.length_m,
                       gear_switches=gear_switches(path), cost=nodes.g[nid] + shot.cost, **common)

@@ -3,6 +3,7 @@ import dataclasses
 import math
 import os
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -168,10 +169,11 @@ def test_per_node_step_compiles_once_across_plans(fixed_problems, config, caplog
         for n in (1, 2, 3, 4):
             r = search.plan(fixed_problems[n], config)
             assert r.expanded_nodes > 1
-    compiled = [rec.getMessage() for rec in caplog.records if "hybrid_astar_step" in rec.getMessage()
+    compiled = [rec.getMessage().split()[1] for rec in caplog.records if "hybrid_astar_step" in rec.getMessage()
                 and "Compiling" in rec.getMessage()]
-    # four scenarios, over a hundred calls, one map shape: exactly one compilation of the hot step
-    assert len(compiled) == 1, compiled
+    # four scenarios, over a hundred calls, one map shape: exactly one compilation of the hot
+    # step and one of the step that also tries the node's shot
+    assert sorted(compiled) == ["jit(hybrid_astar_step)", "jit(hybrid_astar_step_and_shot)"], compiled
 
 
 def test_start_equal_to_goal_is_a_trivial_valid_plan(config):
@@ -353,3 +355,31 @@ def test_plan_reports_the_time_of_its_step_and_shot_calls(fixed_problems, config
     assert split["inference_us"] == 0 and split["rest_us"] > 0
     assert split["shots_per_expansion"] == pytest.approx(r.analytic_attempts / r.expanded_nodes)
     assert evaluate.time_split([]) == {}
+
+
+@pytest.mark.parametrize("tight", [False, True])
+def test_fused_step_carries_the_shot_and_the_same_expansion(fixed_problems, config, tight):
+    """The one-node step that also tries the analytic shot (called by the search for a node
+    whose shot is due) returns the plain step's expansion bit for bit and the jitted shot's
+    verdict."""
+    pr = fixed_problems[2]
+    hmap = search.holonomic_map(pr, config)
+    k = search._consts(pr, config, hmap, None, tight)
+    plain = search._step_for(pr, config, False, tight)
+    fused = search._step_for(pr, config, False, tight, fused=True)
+    shoot = analytic.make_shot(pr.vehicle.min_turn_radius_m, *search._shot_spec(pr, config), tight)
+    sk = analytic.ShotConsts(pr.prims, pr.grid, k.goal, k.costs, k.footprint)
+    path = search.plan(pr, config).path
+    rows = [(path[0, :3], 0.0, 0.0)] + [(path[i, :3], path[i, 3], 0.2) for i in range(5, len(path), 25)]
+    n_act = int(pr.prims.steer.shape[0])
+    found = 0
+    for pose, d, steer in rows:
+        node = search._pack_node(search.NodeInput(np.asarray(pose, np.float32), d, steer, np.zeros(n_act, np.float32)))
+        want = np.asarray(plain(k, node))
+        verdict = np.asarray(shoot(sk, node[:3], node[3], node[4]))
+        out = np.asarray(fused(k, node))
+        chex.assert_shape(out, (n_act + search._SHOT_ROWS, want.shape[1]))
+        np.testing.assert_array_equal(out[:n_act], want)
+        np.testing.assert_array_equal(out[n_act:].ravel()[:analytic.PACKED_SHOT], verdict)
+        found += bool(verdict[0] > 0.5)
+    assert 0 < found < len(rows)            # both verdicts were compared
