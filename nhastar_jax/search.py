@@ -112,43 +112,44 @@ class StepConsts(NamedTuple):
 
     @property
     def goal(self) -> jax.Array:       # (3,)
-        return self.scalars[0:3]
+        return self.scalars[_AT["goal_x"]:_AT["goal_theta"] + 1]
 
     @property
     def costs(self) -> Costs:
-        return Costs(*(self.scalars[3 + i] for i in range(4)))
+        return Costs(*(self.scalars[_AT[f.name]] for f in dataclasses.fields(Costs)))
 
     @property
     def weight(self) -> jax.Array:     # () heuristic weight
-        return self.scalars[7]
+        return self.scalars[_AT["weight"]]
 
     @property
     def tau(self) -> jax.Array:        # () Algorithm 2's threshold on the map
-        return self.scalars[8]
+        return self.scalars[_AT["tau"]]
 
     @property
     def prob(self) -> jax.Array:       # () Algorithm 2's pruning probability
-        return self.scalars[9]
+        return self.scalars[_AT["prob"]]
 
     @property
     def boost(self) -> jax.Array:      # () GuidanceConfig.heuristic_boost (0: Algorithm 2 as written)
-        return self.scalars[10]
+        return self.scalars[_AT["boost"]]
 
     @property
     def keep_best(self) -> jax.Array:  # () 1: GuidanceConfig.keep_best, 2: keep_all (0: as written)
-        return self.scalars[11]
+        return self.scalars[_AT["keep_best"]]
 
     def with_tau(self, tau: float) -> "StepConsts":
         """The same constants at another threshold (host side: one small transfer)."""
         v = np.asarray(self.scalars).copy()
-        v[8] = tau
+        v[_AT["tau"]] = tau
         return self._replace(scalars=device_f32(*map(float, v)))
 
 
 #: StepConsts.scalars: goal (3), the four Costs weights (their field order), heuristic weight,
-#: tau, prob, boost, keep_best
+#: tau, prob, boost, keep_best; `_AT` gives each one's index
 _SCALARS = ("goal_x", "goal_y", "goal_theta", *(f.name for f in dataclasses.fields(Costs)),
             "weight", "tau", "prob", "boost", "keep_best")
+_AT = {name: i for i, name in enumerate(_SCALARS)}
 
 
 _WIDTHS = {"pose": 3, "cost": 1, "f_h": 1, "h_rs": 1, "cell": 1, "keep": 1, "pruned": 1, "length": 1}
@@ -167,7 +168,7 @@ def _fill_node(out: np.ndarray, pose, prev_dir, prev_steer, uniform) -> np.ndarr
     this way, without a NodeInput per node)."""
     out[:3] = pose
     out[3], out[4] = prev_dir, prev_steer
-    out[5:5 + len(uniform)] = uniform
+    out[5:] = uniform
     return out
 
 
@@ -311,10 +312,12 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
     else:
         dmap = _no_map()
         tau = prob = boost = best = 0.0
-    c = config.costs
-    scalars = (*map(float, sc.goal), *(float(getattr(c, f.name)) for f in dataclasses.fields(Costs)),
-               float(config.search.heuristic_weight), float(tau), float(prob), float(boost), float(best))
-    return StepConsts(problem.prims, problem.grid, hmap, rs_table(), dmap, device_f32(*scalars),
+    values = {**dict(zip(("goal_x", "goal_y", "goal_theta"), sc.goal)),
+              **{f.name: getattr(config.costs, f.name) for f in dataclasses.fields(Costs)},
+              "weight": config.search.heuristic_weight, "tau": tau, "prob": prob, "boost": boost,
+              "keep_best": best}
+    scalars = device_f32(*(float(values[name]) for name in _SCALARS))
+    return StepConsts(problem.prims, problem.grid, hmap, rs_table(), dmap, scalars,
                       problem.footprint if tight else None)    # its shapes vary by map: only when used
 
 
