@@ -306,6 +306,10 @@ class GuidanceConfig:
     heuristic_boost: a successor below tau that pruning keeps (the 1 - p that survive) gets its
       heuristic term w * h multiplied by 1 + this: kept, but searched later (0: Algorithm 2 as
       written). It makes the heuristic inadmissible off the map; the cost ratio measures it.
+    ridge_boost: a successor at or above tau gets its heuristic term multiplied by
+      1 + this * (1 - v), v its map value: among the successors Algorithm 2 keeps, the search
+      prefers those on the map's ridge, where the map is surest (0: all of them alike, as
+      written). Inadmissible like the boost; the cost ratio measures it.
     inference: where a query's inference runs. "inline" (the default): on the search's own
       thread, when the first expansion that prunes needs the map (after the heuristic map and
       the start's analytic shot; a query that shot solves never runs it); `wait_for_map` does
@@ -354,6 +358,7 @@ class GuidanceConfig:
     refine_guided: bool = False
     resume_fallback: bool = False
     heuristic_boost: float = 0.0
+    ridge_boost: float = 0.0
     inference: str = "inline"
     area: float = 0.0
     resume_threshold: float = 0.0
@@ -366,8 +371,9 @@ class GuidanceConfig:
                if not 0 <= getattr(self, k) <= 1]
         if not 0 <= self.area < 1:
             out.append(("area", "must lie in [0, 1)"))
-        if not self.heuristic_boost >= 0:
-            out.append(("heuristic_boost", "must be >= 0"))
+        for k in ("heuristic_boost", "ridge_boost"):
+            if not getattr(self, k) >= 0:
+                out.append((k, "must be >= 0"))
         if self.num_samples < 1:
             out.append(("num_samples", "must be at least 1"))
         if not (isinstance(self.unguided_expansions, int) and self.unguided_expansions >= 0):

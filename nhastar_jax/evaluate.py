@@ -510,14 +510,15 @@ THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True,
                    temperatures=(1.0,), guidance_base=None, boosts=None, probs=None, areas=(),
-                   resume_thresholds=None, plan_problems=None, unguided=None) -> dict:
+                   resume_thresholds=None, plan_problems=None, unguided=None, ridges=None) -> dict:
     """Map quality, inference latency and a planner sweep over (K, temperature, tau, the
     heuristic boost: `boosts`, default the base config's alone, and the pruning probability:
     `probs`, default `prob` alone, the paper's 0.8) on the validation split. `areas` adds
     settings whose tau each map sets itself (GuidanceConfig.area) beside the fixed thresholds;
     their rows have tau None and no map-quality columns. `resume_thresholds` sweeps
     GuidanceConfig.resume_threshold (default the base config's alone), `unguided`
-    GuidanceConfig.unguided_expansions (likewise). `plan_problems`, if given,
+    GuidanceConfig.unguided_expansions (likewise), `ridges` GuidanceConfig.ridge_boost
+    (likewise). `plan_problems`, if given,
     are planned instead of the first `n_plan` validation scenarios of `data` (for example the
     `validation_stream` lots, which keep the hard ones the dataset resampled).
 
@@ -553,24 +554,26 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     probs = tuple(probs) if probs else (prob,)
     resumes = tuple(resume_thresholds) if resume_thresholds else (base.resume_threshold,)
     gates = tuple(unguided) if unguided else (base.unguided_expansions,)
+    ridges = tuple(ridges) if ridges else (base.ridge_boost,)
     sweep = []
     levels = [(t, 0.0) for t in thresholds] + [(None, float(a)) for a in areas]
     with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(resumes) * len(gates)
-              * len(problems), desc="tau sweep", disable=not progress) as bar:
-        for (k, temp), boost, pp, rt, ug, (t, area) in ((st, b, pp, rt, ug, lv) for st in settings for b in boosts
-                                                        for pp in probs for rt in resumes for ug in gates
-                                                        for lv in levels):
+              * len(ridges) * len(problems), desc="tau sweep", disable=not progress) as bar:
+        for (k, temp), boost, rb, pp, rt, ug, (t, area) in ((st, b, rb, pp, rt, ug, lv) for st in settings
+                                                            for b in boosts for rb in ridges for pp in probs
+                                                            for rt in resumes for ug in gates for lv in levels):
             guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=pp, num_samples=k,
                                                      temperature=temp, heuristic_boost=boost, area=area,
-                                                     resume_threshold=rt, unguided_expansions=ug))
+                                                     resume_threshold=rt, unguided_expansions=ug,
+                                                     ridge_boost=rb))
             rows = []
             for pr in problems:
                 b = run(pr, cfg)
                 rows.append({"hybrid": b, "neural": neural_run(pr, cfg, guide, 0, threshold=t)})
                 bar.update(1)
             pair = paired(rows, "neural")
-            sweep.append({"K": k, "temperature": temp, "tau": t, "area": area, "boost": boost, "prob": pp,
-                          "resume_threshold": rt, "unguided_expansions": ug,
+            sweep.append({"K": k, "temperature": temp, "tau": t, "area": area, "boost": boost, "ridge": rb,
+                          "prob": pp, "resume_threshold": rt, "unguided_expansions": ug,
                           "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
                           "baseline_success_rate": float(np.mean([r["hybrid"]["success"] for r in rows])),
                           "median_open_list_ratio": pair["median_open_list_ratio"],
@@ -583,6 +586,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     chosen = dataclasses.replace(base, threshold=base.threshold if best["tau"] is None else best["tau"],
                                  area=best["area"], prob=best["prob"], num_samples=best["K"],
                                  temperature=best["temperature"], heuristic_boost=best["boost"],
+                                 ridge_boost=best["ridge"],
                                  resume_threshold=best["resume_threshold"],
                                  unguided_expansions=best["unguided_expansions"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,

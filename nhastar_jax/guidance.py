@@ -50,6 +50,9 @@ class Guidance:
     # GuidanceConfig.heuristic_boost: a below-threshold successor that survives pruning gets
     # its heuristic term multiplied by 1 + this
     heuristic_boost: float = 0.0
+    # GuidanceConfig.ridge_boost: a successor at or above the threshold gets its heuristic
+    # term multiplied by 1 + this * (1 - its map value)
+    ridge_boost: float = 0.0
     # GuidanceConfig.area: tau from the map's own quantile (0: `threshold`)
     area: float = 0.0
     # GuidanceConfig.resume_threshold: a resumed search first goes on at this tau (0: unguided)
@@ -68,7 +71,7 @@ def search_knobs(cfg: GuidanceConfig) -> dict:
     """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
-                heuristic_boost=cfg.heuristic_boost, area=cfg.area, resume_threshold=cfg.resume_threshold,
+                heuristic_boost=cfg.heuristic_boost, ridge_boost=cfg.ridge_boost, area=cfg.area, resume_threshold=cfg.resume_threshold,
                 unguided_expansions=cfg.unguided_expansions, keep_best=cfg.keep_best,
                 keep_all=cfg.keep_all)
 

@@ -105,6 +105,7 @@ def results_block(models: dict, t1s: dict | None) -> str:
         md.append(f"* `{name}`: {m['about']}; {tau}, p = {g.prob}, K = {g.num_samples}, "
                   f"z temperature {g.temperature}"
                   + (f", heuristic boost {g.heuristic_boost:g}" if g.heuristic_boost else "")
+                  + (f", ridge boost {g.ridge_boost:g}" if g.ridge_boost else "")
                   + " (chosen on the validation split)"
                   + ("; an exhausted guided search resumes unguided in its own tree" if g.resume_fallback else "")
                   + ".")

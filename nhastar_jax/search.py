@@ -107,7 +107,7 @@ class StepConsts(NamedTuple):
     hmap: heuristics.HoloMap
     rs_table: heuristics.RSTable
     dmap: jax.Array        # (H, W) distribution map (ones when unguided)
-    scalars: jax.Array     # (12,) float32, `_SCALARS`' layout
+    scalars: jax.Array     # (13,) float32, `_SCALARS`' layout
     footprint: exact.Footprint | None   # the exact test of tight mode (None otherwise)
 
     @property
@@ -135,20 +135,27 @@ class StepConsts(NamedTuple):
         return self.scalars[_AT["boost"]]
 
     @property
+    def ridge(self) -> jax.Array:      # () GuidanceConfig.ridge_boost (0: Algorithm 2 as written)
+        return self.scalars[_AT["ridge"]]
+
+    @property
     def keep_best(self) -> jax.Array:  # () 1: GuidanceConfig.keep_best, 2: keep_all (0: as written)
         return self.scalars[_AT["keep_best"]]
 
     def with_tau(self, tau: float) -> "StepConsts":
-        """The same constants at another threshold (host side: one small transfer)."""
+        """The same constants at another threshold (host side: one small transfer); at 0
+        (unguided) the ridge boost goes too, so an unguided stage ignores the map."""
         v = np.asarray(self.scalars).copy()
         v[_AT["tau"]] = tau
+        if tau <= 0:
+            v[_AT["ridge"]] = 0.0
         return self._replace(scalars=device_f32(*map(float, v)))
 
 
 #: StepConsts.scalars: goal (3), the four Costs weights (their field order), heuristic weight,
-#: tau, prob, boost, keep_best; `_AT` gives each one's index
+#: tau, prob, boost, keep_best, ridge; `_AT` gives each one's index
 _SCALARS = ("goal_x", "goal_y", "goal_theta", *(f.name for f in dataclasses.fields(Costs)),
-            "weight", "tau", "prob", "boost", "keep_best")
+            "weight", "tau", "prob", "boost", "keep_best", "ridge")
 _AT = {name: i for i, name in enumerate(_SCALARS)}
 
 
@@ -256,7 +263,8 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_rs: bool, use_holo: b
             pruned = keep & prune_low(low, k.prob, node.uniform)
             keep, pruned = keep_best(keep & ~pruned, pruned, values, k.keep_best > 0.5, k.keep_best > 1.5)
             # the low successors pruning kept are searched later
-            f_h = f_h * jnp.where(low, 1.0 + k.boost, 1.0)
+            # (and with ridge_boost, the kept high ones off the map's ridge a little later)
+            f_h = f_h * jnp.where(low, 1.0 + k.boost, 1.0 + k.ridge * (1.0 - values))
         cell = cells.cell_of(p, k.grid.origin_xy, jnp, k.prims.direction)
         return Expansion(p, succ.cost, f_h, h_rs, cell, keep, pruned, length)
 
@@ -307,15 +315,15 @@ def _consts(problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | 
     if guidance is not None:
         dmap = jnp.asarray(guidance.dmap, jnp.float32)
         tau = threshold_for(guidance.dmap, guidance.threshold, guidance.area)
-        prob, boost = guidance.prob, guidance.heuristic_boost
+        prob, boost, ridge = guidance.prob, guidance.heuristic_boost, guidance.ridge_boost
         best = 2.0 if guidance.keep_all else 1.0 if guidance.keep_best else 0.0
     else:
         dmap = _no_map()
-        tau = prob = boost = best = 0.0
+        tau = prob = boost = best = ridge = 0.0
     values = {**dict(zip(("goal_x", "goal_y", "goal_theta"), sc.goal)),
               **{f.name: getattr(config.costs, f.name) for f in dataclasses.fields(Costs)},
               "weight": config.search.heuristic_weight, "tau": tau, "prob": prob, "boost": boost,
-              "keep_best": best}
+              "keep_best": best, "ridge": ridge}
     scalars = device_f32(*(float(values[name]) for name in _SCALARS))
     return StepConsts(problem.prims, problem.grid, hmap, rs_table(), dmap, scalars,
                       problem.footprint if tight else None)    # its shapes vary by map: only when used

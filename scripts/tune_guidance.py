@@ -44,6 +44,9 @@ def main(argv=None):
                    help="tau values swept (default: %(default)s)")
     p.add_argument("--boosts", type=float, nargs="+",
                    help="guidance.heuristic_boost values swept (default: the base config's alone)")
+    p.add_argument("--ridges", type=float, nargs="+",
+                   help="guidance.ridge_boost values swept: how much later a kept successor above tau "
+                        "is searched the lower its map value (default: the base config's alone)")
     p.add_argument("--probs", type=float, nargs="+",
                    help="Algorithm 2's pruning probability p swept (default: the paper's 0.8 alone)")
     p.add_argument("--areas", type=float, nargs="+",
@@ -76,6 +79,8 @@ def main(argv=None):
         cli.fail("--thresholds must lie in [0, 1]")
     if a.boosts and any(not b >= 0 for b in a.boosts):
         cli.fail("--boosts must be >= 0")
+    if a.ridges and any(not b >= 0 for b in a.ridges):
+        cli.fail("--ridges must be >= 0")
     if a.probs and any(not 0 <= q <= 1 for q in a.probs):
         cli.fail("--probs must lie in [0, 1]")
     if a.areas and any(not 0 < q < 1 for q in a.areas):
@@ -95,6 +100,7 @@ def main(argv=None):
                                   n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base,
                                   boosts=a.boosts, probs=a.probs, areas=a.areas or (),
                                   resume_thresholds=a.resume_thresholds, unguided=a.unguided_expansions,
+                                  ridges=a.ridges,
                                   plan_problems=[problem.prepare(sc, exp.planner) for _, sc in
                                                  evaluate.validation_stream(a.plan_scenarios, exp)]
                                   if a.stream else None)
@@ -119,7 +125,7 @@ def main(argv=None):
         meta = checkpoint.read_meta(a.checkpoint)
         checkpoint.write_meta(a.checkpoint, {**meta, "guidance": schema.to_dict(chosen)})
     print(f"\nchosen: {f'area={chosen.area} (tau per map)' if chosen.area else f'tau={chosen.threshold}'}, p={chosen.prob}, K={chosen.num_samples}, "
-          f"temperature={chosen.temperature}, heuristic boost={chosen.heuristic_boost}, "
+          f"temperature={chosen.temperature}, heuristic boost={chosen.heuristic_boost}, ridge boost={chosen.ridge_boost}, "
           f"resume threshold={chosen.resume_threshold}, unguided expansions={chosen.unguided_expansions}"
           + ("" if a.dry_run else f" -> stored in {a.checkpoint}/meta.json") + f"; wrote {a.results}")
     maps = {(k, i): m for (k, temp, i), m in out["maps"].items() if temp == chosen.temperature}

@@ -66,6 +66,38 @@ def test_the_heuristic_boost_defers_only_the_low_successors_pruning_kept(fixed_p
         config_lib.from_dict({"guidance": {"heuristic_boost": -1.0}}, "x.json")
 
 
+def test_the_ridge_boost_defers_the_kept_high_successors_by_their_distance_below_one(fixed_problems, config):
+    """GuidanceConfig.ridge_boost r: a successor at or above tau gets w h (1 + r (1 - v)), v its
+    map value; the low ones keep the heuristic boost alone, and an unguided stage (tau 0)
+    ignores the map."""
+    pr = fixed_problems[1]
+    hmap = search.holonomic_map(pr, config)
+    step = search._step_for(pr, config, guided=True)
+    node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.full(18, 0.5, np.float32))
+    ramp = _half_map()
+    ramp[:, 125:] = np.random.default_rng(0).uniform(0.5, 1.0, ramp[:, 125:].shape)   # above tau, varied
+    plain = guidance.Guidance(dmap=ramp, threshold=0.5, prob=0.4, heuristic_boost=2.0)
+    ridged = dataclasses.replace(plain, ridge_boost=3.0)
+    run = lambda k: search._unpack_expansion(np.asarray(step(k, search._pack_node(node))))   # noqa: E731
+    e0, e3 = (run(search._consts(pr, config, hmap, g)) for g in (plain, ridged))
+    v = np.asarray(search.map_values(jnp.asarray(ramp), pr.grid.origin_xy, pr.grid.resolution_m,
+                                     jnp.asarray(e0.pose[:, :2], jnp.float32)))
+    low = v < 0.5
+    high = e0.keep & ~low
+    assert (e0.keep & low).any() and high.any() and np.ptp(v[high]) > 0.2   # values vary above tau
+    np.testing.assert_array_equal(e3.keep, e0.keep)
+    np.testing.assert_allclose(e3.f_h, np.where(low, 1.0, 1.0 + 3.0 * (1.0 - v)) * e0.f_h, rtol=1e-6)
+    unguided = run(search._consts(pr, config, hmap, dataclasses.replace(plain, threshold=0.0)))
+    resumed = run(search._consts(pr, config, hmap, ridged).with_tau(0.0))
+    np.testing.assert_array_equal(resumed.keep, unguided.keep)
+    np.testing.assert_allclose(resumed.f_h, unguided.f_h, rtol=1e-6)
+    assert not np.allclose(e3.f_h[high], unguided.f_h[high])
+    fp = search.plan(pr, config, guidance=ridged)
+    assert fp.success and checker.check_path(pr.scenario, fp.path).ok
+    with pytest.raises(config_lib.ConfigError, match="x.json: guidance: field 'ridge_boost' must be >= 0"):
+        config_lib.from_dict({"guidance": {"ridge_boost": -1.0}}, "x.json")
+
+
 def test_keep_best_keeps_the_highest_rated_successor_only_where_pruning_would_take_them_all(fixed_problems, config):
     """GuidanceConfig.keep_best: with every successor below tau and p = 1, Algorithm 2 prunes
     all of a node's successors; keep_best keeps the one of highest map value (and only it),
