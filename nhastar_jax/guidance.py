@@ -71,7 +71,8 @@ def search_knobs(cfg: GuidanceConfig) -> dict:
     """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
-                heuristic_boost=cfg.heuristic_boost, ridge_boost=cfg.ridge_boost, area=cfg.area, resume_threshold=cfg.resume_threshold,
+                heuristic_boost=cfg.heuristic_boost, ridge_boost=cfg.ridge_boost, area=cfg.area,
+                resume_threshold=cfg.resume_threshold,
                 unguided_expansions=cfg.unguided_expansions, keep_best=cfg.keep_best,
                 keep_all=cfg.keep_all)
 
