@@ -27,6 +27,20 @@ from nhastar_jax.config import ModelConfig
 BATCH_AXIS = "batch"
 
 
+def lecun_normal(key, shape, dtype=jnp.float32) -> jax.Array:
+    """Flax's default kernel initializer (`nnx.initializers.lecun_normal()`), bit for bit, with
+    its draw made flat and then reshaped. The values are the same (JAX's partitionable threefry
+    numbers the draws by their flat index), but XLA:CPU compiles a draw over a 4-D kernel shape
+    in ~1.5-3 s and a flat one in ~0.4 s, and a model has a dozen kernel shapes: building a
+    model went from ~17 s to a few (tests/test_cvae.py checks the parity)."""
+    shape = tuple(int(d) for d in shape)
+    fan_in = math.prod(shape[:-1])          # receptive field x input features (in_axis -2, out_axis -1)
+    variance = jnp.array(1.0 / fan_in, dtype=dtype)
+    stddev = jnp.sqrt(variance) / jnp.array(.87962566103423978, dtype)
+    draw = jax.random.truncated_normal(key, -2, 2, (math.prod(shape),), dtype)
+    return (draw * stddev).reshape(shape)
+
+
 def encode_condition_image(condition) -> jax.Array:
     """uint8 (H, W) image with values 0..3 -> float32 (H, W, 1) in [0, 1]."""
     return (jnp.asarray(condition, jnp.float32) / 3.0)[..., None]
@@ -48,7 +62,8 @@ class ConvStack(nnx.Module):
         self.stride = cfg.input_stride
         chans = (in_ch,) + tuple(cfg.channels)
         k = (cfg.kernel, cfg.kernel)
-        self.convs = nnx.List([nnx.Conv(a, b, k, strides=(2, 2), padding="SAME", rngs=rngs)
+        self.convs = nnx.List([nnx.Conv(a, b, k, strides=(2, 2), padding="SAME", kernel_init=lecun_normal,
+                                        rngs=rngs)
                                for a, b in zip(chans[:-1], chans[1:])])
         self.norms = nnx.List([nnx.BatchNorm(b, momentum=cfg.bn_momentum, axis_name=BATCH_AXIS, rngs=rngs) for b in chans[1:]])
 
@@ -72,7 +87,7 @@ class Decoder(nnx.Module):
         self.cfg = cfg
         bh, bw = cfg.bottleneck_hw
         top = cfg.channels[-1]
-        self.fc = nnx.Linear(cfg.code_dim + cfg.latent_dim, bh * bw * top, rngs=rngs)
+        self.fc = nnx.Linear(cfg.code_dim + cfg.latent_dim, bh * bw * top, kernel_init=lecun_normal, rngs=rngs)
         # Mirror of the encoder (32, 16, 1); output_stride 2 drops the last upsampling, and
         # input_stride 2 adds one back.
         n_up = len(cfg.channels) - int(math.log2(cfg.output_stride)) + int(math.log2(cfg.input_stride))
@@ -82,7 +97,8 @@ class Decoder(nnx.Module):
             # each layer also reads the condition encoder's features at its input's resolution
             ins = tuple(a + b for a, b in zip(ins, reversed(cfg.channels)))
         k = (cfg.kernel, cfg.kernel)
-        self.deconvs = nnx.List([nnx.ConvTranspose(a, b, k, strides=(2, 2), padding="SAME", rngs=rngs)
+        self.deconvs = nnx.List([nnx.ConvTranspose(a, b, k, strides=(2, 2), padding="SAME", kernel_init=lecun_normal,
+                                                    rngs=rngs)
                                  for a, b in zip(ins, outs)])
         self.norms = nnx.List([nnx.BatchNorm(b, momentum=cfg.bn_momentum, axis_name=BATCH_AXIS, rngs=rngs) for b in outs[:-1]])
 
@@ -162,14 +178,14 @@ class CVAE(nnx.Module):
         self.cfg = cfg
         feat = math.prod(cfg.bottleneck_hw) * cfg.channels[-1]
         self.cond_enc = ConvStack(1, cfg, rngs)
-        self.cond_fc = nnx.Linear(feat, cfg.code_dim, rngs=rngs)
+        self.cond_fc = nnx.Linear(feat, cfg.code_dim, kernel_init=lecun_normal, rngs=rngs)
         self.rec_enc = ConvStack(2, cfg, rngs)
-        self.mu_fc = nnx.Linear(feat, cfg.latent_dim, rngs=rngs)
-        self.logvar_fc = nnx.Linear(feat, cfg.latent_dim, rngs=rngs)
+        self.mu_fc = nnx.Linear(feat, cfg.latent_dim, kernel_init=lecun_normal, rngs=rngs)
+        self.logvar_fc = nnx.Linear(feat, cfg.latent_dim, kernel_init=lecun_normal, rngs=rngs)
         self.decoder = Decoder(cfg, rngs)
         if cfg.prior == "learned":
-            self.prior_fc = nnx.Linear(cfg.code_dim, cfg.prior_hidden, rngs=rngs)
-            self.prior_mu_fc = nnx.Linear(cfg.prior_hidden, cfg.latent_dim, rngs=rngs)
+            self.prior_fc = nnx.Linear(cfg.code_dim, cfg.prior_hidden, kernel_init=lecun_normal, rngs=rngs)
+            self.prior_mu_fc = nnx.Linear(cfg.prior_hidden, cfg.latent_dim, kernel_init=lecun_normal, rngs=rngs)
 
     def prior(self, code):
         """code (code_dim,) -> mu, logvar (latent_dim,) of p(z | c): N(0, I), or the learned

@@ -22,6 +22,26 @@ def small_exp(**train):
     return Experiment(model=SMALL, train=TrainConfig(**{"batch_size": 8, "target": "union", **train}))
 
 
+def test_kernel_initializer_is_flax_s_default_bit_for_bit(monkeypatch):
+    """`cvae.lecun_normal` draws flat (it compiles faster) but gives Flax's default initializer's
+    values exactly (its draw is the only difference, and the layers take their keys the same
+    way whatever the initializer), so a model trained from scratch starts where it always did;
+    every kernel of a model is made by it."""
+    flax_default = nnx.initializers.lecun_normal()
+    for shape in [(64, 32), (4, 4, 2, 8), (3, 3, 5, 7)]:           # Linear, Conv / ConvTranspose, odd
+        key = jax.random.key(sum(shape))
+        np.testing.assert_array_equal(cvae.lecun_normal(key, shape), flax_default(key, shape))
+    made = []
+    ours = cvae.lecun_normal
+    monkeypatch.setattr(cvae, "lecun_normal", lambda key, shape, dtype: made.append(tuple(shape)) or
+                        ours(key, shape, dtype))
+    cfg = ModelConfig(height=16, width=16, channels=(8, 8, 8), prior="learned", prior_hidden=8)
+    params = nnx.to_pure_dict(nnx.state(cvae.make_model(cfg, seed=3), nnx.Param))
+    kernels = [tuple(a.shape) for path, a in jax.tree_util.tree_flatten_with_path(params)[0]
+               if "kernel" in jax.tree_util.keystr(path)]
+    assert len(kernels) == 15 and sorted(made) == sorted(kernels)
+
+
 def test_full_size_shapes_single_and_batch():
     model = random_module(FULL, seed=0)
     model.eval()

@@ -46,9 +46,11 @@ def script(name, *args, capsys):
 
 
 @pytest.mark.parametrize("name", SCRIPTS)
-def test_help(name):
-    p = run(os.path.join("scripts", name), "--help")
-    assert "usage" in p.stdout.lower() and len(p.stdout) > 100
+def test_help(name, capsys):
+    # in this process (as `python scripts/NAME` runs it: runpy as __main__): a subprocess per
+    # script spent ~5 s each importing JAX; plan.py's tests below run it as a subprocess
+    code, out, err = script(name, "--help", capsys=capsys)
+    assert code == 0 and "usage" in out.lower() and len(out) > 100, err
 
 
 def test_plan_json_contract_and_plot(tmp_path):
