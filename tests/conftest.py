@@ -27,3 +27,16 @@ def config():
 @pytest.fixture(scope="session")
 def fixed_problems(config):
     return {n: search.prepare(world.load_fixed_scenario(n), config) for n in (1, 2, 3, 4)}
+
+
+#: test files by their measured share of the suite's time, heaviest first (most of it is XLA
+#: compiling); with `-n 2 --dist loadfile` a file runs on one worker, so starting the longest
+#: files first keeps one worker from starting a long file just as the other runs out of work
+HEAVIEST_FIRST = ("test_search.py", "test_cvae.py", "test_guidance.py", "test_scripts.py",
+                  "test_inference.py", "test_levels.py", "test_dataset.py", "test_motion.py",
+                  "test_escape.py", "test_sharding.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(HEAVIEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))    # stable: order within a file kept
