@@ -8,6 +8,18 @@ them; it changes no result, only the time.
 import os
 import tempfile
 
+# Under pytest-xdist, each worker runs on a core of its own, set before JAX starts (XLA sizes
+# its thread pool from the affinity then). Unpinned, both workers' XLA pools spread every tiny
+# per-node call over both cores while the other worker keeps them busy (nhastar_jax.runtime:
+# the hand-offs cost more than the work). The machine's cores are kept in NHASTAR_TEST_CORES
+# for the tests that need all of them in a subprocess (tests/test_runtime.py).
+if hasattr(os, "sched_setaffinity"):
+    os.environ.setdefault("NHASTAR_TEST_CORES", ",".join(map(str, sorted(os.sched_getaffinity(0)))))
+    _cores = [int(c) for c in os.environ["NHASTAR_TEST_CORES"].split(",")]
+    _worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if _worker.startswith("gw") and len(_cores) >= int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+        os.sched_setaffinity(0, {_cores[int(_worker[2:]) % len(_cores)]})
+
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="nhastar-jax-cache-"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")

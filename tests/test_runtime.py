@@ -10,13 +10,16 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-pytestmark = pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
-                                reason="needs CPU affinity and two cores")
+# the machine's cores (tests/conftest.py keeps them: an xdist worker runs on one of them)
+CORES = ([int(c) for c in os.environ.get("NHASTAR_TEST_CORES", "").split(",") if c]
+         or (sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []))
+pytestmark = pytest.mark.skipif(len(CORES) < 2, reason="needs CPU affinity and two cores")
 
 
 def _run(code: str, **env) -> dict:
+    # each process starts on all the machine's cores, as a user's would
     p = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300,
-                       env={**os.environ, **env})
+                       env={**os.environ, **env}, preexec_fn=lambda: os.sched_setaffinity(0, CORES))
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -35,7 +38,7 @@ print(json.dumps({"msg": msg, "main": sorted(os.sched_getaffinity(0)), "worker":
 
 
 def test_the_search_keeps_one_core_and_the_inference_worker_gets_the_others():
-    allowed = sorted(os.sched_getaffinity(0))
+    allowed = CORES
     d = _run(PIN_THEN_PLAN)
     assert d["msg"] == f"search on core {allowed[0]}, inference on {allowed[1:]}"
     assert d["main"] == [allowed[0]] and d["spare"] == allowed[1:]
@@ -44,7 +47,7 @@ def test_the_search_keeps_one_core_and_the_inference_worker_gets_the_others():
 
 
 def test_pinning_is_refused_once_jax_started_and_can_be_turned_off():
-    allowed = sorted(os.sched_getaffinity(0))
+    allowed = CORES
     late = _run("import json, os, jax.numpy as jnp; jnp.zeros(1).block_until_ready()\n"
                 "from nhastar_jax import runtime\n"
                 "print(json.dumps({'msg': runtime.pin_search(), 'cores': sorted(os.sched_getaffinity(0)),"
@@ -57,7 +60,7 @@ def test_pinning_is_refused_once_jax_started_and_can_be_turned_off():
 
 
 def test_a_pool_worker_plans_on_the_core_of_its_index():
-    allowed = sorted(os.sched_getaffinity(0))
+    allowed = CORES
     d = _run("import json, os\nfrom nhastar_jax import runtime\nruntime.pin_worker(%d)\n"
              "print(json.dumps(sorted(os.sched_getaffinity(0))))" % (len(allowed) + 1))
     assert d == [allowed[(len(allowed) + 1) % len(allowed)]]

@@ -198,10 +198,11 @@ def test_levels_from_the_command_line(tmp_path, capsys):
     code, _, err = script("plan.py", "--random", 4, "--level", "normal", "--config", "configs/default.json",
                           capsys=capsys)
     assert code == 2 and "not both" in err and "Traceback" not in err
-    code, out, _ = script("evaluate.py", "--level", "complex", "--conventional-only", "--num", 2,
+    # (the level plan.py used: its compiled steps serve again; test_levels.py plans the others)
+    code, out, _ = script("evaluate.py", "--level", "normal", "--conventional-only", "--num", 2,
                           "--json", tmp_path / "st.json", capsys=capsys)
     st = json.loads((tmp_path / "st.json").read_text())
-    assert code == 0 and st["level"] == "complex" and st["aggregate"]["n"] == 2 and "| complex |" in out
+    assert code == 0 and st["level"] == "normal" and st["aggregate"]["n"] == 2 and "| normal |" in out
     code, out, _ = script("render_levels.py", "--out", tmp_path / "l.png", "--samples", 1,
                           "--levels", "normal", "extreme", capsys=capsys)
     assert code == 0 and (tmp_path / "l.png").stat().st_size > 10_000
