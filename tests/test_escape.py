@@ -110,6 +110,7 @@ def test_the_config_refuses_bad_escape_values():
     assert config_lib.from_dict({"escape": {"enabled": False}}).planner.escape.enabled is False
 
 
+@pytest.mark.slow
 def test_an_exhausted_extreme_search_escapes_its_goal_and_solves_the_lot():
     # held-out extreme lot 6: a parallel slot whose in-slot manoeuvre the 1 m / 0.5 m cells
     # cannot express; the search exhausts its open list (refinement included)

@@ -479,6 +479,7 @@ def test_the_complex_level_model_is_picked_for_its_level_and_refuses_the_others(
 
 
 @pytest.mark.skipif(not os.path.isdir(LEVEL_MODEL), reason="no shipped extreme-level checkpoint")
+@pytest.mark.slow
 def test_the_extreme_level_model_guides_its_level_and_refuses_the_paper_lot(tmp_path):
     from nhastar_jax import evaluate, problem
     exp = config_lib.load(config_lib.level_config("extreme"))

@@ -140,6 +140,7 @@ def test_bad_input_gives_one_line_and_exit_2(tmp_path, capsys):
     assert not list(tmp_path.rglob("*.tmp*")) and not (tmp_path / "noext").exists()
 
 
+@pytest.mark.slow
 def test_odd_but_valid_input_plans(tmp_path, capsys):
     # a heading of 1e17 deg is a valid angle (280 deg): wrapped in float64 it plans like 280
     same = _scenario_file(tmp_path, "a.json", start={"x": 6.0, "y": 6.5, "heading_deg": 1e17})
@@ -185,6 +186,7 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
         assert code == 2 and "must be >=" in err and "Traceback" not in err, (name, args, err)
 
 
+@pytest.mark.slow
 def test_levels_from_the_command_line(tmp_path, capsys):
     """--level reaches the generator from plan.py, render_levels.py and evaluate.py; a level
     with --config is refused in one line."""

@@ -53,6 +53,7 @@ def test_bad_queries_raise_clear_errors(field, pose, needle, config):
     assert needle in str(e.value)
 
 
+@pytest.mark.slow
 def test_enclosed_goal_ends_with_open_list_exhausted(config):
     sc = world.load_fixed_scenario(1)
     gx, gy = sc.goal[:2]
@@ -216,6 +217,7 @@ def test_start_in_the_covers_band_plans_with_the_exact_test(config):
         search.plan(search.prepare(touching, config), config)
 
 
+@pytest.mark.slow
 def test_short_arcs_where_every_full_arc_collides(config):
     # held-out lot 105 starts at the right map edge, heading 119 deg: every 2.5 m primitive
     # leaves the map or hits a car
@@ -316,6 +318,7 @@ def test_cells_split_by_gear_only_when_asked():
     assert pr.cells.gears == 1 and search.refined(pr, cfg.planner).cells.gears == 2
 
 
+@pytest.mark.slow
 def test_refined_cells_split_by_gear_find_the_reverse_into_a_parallel_slot():
     # held-out extreme sample 29: the car must drive past the slot and come back in reverse
     # through cells its forward run closed; with one cell per (x, y, heading) the refined search
