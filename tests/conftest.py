@@ -12,13 +12,14 @@ import tempfile
 # its thread pool from the affinity then). Unpinned, both workers' XLA pools spread every tiny
 # per-node call over both cores while the other worker keeps them busy (nhastar_jax.runtime:
 # the hand-offs cost more than the work). The machine's cores are kept in NHASTAR_TEST_CORES
-# for the tests that need all of them in a subprocess (tests/test_runtime.py).
+# (MACHINE_CORES) for the tests that need all of them in a subprocess (tests/test_runtime.py).
+MACHINE_CORES: list[int] = []
 if hasattr(os, "sched_setaffinity"):
     os.environ.setdefault("NHASTAR_TEST_CORES", ",".join(map(str, sorted(os.sched_getaffinity(0)))))
-    _cores = [int(c) for c in os.environ["NHASTAR_TEST_CORES"].split(",")]
+    MACHINE_CORES = [int(c) for c in os.environ["NHASTAR_TEST_CORES"].split(",")]
     _worker = os.environ.get("PYTEST_XDIST_WORKER", "")
-    if _worker.startswith("gw") and len(_cores) >= int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
-        os.sched_setaffinity(0, {_cores[int(_worker[2:]) % len(_cores)]})
+    if _worker.startswith("gw") and len(MACHINE_CORES) >= int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+        os.sched_setaffinity(0, {MACHINE_CORES[int(_worker[2:]) % len(MACHINE_CORES)]})
 
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="nhastar-jax-cache-"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")

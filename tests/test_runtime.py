@@ -8,11 +8,10 @@ import sys
 
 import pytest
 
+from conftest import MACHINE_CORES as CORES   # the machine's cores: an xdist worker runs on one of them
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# the machine's cores (tests/conftest.py keeps them: an xdist worker runs on one of them)
-CORES = ([int(c) for c in os.environ.get("NHASTAR_TEST_CORES", "").split(",") if c]
-         or (sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []))
 pytestmark = pytest.mark.skipif(len(CORES) < 2, reason="needs CPU affinity and two cores")
 
 
