@@ -1,0 +1,192 @@
+"""Shortcuts: a pass after the search that replaces stretches of a found path by cheaper
+collision-free Reeds-Shepp words.
+
+Hybrid A* returns a path of its closed cells' representatives, not the cheapest path through
+them: weighted, on a lattice of fixed arcs, it keeps detours (a gear switch more than needed, an
+arc too many). The pass tries Reeds-Shepp words between poses of the path itself, all pairs in
+one jitted call (`analytic.shot_body`, batched over target poses: the planner's own collision
+model and costs), then walks the path from its start and splices in, from each pose, the
+farthest word that lowers the whole path's cost. Every splice is priced again with the search's
+step-cost formula over the new path, so the pass never makes a path dearer, and it keeps the
+path's start and goal. It is the same for every planner: a caller that compares planners
+shortcuts all of them, and counts its time.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nhastar_jax import analytic, reeds_shepp
+from nhastar_jax.motion import segment_cost
+
+#: pairs per jitted call (padded: one compile per map shape)
+BATCH = 128
+
+
+def path_steering(path: np.ndarray, wheelbase_m: float, steers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of a sampled path (N, 4): its length [m] and its steering angle [rad], read from
+    the heading change and snapped to the nearest of `steers` (the planner's arcs and the
+    Reeds-Shepp words' 0 and full lock). (N - 1,) each."""
+    d = np.diff(path[:, :2], axis=0)
+    ds = np.hypot(d[:, 0], d[:, 1])
+    dth = np.mod(np.diff(path[:, 2]) + np.pi, 2.0 * np.pi) - np.pi
+    kappa = np.where(ds > 1e-9, dth / np.maximum(ds, 1e-9), 0.0) * path[1:, 3]
+    raw = np.arctan(wheelbase_m * kappa)
+    snap = steers[np.argmin(np.abs(raw[:, None] - steers[None, :]), axis=1)]
+    return ds, snap
+
+
+def _step_costs(path, costs, wheelbase_m, max_steer_rad, steers) -> np.ndarray:
+    ds, st = path_steering(path, wheelbase_m, steers)
+    dirs = path[1:, 3]
+    pd, ps = np.r_[0.0, dirs[:-1]], np.r_[0.0, st[:-1]]
+    return segment_cost(costs, ds, dirs, st, pd, ps, max_steer_rad, xp=np)
+
+
+def path_cost(path: np.ndarray, costs, wheelbase_m: float, max_steer_rad: float, steers: np.ndarray) -> float:
+    """The search's cost of a sampled path (N, 4: x, y, heading, direction), step by step."""
+    return float(np.sum(_step_costs(path, costs, wheelbase_m, max_steer_rad, steers)))
+
+
+@functools.lru_cache(maxsize=16)
+def _pair_shots(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_words: int,
+                max_length_m: float):
+    """Jitted: (ShotConsts with goals (B, 3), poses (B, 3), prev_dir (B,), prev_steer (B,)) ->
+    (B, PACKED_SHOT): the analytic shot of each pose to its own goal, checked with the disc
+    cover alone (batched, the tight shot's exact test would run for every word: `lax.cond`
+    under `vmap` takes both branches)."""
+    body = analytic.shot_body(turn_radius_m, max_steer_rad, substep_m, n_words, max_length_m, False)
+    axes = analytic.ShotConsts(None, None, 0, None, None)
+    return jax.jit(jax.vmap(body, in_axes=(axes, 0, 0, 0)))
+
+
+def _steer_set(problem) -> np.ndarray:
+    m = float(problem.vehicle.max_steer_rad)
+    return np.unique(np.r_[np.asarray(problem.prims.steer, np.float64), 0.0, m, -m])
+
+
+def _shots_for(problem, config):
+    veh, s = problem.vehicle, config.search
+    fn = _pair_shots(float(veh.min_turn_radius_m), float(veh.max_steer_rad), float(config.motion.substep_m),
+                     int(s.analytic_paths), float(s.analytic_max_m))
+    consts = analytic.ShotConsts(problem.prims, problem.grid, None,
+                                 jax.tree_util.tree_map(jnp.float32, config.costs), None)
+    return fn, consts
+
+
+def warmup(problem, config) -> None:
+    """Compile the pass's jitted call for this map (as the search compiles before its clock)."""
+    fn, consts = _shots_for(problem, config)
+    z = jnp.zeros((BATCH, 3), jnp.float32)
+    jax.block_until_ready(fn(consts._replace(goal=z), z, z[:, 0], z[:, 0]))
+
+
+def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[np.ndarray, dict]:
+    """Shortcut a found path (N, 4) of `problem`, planned with `config`.
+
+    Poses every `spacing_m` of path length (and the goal) are the splice points. Returns the
+    new path (never dearer than `path`; `path` itself when nothing helps) and a dict of what
+    the pass did: cost before and after, splices, pairs tried, seconds.
+    """
+    t0 = time.perf_counter()
+    veh, sub = problem.vehicle, float(config.motion.substep_m)
+    rho, max_steer = float(veh.min_turn_radius_m), float(veh.max_steer_rad)
+    steers = _steer_set(problem)
+    s = config.search
+    path = np.asarray(path, np.float64)
+
+    def price(p):
+        return path_cost(p, config.costs, float(veh.wheelbase_m), max_steer, steers)
+
+    before = price(path)
+    # splice points: every spacing_m of arc length, and the goal
+    arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))]
+    marks = np.unique(np.r_[np.searchsorted(arc, np.arange(0.0, arc[-1], spacing_m)), len(path) - 1])
+    pose = path[marks, :3]
+    ii, jj = np.triu_indices(len(marks), k=2)
+    # A word costs at least its length: only a pair whose shortest Reeds-Shepp length is below
+    # the cost of the stretch it would replace (and within the shot's reach) can help.
+    step_cost = _step_costs(path, config.costs, float(veh.wheelbase_m), max_steer, steers)
+    acc = np.r_[0.0, np.cumsum(step_cost)][marks]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rs = reeds_shepp.length_m(pose[ii], pose[jj], rho)
+    keep = (rs < acc[jj] - acc[ii] - 1e-6) & (rs <= float(s.analytic_max_m))
+    ii, jj = ii[keep], jj[keep]
+    info = {"cost_before": before, "pairs": int(len(ii)), "splices": 0}
+    if len(ii) == 0:
+        info.update(cost_after=before, seconds=time.perf_counter() - t0)
+        return path, info
+    # what arrives at each splice point (for the word's switch and steering-change costs)
+    _, st = path_steering(path, float(veh.wheelbase_m), steers)
+    arr_dir = np.r_[0.0, path[1:, 3]][marks]
+    arr_steer = np.r_[0.0, st][marks]
+    fn, consts = _shots_for(problem, config)
+    t_shots = time.perf_counter()
+    found = np.zeros((len(marks), len(marks)), bool)
+    words = {}
+    step = BATCH
+    for lo in range(0, len(ii), step):
+        a, b = ii[lo:lo + step], jj[lo:lo + step]
+        n = len(a)
+        pad = lambda v: np.concatenate([v, np.repeat(v[-1:], step - n, 0)])      # noqa: E731
+        out = np.asarray(fn(consts._replace(goal=jnp.asarray(pad(pose[b]), jnp.float32)),
+                            jnp.asarray(pad(pose[a]), jnp.float32),
+                            jnp.asarray(pad(arr_dir[a]), jnp.float32),
+                            jnp.asarray(pad(arr_steer[a]), jnp.float32)))[:n]
+        for k in np.flatnonzero(out[:, 0] > 0.5):
+            found[a[k], b[k]] = True
+            words[(int(a[k]), int(b[k]))] = analytic.unpack_shot(out[k])
+    info["shots_s"] = time.perf_counter() - t_shots
+    # walk from the start: from each splice point, the farthest word that lowers the cost
+    # (estimated first from the word's own price and the stretches around it, then priced
+    # exactly over the whole new path)
+    total = float(np.sum(step_cost))
+    best, cur = before, path
+    offset = 0                      # index shift of the marks after earlier splices
+    i = 0
+    while i < len(marks) - 1:
+        taken = False
+        for j in np.flatnonzero(found[i])[::-1]:
+            w = words[(i, int(j))]
+            if (best - total) + acc[i] + w.cost + (total - acc[j]) >= best - 1e-6:
+                continue
+            start = cur[marks[i] + offset]
+            poses, dirs, _ = reeds_shepp.sample_path(start[:3], np.asarray(w.segments, np.float64), w.kinds, rho, sub)
+            piece = np.c_[poses, dirs]
+            tail = path[marks[j]:].copy()
+            tail[0, :3] = piece[-1, :3]
+            tail[0, 3] = piece[-1, 3]
+            cand = np.concatenate([cur[:marks[i] + offset + 1], piece[:-1], tail])
+            c = price(cand)
+            if c < best - 1e-6:
+                offset = (marks[i] + offset + 1 + len(piece) - 1) - marks[j]
+                best, cur, i, taken = c, cand, int(j), True
+                info["splices"] += 1
+                break
+        if not taken:
+            i += 1
+    info.update(cost_after=best, seconds=time.perf_counter() - t0)
+    return cur, info
+
+
+def apply(problem, config, result, spacing_m: float = 1.0):
+    """`result` (a PlanResult) with its path shortcut (`shorten`), its cost, length and gear
+    switches those of the new path, and the pass's seconds added to its time."""
+    import dataclasses
+
+    from nhastar_jax.search import gear_switches
+    if not result.success:
+        return result
+    path, info = shorten(problem, config, result.path, spacing_m)
+    length = float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T)))
+    return dataclasses.replace(result, path=path, cost=float(info["cost_after"]), path_length_m=length,
+                               gear_switches=gear_switches(path), time_s=result.time_s + info["seconds"])
+
+
+__all__ = ["apply", "path_cost", "path_steering", "shorten"]
+_ = math

@@ -1,0 +1,41 @@
+import chex
+import numpy as np
+
+from nhastar_jax import checker, config, problem, pythonrobotics, search, shortcut, world
+
+
+def _detour(y=5.0):
+    # 4 m forward, 2 m back, 6 m forward along one line: 8 m forward is the cheapest way there
+    x = np.concatenate([np.arange(0.0, 4.001, 0.1), np.arange(3.9, 1.999, -0.1), np.arange(2.1, 8.001, 0.1)])
+    return pythonrobotics.with_directions(np.column_stack([4.0 + x, np.full_like(x, y), np.zeros_like(x)]))
+
+
+def test_a_needless_gear_switch_is_cut_and_the_price_is_the_search_s():
+    exp = config.load("configs/default.json")
+    cfg = exp.planner
+    path = _detour()
+    sc = world.Scenario(width_m=20.0, height_m=10.0, obstacles=(), start=path[0, :3], goal=path[-1, :3])
+    pr = problem.prepare(sc, cfg)
+    assert checker.check_path(sc, path).ok and search.gear_switches(path) == 2
+
+    new, info = shortcut.shorten(pr, cfg, path)
+    chex.assert_shape(new, (None, 4))
+    assert checker.check_path(sc, new).ok
+    np.testing.assert_allclose(new[0, :3], path[0, :3], atol=1e-6)
+    np.testing.assert_allclose(new[-1, :3], path[-1, :3], atol=1e-2)
+    assert search.gear_switches(new) == 0 and info["splices"] >= 1
+    assert info["cost_after"] < info["cost_before"] - 2 * cfg.costs.switch_m + 1e-6
+    steers = shortcut._steer_set(pr)
+    v = pr.vehicle
+    assert np.isclose(info["cost_after"], shortcut.path_cost(new, cfg.costs, v.wheelbase_m, v.max_steer_rad, steers))
+    # 8 m straight ahead, nothing more
+    assert abs(info["cost_after"] - 8.0) < 0.05
+
+    # the price of a planned path is the cost the search reports for it, and the pass never
+    # makes a path dearer
+    r = search.plan(pr, cfg)
+    assert r.success
+    assert np.isclose(shortcut.path_cost(r.path, cfg.costs, v.wheelbase_m, v.max_steer_rad, steers), r.cost,
+                      rtol=1e-3)
+    s = shortcut.apply(pr, cfg, r)
+    assert s.cost <= r.cost + 1e-9 and checker.check_path(sc, s.path).ok and s.time_s >= r.time_s
