@@ -4,8 +4,8 @@ collision-free Reeds-Shepp words.
 Hybrid A* returns a path of its closed cells' representatives, not the cheapest path through
 them: weighted, on a lattice of fixed arcs, it keeps detours (a gear switch more than needed, an
 arc too many). The pass tries Reeds-Shepp words between poses of the path itself, all pairs in
-one jitted call (`analytic.shot_body`, batched over target poses: the planner's own collision
-model and costs), then walks the path from its start and splices in, from each pose, the
+batched jitted calls (`analytic.shot_body` over target poses: the planner's disc cover and
+costs), then walks the path from its start and splices in, from each pose, the
 farthest word that lowers the whole path's cost. Every splice is priced again with the search's
 step-cost formula over the new path, so the pass never makes a path dearer, and it keeps the
 path's start and goal. It is the same for every planner: a caller that compares planners
@@ -13,8 +13,8 @@ shortcuts all of them, and counts its time.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
-import math
 import time
 
 import jax
@@ -23,6 +23,7 @@ import numpy as np
 
 from nhastar_jax import analytic, reeds_shepp
 from nhastar_jax.motion import segment_cost
+from nhastar_jax.search import PlanResult, gear_switches
 
 #: pairs per jitted call (padded: one compile per map shape)
 BATCH = 128
@@ -174,12 +175,9 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[
     return cur, info
 
 
-def apply(problem, config, result, spacing_m: float = 1.0):
-    """`result` (a PlanResult) with its path shortcut (`shorten`), its cost, length and gear
-    switches those of the new path, and the pass's seconds added to its time."""
-    import dataclasses
-
-    from nhastar_jax.search import gear_switches
+def apply(problem, config, result: PlanResult, spacing_m: float = 1.0) -> PlanResult:
+    """`result` with its path shortcut (`shorten`), its cost, length and gear switches those
+    of the new path, and the pass's seconds added to its time."""
     if not result.success:
         return result
     path, info = shorten(problem, config, result.path, spacing_m)
@@ -188,5 +186,4 @@ def apply(problem, config, result, spacing_m: float = 1.0):
                                gear_switches=gear_switches(path), time_s=result.time_s + info["seconds"])
 
 
-__all__ = ["apply", "path_cost", "path_steering", "shorten"]
-_ = math
+__all__ = ["apply", "path_cost", "path_steering", "shorten", "warmup"]
