@@ -25,8 +25,12 @@ from nhastar_jax import analytic, reeds_shepp
 from nhastar_jax.motion import segment_cost
 from nhastar_jax.search import PlanResult, gear_switches
 
-#: pairs per jitted call (padded: one compile per map shape)
-BATCH = 128
+#: pairs per jitted call: the smallest of these that holds them, else chunks of the largest
+#: (padded: one compile per size and map shape)
+BATCHES = (16, 64)
+
+#: longest word tried [m]: a shot's cost grows with the samples of its longest word
+REACH_M = 8.0
 
 
 def path_steering(path: np.ndarray, wheelbase_m: float, steers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,7 +78,7 @@ def _steer_set(problem) -> np.ndarray:
 def _shots_for(problem, config):
     veh, s = problem.vehicle, config.search
     fn = _pair_shots(float(veh.min_turn_radius_m), float(veh.max_steer_rad), float(config.motion.substep_m),
-                     int(s.analytic_paths), float(s.analytic_max_m))
+                     int(s.analytic_paths), REACH_M)
     consts = analytic.ShotConsts(problem.prims, problem.grid, None,
                                  jax.tree_util.tree_map(jnp.float32, config.costs), None)
     return fn, consts
@@ -83,8 +87,9 @@ def _shots_for(problem, config):
 def warmup(problem, config) -> None:
     """Compile the pass's jitted call for this map (as the search compiles before its clock)."""
     fn, consts = _shots_for(problem, config)
-    z = jnp.zeros((BATCH, 3), jnp.float32)
-    jax.block_until_ready(fn(consts._replace(goal=z), z, z[:, 0], z[:, 0]))
+    for b in BATCHES:
+        z = jnp.zeros((b, 3), jnp.float32)
+        jax.block_until_ready(fn(consts._replace(goal=z), z, z[:, 0], z[:, 0]))
 
 
 def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[np.ndarray, dict]:
@@ -98,7 +103,6 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[
     veh, sub = problem.vehicle, float(config.motion.substep_m)
     rho, max_steer = float(veh.min_turn_radius_m), float(veh.max_steer_rad)
     steers = _steer_set(problem)
-    s = config.search
     path = np.asarray(path, np.float64)
 
     def price(p):
@@ -111,12 +115,12 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[
     pose = path[marks, :3]
     ii, jj = np.triu_indices(len(marks), k=2)
     # A word costs at least its length: only a pair whose shortest Reeds-Shepp length is below
-    # the cost of the stretch it would replace (and within the shot's reach) can help.
+    # the cost of the stretch it would replace can help; words longer than REACH_M are not tried.
     step_cost = _step_costs(path, config.costs, float(veh.wheelbase_m), max_steer, steers)
     acc = np.r_[0.0, np.cumsum(step_cost)][marks]
     with np.errstate(invalid="ignore", divide="ignore"):
         rs = reeds_shepp.length_m(pose[ii], pose[jj], rho)
-    keep = (rs < acc[jj] - acc[ii] - 1e-6) & (rs <= float(s.analytic_max_m))
+    keep = (rs < acc[jj] - acc[ii] - 1e-6) & (rs <= REACH_M)
     ii, jj = ii[keep], jj[keep]
     info = {"cost_before": before, "pairs": int(len(ii)), "splices": 0}
     if len(ii) == 0:
@@ -130,7 +134,7 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[
     t_shots = time.perf_counter()
     found = np.zeros((len(marks), len(marks)), bool)
     words = {}
-    step = BATCH
+    step = next((b for b in BATCHES if b >= len(ii)), BATCHES[-1])
     for lo in range(0, len(ii), step):
         a, b = ii[lo:lo + step], jj[lo:lo + step]
         n = len(a)
