@@ -148,9 +148,8 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[
             words[(int(a[k]), int(b[k]))] = analytic.unpack_shot(out[k])
     info["shots_s"] = time.perf_counter() - t_shots
     # walk from the start: from each splice point, the farthest word that lowers the cost
-    # (estimated first from the word's own price and the stretches around it, then priced
-    # exactly over the whole new path)
-    total = float(np.sum(step_cost))
+    # (first a word dearer than the stretch it replaces is passed over; then the whole new
+    # path is priced exactly)
     best, cur = before, path
     offset = 0                      # index shift of the marks after earlier splices
     i = 0
@@ -158,7 +157,7 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[
         taken = False
         for j in np.flatnonzero(found[i])[::-1]:
             w = words[(i, int(j))]
-            if (best - total) + acc[i] + w.cost + (total - acc[j]) >= best - 1e-6:
+            if w.cost >= acc[j] - acc[i] - 1e-6:
                 continue
             start = cur[marks[i] + offset]
             poses, dirs, _ = reeds_shepp.sample_path(start[:3], np.asarray(w.segments, np.float64), w.kinds, rho, sub)
