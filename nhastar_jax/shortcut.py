@@ -92,7 +92,7 @@ def warmup(problem, config) -> None:
         jax.block_until_ready(fn(consts._replace(goal=z), z, z[:, 0], z[:, 0]))
 
 
-def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[np.ndarray, dict]:
+def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[np.ndarray, dict]:
     """Shortcut a found path (N, 4) of `problem`, planned with `config`.
 
     Poses every `spacing_m` of path length (and the goal) are the splice points. Returns the
@@ -178,7 +178,7 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 1.0) -> tuple[
     return cur, info
 
 
-def apply(problem, config, result: PlanResult, spacing_m: float = 1.0) -> PlanResult:
+def apply(problem, config, result: PlanResult, spacing_m: float = 2.0) -> PlanResult:
     """`result` with its path shortcut (`shorten`), its cost, length and gear switches those
     of the new path, and the pass's seconds added to its time."""
     if not result.success:
