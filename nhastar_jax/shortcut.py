@@ -46,8 +46,8 @@ def path_steering(path: np.ndarray, wheelbase_m: float, steers: np.ndarray) -> t
     return ds, snap
 
 
-def _step_costs(path, costs, wheelbase_m, max_steer_rad, steers) -> np.ndarray:
-    ds, st = path_steering(path, wheelbase_m, steers)
+def _step_costs(path, costs, max_steer_rad, ds, st) -> np.ndarray:
+    """Each step's cost of a sampled path, from `path_steering`'s lengths and angles."""
     dirs = path[1:, 3]
     pd, ps = np.r_[0.0, dirs[:-1]], np.r_[0.0, st[:-1]]
     return segment_cost(costs, ds, dirs, st, pd, ps, max_steer_rad, xp=np)
@@ -55,7 +55,7 @@ def _step_costs(path, costs, wheelbase_m, max_steer_rad, steers) -> np.ndarray:
 
 def path_cost(path: np.ndarray, costs, wheelbase_m: float, max_steer_rad: float, steers: np.ndarray) -> float:
     """The search's cost of a sampled path (N, 4: x, y, heading, direction), step by step."""
-    return float(np.sum(_step_costs(path, costs, wheelbase_m, max_steer_rad, steers)))
+    return float(np.sum(_step_costs(path, costs, max_steer_rad, *path_steering(path, wheelbase_m, steers))))
 
 
 @functools.lru_cache(maxsize=16)
@@ -108,15 +108,16 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[
     def price(p):
         return path_cost(p, config.costs, float(veh.wheelbase_m), max_steer, steers)
 
-    before = price(path)
+    ds, st = path_steering(path, float(veh.wheelbase_m), steers)
+    step_cost = _step_costs(path, config.costs, max_steer, ds, st)
+    before = float(np.sum(step_cost))
     # splice points: every spacing_m of arc length, and the goal
-    arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))]
+    arc = np.r_[0.0, np.cumsum(ds)]
     marks = np.unique(np.r_[np.searchsorted(arc, np.arange(0.0, arc[-1], spacing_m)), len(path) - 1])
     pose = path[marks, :3]
     ii, jj = np.triu_indices(len(marks), k=2)
     # A word costs at least its length: only a pair whose shortest Reeds-Shepp length is below
     # the cost of the stretch it would replace can help; words longer than REACH_M are not tried.
-    step_cost = _step_costs(path, config.costs, float(veh.wheelbase_m), max_steer, steers)
     acc = np.r_[0.0, np.cumsum(step_cost)][marks]
     with np.errstate(invalid="ignore", divide="ignore"):
         rs = reeds_shepp.length_m(pose[ii], pose[jj], rho)
@@ -127,7 +128,6 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[
         info.update(cost_after=before, seconds=time.perf_counter() - t0)
         return path, info
     # what arrives at each splice point (for the word's switch and steering-change costs)
-    _, st = path_steering(path, float(veh.wheelbase_m), steers)
     arr_dir = np.r_[0.0, path[1:, 3]][marks]
     arr_steer = np.r_[0.0, st][marks]
     fn, consts = _shots_for(problem, config)
@@ -159,12 +159,10 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[
             w = words[(i, int(j))]
             if w.cost >= acc[j] - acc[i] - 1e-6:
                 continue
-            start = cur[marks[i] + offset]
-            poses, dirs, _ = reeds_shepp.sample_path(start[:3], np.asarray(w.segments, np.float64), w.kinds, rho, sub)
-            piece = np.c_[poses, dirs]
+            shot = analytic.found_shot(w, cur[marks[i] + offset, :3], rho, sub)
+            piece = np.c_[shot.poses, shot.directions]
             tail = path[marks[j]:].copy()
-            tail[0, :3] = piece[-1, :3]
-            tail[0, 3] = piece[-1, 3]
+            tail[0] = piece[-1]
             cand = np.concatenate([cur[:marks[i] + offset + 1], piece[:-1], tail])
             c = price(cand)
             if c < best - 1e-6:
