@@ -52,6 +52,12 @@ class SearchConfig:
         car that drove past a parallel slot forwards may come back through the same cells in
         reverse, the textbook parallel manoeuvre that one cell per (x, y, heading) closes off.
       max_expansions, time_limit_s: search budget.
+      shortcut_m: after a search succeeds, the shortcut pass (`nhastar_jax.shortcut`) splices
+        cheaper collision-free Reeds-Shepp words into its path, from splice points this far
+        apart along it [m]; its time counts in the plan's. Every planner gets it alike, guided
+        or not. 0 (the default): the search's own path. Expert datasets always record the
+        search's own paths (the lattice path a guided search must find), so it is not part
+        of a dataset's key.
     """
     xy_cell_m: float = 2.0
     yaw_cell_deg: float = 15.0
@@ -67,6 +73,7 @@ class SearchConfig:
     refine_gears: bool = False
     max_expansions: int = 20000
     time_limit_s: float = 20.0
+    shortcut_m: float = 0.0
 
     def problems(self):
         out = [(k, "must be positive") for k in ("xy_cell_m", "holo_cell_m", "analytic_every_m",
@@ -79,6 +86,8 @@ class SearchConfig:
             out.append(("analytic_paths", "must lie in 1..44 (the Reeds-Shepp words)"))
         if self.max_expansions < 1:
             out.append(("max_expansions", "must be at least 1"))
+        if not self.shortcut_m >= 0:
+            out.append(("shortcut_m", "must be >= 0 (0: no shortcut pass)"))
         if not 1 <= self.pop_batch <= 256:
             out.append(("pop_batch", "must lie in 1..256"))
         return out
@@ -435,6 +444,8 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
     if ds["random_heading_fraction"] == 0.0:     # added later: 0 is the data made before it
         del ds["random_heading_fraction"]
     planner = schema.to_dict(exp.planner)
+    # the generator plans its expert paths without the shortcut pass (dataset.expert_paths)
+    del planner["search"]["shortcut_m"]
     # The escape (escape.py) acts on two kinds of query the planner without it cannot solve.
     # Boxed-in ends: no scenario of the shipped datasets, nor any attempt resampled for them,
     # has one (README, "Boxed-in starts and goals"), so that part leaves every key as it was.

@@ -107,7 +107,9 @@ def jittered(cfg: PlannerConfig, rng: np.random.Generator, jitter: float) -> Pla
 def expert_paths(prob: problem.Problem, planner: PlannerConfig, rng: np.random.Generator,
                  trajectories: int, jitter: float) -> list[np.ndarray]:
     """Up to `trajectories` checked expert paths: the default search, then shuffled action
-    orders with jittered weights (the list stops at the first failure)."""
+    orders with jittered weights (the list stops at the first failure). The paths are the
+    search's own, without the shortcut pass: the lattice paths a guided search must find."""
+    planner = dataclasses.replace(planner, search=dataclasses.replace(planner.search, shortcut_m=0.0))
     n_act = 2 * planner.motion.n_steer
     paths = []
     for k in range(trajectories):

@@ -37,6 +37,7 @@ def run(pr: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = Non
             "time_s": r.time_s, "search_time_s": r.search_time_s,
             "heuristic_time_s": r.heuristic_time_s, "inference_time_s": r.inference_time_s,
             "step_time_s": r.step_time_s, "shot_time_s": r.shot_time_s,
+            "shortcut_time_s": r.shortcut_time_s,
             "expanded": r.expanded_nodes, "open_list": r.open_list_nodes,
             "analytic_attempts": r.analytic_attempts, "escape_expansions": r.escape_expansions,
             "expansions_per_s": r.expanded_nodes / r.search_time_s if r.search_time_s > 0 else None,
@@ -74,14 +75,15 @@ def _median(v):
 
 def time_split(rows: list[dict]) -> dict:
     """Where a group's plan time went, per expanded node [us]: the jitted step calls, the
-    analytic shots (and shots per expansion), the heuristic map, the inference, and the rest
+    analytic shots (and shots per expansion), the heuristic map, the inference, the shortcut
+    pass (SearchConfig.shortcut_m), and the rest
     (the Python search loop, path reconstruction, escapes). Sums over the rows, so long plans
     weigh more; rows from before these timers existed count their time as the rest."""
     n = sum(r["expanded"] for r in rows)
     if not n:
         return {}
     total = sum(r["time_s"] for r in rows)
-    part = {k: sum(r.get(f"{k}_time_s") or 0.0 for r in rows) for k in ("step", "shot", "heuristic", "inference")}
+    part = {k: sum(r.get(f"{k}_time_s") or 0.0 for r in rows) for k in ("step", "shot", "heuristic", "inference", "shortcut")}
     per = lambda v: 1e6 * v / n          # noqa: E731
     return {"expanded": n, "total_us": per(total), **{f"{k}_us": per(v) for k, v in part.items()},
             "shots_per_expansion": sum(r["analytic_attempts"] for r in rows) / n,
@@ -234,8 +236,10 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
         neur = neural_run(pr, cfg, guide, seed)
         row = {"i": i, "start_heading_deg": math.degrees(sc.start[2]),
                "hybrid": strip(conv), "neural": strip(neur)}
+        # (of the search's own path, before any shortcut pass: the lattice path the map is for)
+        cr = conv["result"]
         row["recall_of_hybrid_path"] = pose_recall(
-            conv["result"].path, neur["dmap"],
+            cr.path if cr.search_path is None else cr.search_path, neur["dmap"],
             threshold_for(neur["dmap"], tau, guide.cfg.area)) \
             if conv["success"] and neur["dmap"] is not None else math.nan
         if "oracle" in which:

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import analytic, escape, exact, heuristics
+from nhastar_jax import analytic, escape, exact, heuristics, shortcut
 from nhastar_jax.config import PlannerConfig, SearchConfig
 from nhastar_jax.guidance import (Guidance, keep_best, map_low, map_ready, map_values, prune_low, ready_map,
                                   threshold_for)
@@ -74,6 +74,11 @@ class PlanResult:
     step_time_s: float = 0.0
     shot_time_s: float = 0.0
     expanded_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    # the shortcut pass (SearchConfig.shortcut_m): its seconds (part of time_s), and the
+    # search's own path and cost before it (None without the pass)
+    shortcut_time_s: float = 0.0
+    search_path: np.ndarray | None = None
+    search_cost: float | None = None
 
 
 # ----------------------------------------------------------------------------- the jitted step
@@ -396,6 +401,8 @@ def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None, t
         np.asarray(_step_for(problem, config, guidance is not None, tight, fused=True)(consts, node))
     else:
         _shot_for(problem, config, tight)(problem.scenario.start, 0.0, 0.0)
+    if config.search.shortcut_m > 0:
+        shortcut.warmup(problem, config)
     problem.warmed.add(key)
 
 
@@ -445,9 +452,21 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(),
     left first by `escape.escape`, and the plan joins that manoeuvre (driven backwards in time
     for the goal) to a search between the poses with room (`config.escape`).
 
+    With `config.search.shortcut_m` set, a found path is then shortcut (`shortcut.apply`,
+    its time counted in the plan's).
+
     Raises:
       PlanningError: start or goal off the map, non-finite or in collision.
     """
+    result = _plan(problem, config, guidance, seed, fallback, action_order)
+    if config.search.shortcut_m > 0 and result.success:
+        result = shortcut.apply(problem, config, result, config.search.shortcut_m)
+    return result
+
+
+def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, seed: int, fallback: bool,
+          action_order: np.ndarray | None) -> PlanResult:
+    """`plan` without the shortcut pass."""
     tight = not validate_query(problem)       # start or goal only clear by the exact test
     if any(boxed_ends(problem, config)):
         return _plan_escaping(problem, config, guidance, seed, fallback, action_order)
@@ -553,7 +572,7 @@ def _plan_escaping(problem: Problem, config: PlannerConfig, guidance: Guidance |
     inner_cfg = dataclasses.replace(config, search=dataclasses.replace(s, time_limit_s=left,
                                                                        max_expansions=max(1, budget)),
                                     escape=dataclasses.replace(config.escape, enabled=False))
-    r = plan(inner, inner_cfg, guidance, seed, fallback, action_order)
+    r = _plan(inner, inner_cfg, guidance, seed, fallback, action_order)
     notes = [f"{end} {'boxed in' if first is None else 'without room'}: left by {len(e.length)} moves "
              f"({e.expansions} escape expansions)" for end, e in found.items()]
     r.reason = f"{r.reason}; " + "; ".join(notes)

@@ -21,9 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import analytic, reeds_shepp
+from nhastar_jax import analytic
 from nhastar_jax.motion import segment_cost
-from nhastar_jax.search import PlanResult, gear_switches
 
 #: pairs per jitted call: the smallest of these that holds them, else chunks of the largest
 #: (padded: one compile per size and map shape)
@@ -76,12 +75,16 @@ def _steer_set(problem) -> np.ndarray:
 
 
 def _shots_for(problem, config):
-    veh, s = problem.vehicle, config.search
-    fn = _pair_shots(float(veh.min_turn_radius_m), float(veh.max_steer_rad), float(config.motion.substep_m),
-                     int(s.analytic_paths), REACH_M)
-    consts = analytic.ShotConsts(problem.prims, problem.grid, None,
-                                 jax.tree_util.tree_map(jnp.float32, config.costs), None)
-    return fn, consts
+    """The jitted pair shots and their constants for this map (kept on the problem)."""
+    key = ("shortcut", config.costs, config.motion, config.search.analytic_paths)
+    if key not in problem.checked:
+        veh = problem.vehicle
+        fn = _pair_shots(float(veh.min_turn_radius_m), float(veh.max_steer_rad),
+                         float(config.motion.substep_m), int(config.search.analytic_paths), REACH_M)
+        consts = analytic.ShotConsts(problem.prims, problem.grid, None,
+                                     jax.tree_util.tree_map(jnp.float32, config.costs), None)
+        problem.checked[key] = fn, consts
+    return problem.checked[key]
 
 
 def warmup(problem, config) -> None:
@@ -116,12 +119,13 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[
     marks = np.unique(np.r_[np.searchsorted(arc, np.arange(0.0, arc[-1], spacing_m)), len(path) - 1])
     pose = path[marks, :3]
     ii, jj = np.triu_indices(len(marks), k=2)
-    # A word costs at least its length: only a pair whose shortest Reeds-Shepp length is below
-    # the cost of the stretch it would replace can help; words longer than REACH_M are not tried.
+    # A word costs at least its length, and is at least as long as the straight line: only a
+    # pair that far apart by less than the cost of the stretch it would replace can help, and
+    # none farther apart than REACH_M (the longest word tried; the shot drops longer ones).
+    # (The Reeds-Shepp length itself, in NumPy, cost more than the pairs it ruled out.)
     acc = np.r_[0.0, np.cumsum(step_cost)][marks]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rs = reeds_shepp.length_m(pose[ii], pose[jj], rho)
-    keep = (rs < acc[jj] - acc[ii] - 1e-6) & (rs <= REACH_M)
+    gap = np.hypot(pose[jj, 0] - pose[ii, 0], pose[jj, 1] - pose[ii, 1])
+    keep = (gap < acc[jj] - acc[ii] - 1e-6) & (gap <= REACH_M)
     ii, jj = ii[keep], jj[keep]
     info = {"cost_before": before, "pairs": int(len(ii)), "splices": 0}
     if len(ii) == 0:
@@ -138,11 +142,11 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[
     for lo in range(0, len(ii), step):
         a, b = ii[lo:lo + step], jj[lo:lo + step]
         n = len(a)
-        pad = lambda v: np.concatenate([v, np.repeat(v[-1:], step - n, 0)])      # noqa: E731
-        out = np.asarray(fn(consts._replace(goal=jnp.asarray(pad(pose[b]), jnp.float32)),
-                            jnp.asarray(pad(pose[a]), jnp.float32),
-                            jnp.asarray(pad(arr_dir[a]), jnp.float32),
-                            jnp.asarray(pad(arr_steer[a]), jnp.float32)))[:n]
+        # padded with the last pair, cast in NumPy (a float64 -> float32 cast by jnp.asarray
+        # compiles a conversion per shape, ~60 ms at a size's first call)
+        pad = lambda v: np.concatenate([v, np.repeat(v[-1:], step - n, 0)]).astype(np.float32)  # noqa: E731
+        out = np.asarray(fn(consts._replace(goal=pad(pose[b])), pad(pose[a]), pad(arr_dir[a]),
+                            pad(arr_steer[a])))[:n]
         for k in np.flatnonzero(out[:, 0] > 0.5):
             found[a[k], b[k]] = True
             words[(int(a[k]), int(b[k]))] = analytic.unpack_shot(out[k])
@@ -176,15 +180,28 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[
     return cur, info
 
 
-def apply(problem, config, result: PlanResult, spacing_m: float = 2.0) -> PlanResult:
-    """`result` with its path shortcut (`shorten`), its cost, length and gear switches those
-    of the new path, and the pass's seconds added to its time."""
+def apply(problem, config, result, spacing_m: float | None = None):
+    """`result` (a `search.PlanResult`) with its path shortcut (`shorten`): its path, cost,
+    length and gear switches those of the new path, the pass's seconds added to its time and
+    kept in `shortcut_time_s`, and the path and cost before the pass in `search_path` and
+    `search_cost`. The new cost is the search's reported cost less what the pass saved (the
+    same figure wherever the pass prices the input as the search does, which the tests check).
+    `spacing_m` defaults to `config.search.shortcut_m` (or 2 m when that is off)."""
     if not result.success:
         return result
+    if spacing_m is None:
+        spacing_m = config.search.shortcut_m or 2.0
     path, info = shorten(problem, config, result.path, spacing_m)
+    if info["splices"] == 0:
+        return dataclasses.replace(result, time_s=result.time_s + info["seconds"],
+                                   shortcut_time_s=info["seconds"], search_path=result.path,
+                                   search_cost=result.cost)
     length = float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T)))
-    return dataclasses.replace(result, path=path, cost=float(info["cost_after"]), path_length_m=length,
-                               gear_switches=gear_switches(path), time_s=result.time_s + info["seconds"])
+    cost = result.cost - (info["cost_before"] - info["cost_after"])
+    return dataclasses.replace(result, path=path, cost=float(cost), path_length_m=length,
+                               gear_switches=int(np.count_nonzero(np.diff(path[:, 3]) != 0)),
+                               time_s=result.time_s + info["seconds"], shortcut_time_s=info["seconds"],
+                               search_path=result.path, search_cost=result.cost)
 
 
 __all__ = ["apply", "path_cost", "path_steering", "shorten", "warmup"]

@@ -8,7 +8,9 @@ Examples:
   python scripts/plan.py --scenario 1 --plot p.png --json p.json
   python scripts/plan.py --tpcap ../shared/tpcap/Case3.csv --plot case3.png
   python scripts/plan.py --scenario 2 --planner neural --plot p.png --json p.json
+  python scripts/plan.py --scenario 2 --shortcut 2     # shortcut the found path (2 m splices)
 """
+import dataclasses
 import sys
 
 import numpy as np
@@ -23,6 +25,9 @@ def main(argv=None):
     p.add_argument("--seed", type=cli.nonneg_int, default=0, help="seed of the pruning draws and decoder samples")
     p.add_argument("--checkpoint", default=None, help="model for --planner neural (default: the shipped one "
                    "of the level, checkpoints/cvae_LEVEL, or checkpoints/cvae)")
+    p.add_argument("--shortcut", type=cli.nonneg_float, metavar="M", default=None,
+                   help="shortcut pass over the found path, splice points M metres apart (0: off; "
+                   "default: the config's search.shortcut_m); its time counts in the plan's")
     p.add_argument("--plot", help="write a figure of the result (.png, .pdf or .svg)")
     p.add_argument("--json", help="write the result as JSON to this file")
     a = p.parse_args(argv)
@@ -32,6 +37,8 @@ def main(argv=None):
         files.check_output(a.json, "--json")
     sc, exp, label = cli.scenario_from_args(a)
     cfg = exp.planner
+    if a.shortcut is not None:
+        cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, shortcut_m=a.shortcut))
     prob = problem.prepare(sc, cfg)
     problem.validate_query(prob)          # bad input fails before the model loads
     guidance = None
@@ -52,7 +59,10 @@ def main(argv=None):
     report_ = checker.check_path(sc, r.path) if r.success else None
     row = {"scenario": label, "planner": a.planner, "success": r.success,
            "time_ms": 1e3 * r.time_s, "expanded": r.expanded_nodes, "open_list": r.open_list_nodes,
-           "length_m": r.path_length_m, "gear_switches": r.gear_switches}
+           "length_m": r.path_length_m, "gear_switches": r.gear_switches, "cost": r.cost}
+    if r.search_cost is not None:          # the shortcut pass ran
+        row["cost_before_shortcut"] = r.search_cost
+        row["shortcut_ms"] = 1e3 * r.shortcut_time_s
     if r.inference_time_s is not None:
         row["inference_ms"] = 1e3 * r.inference_time_s
     print(report.table([row], list(row)))

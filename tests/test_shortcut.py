@@ -1,7 +1,10 @@
+import dataclasses
+
 import chex
 import numpy as np
+import pytest
 
-from nhastar_jax import checker, config, problem, pythonrobotics, search, shortcut, world
+from nhastar_jax import checker, config, dataset, problem, pythonrobotics, search, shortcut, world
 
 
 def _detour(y=5.0):
@@ -39,3 +42,31 @@ def test_a_needless_gear_switch_is_cut_and_the_price_is_the_search_s():
                       rtol=1e-3)
     s = shortcut.apply(pr, cfg, r)
     assert s.cost <= r.cost + 1e-9 and checker.check_path(sc, s.path).ok and s.time_s >= r.time_s
+    assert s.search_cost == r.cost and s.search_path is r.path and s.shortcut_time_s > 0
+
+
+def test_the_planner_s_switch_shortcuts_its_path_and_datasets_ignore_it():
+    exp = config.load("configs/default.json")
+    cfg = exp.planner
+    on = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, shortcut_m=2.0))
+    sc = world.load_fixed_scenario(2)      # its searched path drives a needless detour
+    pr = problem.prepare(sc, cfg)
+    plain = search.plan(pr, cfg)
+    cut = search.plan(pr, on)
+    assert plain.success and cut.success and plain.search_path is None and plain.shortcut_time_s == 0.0
+    # the same search, then the pass: its path checked, cheaper, from the same start to the same goal
+    assert cut.search_cost == plain.cost and np.array_equal(cut.search_path, plain.path)
+    assert checker.check_path(sc, cut.path).ok
+    assert cut.cost < plain.cost - 1.0 and cut.gear_switches <= plain.gear_switches
+    np.testing.assert_allclose(cut.path[[0, -1], :3], plain.path[[0, -1], :3], atol=1e-2)
+    v = pr.vehicle
+    assert np.isclose(cut.cost, shortcut.path_cost(cut.path, cfg.costs, v.wheelbase_m, v.max_steer_rad,
+                                                   shortcut._steer_set(pr)), rtol=1e-3)
+    assert cut.shortcut_time_s > 0 and cut.time_s >= cut.search_time_s + cut.shortcut_time_s
+    # expert data records the search's own paths, so the switch leaves a dataset's key alone
+    exp_on = dataclasses.replace(exp, search=on.search)
+    assert dataset.dataset_key(exp_on) == dataset.dataset_key(exp)
+    paths = dataset.expert_paths(pr, on, np.random.default_rng(0), 1, 0.0)
+    assert len(paths) == 1 and np.array_equal(paths[0], plain.path)
+    with pytest.raises(config.ConfigError, match="shortcut_m"):
+        config.from_dict({"search": {"shortcut_m": -1.0}})
