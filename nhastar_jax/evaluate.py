@@ -37,7 +37,7 @@ def run(pr: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = Non
             "time_s": r.time_s, "search_time_s": r.search_time_s,
             "heuristic_time_s": r.heuristic_time_s, "inference_time_s": r.inference_time_s,
             "step_time_s": r.step_time_s, "shot_time_s": r.shot_time_s,
-            "shortcut_time_s": r.shortcut_time_s,
+            "shortcut_time_s": r.shortcut_time_s, "search_cost": r.search_cost,
             "expanded": r.expanded_nodes, "open_list": r.open_list_nodes,
             "analytic_attempts": r.analytic_attempts, "escape_expansions": r.escape_expansions,
             "expansions_per_s": r.expanded_nodes / r.search_time_s if r.search_time_s > 0 else None,
@@ -302,7 +302,26 @@ def summarise(rows: list[dict], ablations=True) -> dict:
                         "n": len(hard), "paired": paired(hard, "neural")}
     ood = [r for r in rows if r["start_heading_deg"] not in (0.0, 180.0)]
     s["ood_heading"] = {"n": len(ood), "paired": paired(ood, "neural")}
+    if any(r["hybrid"].get("search_cost") is not None for r in rows):
+        s["neural_vs_unshortcut_hybrid"] = unshortcut_paired(rows, "neural")
     return s
+
+
+def unshortcut_paired(rows: list[dict], a: str) -> dict:
+    """With the shortcut pass on (SearchConfig.shortcut_m), `a` (pass included) against the
+    conventional planner as it would have been without the pass: the same search, so its time
+    less the pass's and its cost before it. The planner both could have been compared with."""
+    both = [r for r in rows if r[a]["success"] and r["hybrid"]["success"]
+            and r["hybrid"].get("search_cost") is not None]
+
+    def med(f):
+        v = [f(r[a], r["hybrid"]) for r in both]
+        return float(np.median(v)) if v else math.nan
+    return {"pairs": len(both),
+            "median_time_ratio": med(lambda x, h: x["time_s"] / (h["time_s"] - h["shortcut_time_s"])),
+            "median_cost_ratio": med(lambda x, h: x["cost"] / h["search_cost"]),
+            "median_hybrid_shortcut_ms": 1e3 * med(lambda x, h: h["shortcut_time_s"]),
+            "median_hybrid_cost_saved": med(lambda x, h: 1.0 - h["cost"] / h["search_cost"])}
 
 
 # ----------------------------------------------------------------------------- benchmark

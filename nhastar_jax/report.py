@@ -130,6 +130,15 @@ def results_block(models: dict, t1s: dict | None) -> str:
                    f"where {hard['definition']}): median open-list ratio "
                    f"{_f(hard['paired']['median_open_list_ratio'], '.3f')}, time ratio "
                    f"{_f(hard['paired']['median_time_ratio'], '.3f')}."]
+            u = s.get("neural_vs_unshortcut_hybrid")
+            if u:
+                md += ["", f"Both planners ran the shortcut pass (search.shortcut_m); it took the "
+                           f"conventional plans a median {_f(u['median_hybrid_shortcut_ms'], '.1f')} ms and "
+                           f"saved {_f(u['median_hybrid_cost_saved'], '.1f', 100, '%')} of their cost. "
+                           f"Against the conventional planner without it (the same search: its time "
+                           f"less the pass's, its cost before it), the neural planner's time ratio is "
+                           f"{_f(u['median_time_ratio'], '.3f')} and its cost ratio "
+                           f"{_f(u['median_cost_ratio'], '.3f')}."]
         q = m.get("quality")
         if q:
             b = m["bounded"]

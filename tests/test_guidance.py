@@ -603,3 +603,33 @@ def test_without_waiting_the_search_expands_unpruned_until_the_map_arrives(fixed
     g2 = dataclasses.replace(g, dmap=ready, t_query=time.perf_counter())
     r2 = search.plan(pr, config, guidance=g2, fallback=False)
     assert r2.unpruned_before_map == 0 and r2.pruned_successors > 0
+
+
+def test_with_the_shortcut_pass_the_neural_planner_is_also_compared_with_the_unshortcut_baseline():
+    from nhastar_jax import evaluate, report
+    def h(t, sc_t, c, c0, ok=True):
+        return {"success": ok, "valid": ok, "time_s": t, "search_time_s": t, "shortcut_time_s": sc_t,
+                "cost": c, "search_cost": c0, "open_list": 100, "expanded": 50, "length_m": c,
+                "gear_switches": 1, "fallback": False}
+    rows = [{"hybrid": h(0.10, 0.01, 9.0, 10.0), "neural": h(0.05, 0.01, 9.45, 9.9)},
+            {"hybrid": h(0.20, 0.02, 18.0, 20.0), "neural": h(0.12, 0.02, 18.0, 19.0)},
+            {"hybrid": h(0.30, 0.0, 30.0, 30.0), "neural": h(0.1, 0.0, 30.0, 30.0, ok=False)}]
+    for r in rows:
+        r.update(start_heading_deg=0.0, recall_of_hybrid_path=0.5)
+    u = evaluate.unshortcut_paired(rows, "neural")
+    assert u["pairs"] == 2
+    np.testing.assert_allclose(u["median_time_ratio"], np.median([0.05 / 0.09, 0.12 / 0.18]))
+    np.testing.assert_allclose(u["median_cost_ratio"], np.median([9.45 / 10.0, 18.0 / 20.0]))
+    np.testing.assert_allclose(u["median_hybrid_shortcut_ms"], 15.0)
+    np.testing.assert_allclose(u["median_hybrid_cost_saved"], 0.1)
+    # against the baseline with the pass the same rows give other ratios
+    p = evaluate.paired(rows, "neural")
+    np.testing.assert_allclose(p["median_time_ratio"], np.median([0.5, 0.6]))
+    s = evaluate.summarise(rows, ablations=False)
+    assert s["neural_vs_unshortcut_hybrid"] == u
+    text = report.results_block({"m": {"guidance": config_lib.GuidanceConfig(), "about": "x", "summary": s}}, {})
+    assert "saved 10.0% of their cost" in text and f"time ratio is {u['median_time_ratio']:.3f}" in text
+    # without the pass no such comparison is made
+    for r in rows:
+        r["hybrid"]["search_cost"] = None
+    assert "neural_vs_unshortcut_hybrid" not in evaluate.summarise(rows, ablations=False)
