@@ -59,12 +59,12 @@ def path_cost(path: np.ndarray, costs, wheelbase_m: float, max_steer_rad: float,
 
 @functools.lru_cache(maxsize=16)
 def _pair_shots(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_words: int,
-                max_length_m: float):
+                max_length_m: float, tight: bool = False):
     """Jitted: (ShotConsts with goals (B, 3), poses (B, 3), prev_dir (B,), prev_steer (B,)) ->
     (B, PACKED_SHOT): the analytic shot of each pose to its own goal, checked with the disc
     cover alone (batched, the tight shot's exact test would run for every word: `lax.cond`
     under `vmap` takes both branches)."""
-    body = analytic.shot_body(turn_radius_m, max_steer_rad, substep_m, n_words, max_length_m, False)
+    body = analytic.shot_body(turn_radius_m, max_steer_rad, substep_m, n_words, max_length_m, tight)
     axes = analytic.ShotConsts(None, None, 0, None, None)
     return jax.jit(jax.vmap(body, in_axes=(axes, 0, 0, 0)))
 
@@ -74,28 +74,31 @@ def _steer_set(problem) -> np.ndarray:
     return np.unique(np.r_[np.asarray(problem.prims.steer, np.float64), 0.0, m, -m])
 
 
-def _shots_for(problem, config):
+def _shots_for(problem, config, tight: bool = False):
     """The jitted pair shots and their constants for this map (kept on the problem)."""
-    key = ("shortcut", config.costs, config.motion, config.search.analytic_paths)
+    key = ("shortcut", config.costs, config.motion, config.search.analytic_paths, tight)
     if key not in problem.checked:
         veh = problem.vehicle
         fn = _pair_shots(float(veh.min_turn_radius_m), float(veh.max_steer_rad),
-                         float(config.motion.substep_m), int(config.search.analytic_paths), REACH_M)
+                         float(config.motion.substep_m), int(config.search.analytic_paths), REACH_M, tight)
         consts = analytic.ShotConsts(problem.prims, problem.grid, None,
-                                     jax.tree_util.tree_map(jnp.float32, config.costs), None)
+                                     jax.tree_util.tree_map(jnp.float32, config.costs),
+                                     problem.footprint if tight else None)
         problem.checked[key] = fn, consts
     return problem.checked[key]
 
 
-def warmup(problem, config) -> None:
-    """Compile the pass's jitted call for this map (as the search compiles before its clock)."""
-    fn, consts = _shots_for(problem, config)
-    for b in BATCHES:
-        z = jnp.zeros((b, 3), jnp.float32)
-        jax.block_until_ready(fn(consts._replace(goal=z), z, z[:, 0], z[:, 0]))
+def warmup(problem, config, exact: bool = False) -> None:
+    """Compile the pass's jitted calls for this map (as the search compiles before its clock)."""
+    for tight in (False, True) if exact else (False,):
+        fn, consts = _shots_for(problem, config, tight)
+        for b in BATCHES:
+            z = np.zeros((b, 3), np.float32)
+            jax.block_until_ready(fn(consts._replace(goal=z), z, z[:, 0], z[:, 0]))
 
 
-def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[np.ndarray, dict]:
+def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0,
+            exact: bool = False) -> tuple[np.ndarray, dict]:
     """Shortcut a found path (N, 4) of `problem`, planned with `config`.
 
     Poses every `spacing_m` of path length (and the goal) are the splice points. Returns the
@@ -134,22 +137,33 @@ def shorten(problem, config, path: np.ndarray, spacing_m: float = 2.0) -> tuple[
     # what arrives at each splice point (for the word's switch and steering-change costs)
     arr_dir = np.r_[0.0, path[1:, 3]][marks]
     arr_steer = np.r_[0.0, st][marks]
-    fn, consts = _shots_for(problem, config)
     t_shots = time.perf_counter()
     found = np.zeros((len(marks), len(marks)), bool)
     words = {}
-    step = next((b for b in BATCHES if b >= len(ii)), BATCHES[-1])
-    for lo in range(0, len(ii), step):
-        a, b = ii[lo:lo + step], jj[lo:lo + step]
-        n = len(a)
-        # padded with the last pair, cast in NumPy (a float64 -> float32 cast by jnp.asarray
-        # compiles a conversion per shape, ~60 ms at a size's first call)
-        pad = lambda v: np.concatenate([v, np.repeat(v[-1:], step - n, 0)]).astype(np.float32)  # noqa: E731
-        out = np.asarray(fn(consts._replace(goal=pad(pose[b])), pad(pose[a]), pad(arr_dir[a]),
-                            pad(arr_steer[a])))[:n]
-        for k in np.flatnonzero(out[:, 0] > 0.5):
-            found[a[k], b[k]] = True
-            words[(int(a[k]), int(b[k]))] = analytic.unpack_shot(out[k])
+
+    def shoot(ii, jj, tight):
+        fn, consts = _shots_for(problem, config, tight)
+        step = next((b for b in BATCHES if b >= len(ii)), BATCHES[-1])
+        for lo in range(0, len(ii), step):
+            a, b = ii[lo:lo + step], jj[lo:lo + step]
+            n = len(a)
+            # padded with the last pair, cast in NumPy (a float64 -> float32 cast by jnp.asarray
+            # compiles a conversion per shape, ~60 ms at a size's first call)
+            pad = lambda v: np.concatenate([v, np.repeat(v[-1:], step - n, 0)]).astype(np.float32)  # noqa: E731
+            out = np.asarray(fn(consts._replace(goal=pad(pose[b])), pad(pose[a]), pad(arr_dir[a]),
+                                pad(arr_steer[a])))[:n]
+            for k in np.flatnonzero(out[:, 0] > 0.5):
+                found[a[k], b[k]] = True
+                words[(int(a[k]), int(b[k]))] = analytic.unpack_shot(out[k])
+
+    shoot(ii, jj, False)
+    if exact:
+        # the pairs the disc cover refused, again with the exact footprint test behind it
+        # (every one of them runs it, so batching them wastes nothing on lax.cond's both sides)
+        miss = ~found[ii, jj]
+        info["exact_pairs"] = int(miss.sum())
+        if miss.any():
+            shoot(ii[miss], jj[miss], True)
     info["shots_s"] = time.perf_counter() - t_shots
     # walk from the start: from each splice point, the farthest word that lowers the cost
     # (first a word dearer than the stretch it replaces is passed over; then the whole new

@@ -63,6 +63,12 @@ def test_the_planner_s_switch_shortcuts_its_path_and_datasets_ignore_it():
     assert np.isclose(cut.cost, shortcut.path_cost(cut.path, cfg.costs, v.wheelbase_m, v.max_steer_rad,
                                                    shortcut._steer_set(pr)), rtol=1e-3)
     assert cut.shortcut_time_s > 0 and cut.time_s >= cut.search_time_s + cut.shortcut_time_s
+    # the exact test behind the cover, for the pairs the cover refused: a valid path again,
+    # never dearer than the search's
+    shortcut.warmup(pr, cfg, exact=True)
+    new_x, info_x = shortcut.shorten(pr, cfg, plain.path, exact=True)
+    assert info_x["exact_pairs"] > 0 and checker.check_path(sc, new_x).ok
+    assert info_x["cost_after"] <= plain.cost + 1e-3
     # expert data records the search's own paths, so the switch leaves a dataset's key alone
     exp_on = dataclasses.replace(exp, search=on.search)
     assert dataset.dataset_key(exp_on) == dataset.dataset_key(exp)
