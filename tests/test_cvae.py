@@ -22,6 +22,7 @@ def small_exp(**train):
     return Experiment(model=SMALL, train=TrainConfig(**{"batch_size": 8, "target": "union", **train}))
 
 
+@pytest.mark.slow      # Flax's own initializer compiles for ~12 s
 def test_kernel_initializer_is_flax_s_default_bit_for_bit(monkeypatch):
     """`cvae.lecun_normal` draws flat (it compiles faster) but gives Flax's default initializer's
     values exactly (its draw is the only difference, and the layers take their keys the same
@@ -136,6 +137,7 @@ def test_kl_against_a_learned_prior_matches_monte_carlo_and_reduces_to_the_stand
                                float(cvae.example_loss(logits, target, mu, logvar, cfg)[2]), rtol=1e-6)
 
 
+@pytest.mark.slow      # no shipped model has a learned prior
 def test_learned_prior_and_hybrid_term_train_and_the_prior_moves():
     cfg = ModelConfig(height=30, width=50, prior="learned", prior_hidden=8, prior_rec_weight=0.5)
     exp = Experiment(model=cfg, train=TrainConfig(batch_size=8, target="union"))
@@ -157,6 +159,7 @@ def test_learned_prior_and_hybrid_term_train_and_the_prior_moves():
     assert all(np.isfinite(v) for v in metrics.values())
 
 
+@pytest.mark.slow      # no shipped model has skips
 def test_skips_feed_the_encoders_features_to_the_decoder_and_train():
     cfg = ModelConfig(height=30, width=50, output_stride=2, skips=True, loss="bce", rec_reduction="sum")
     model = random_module(cfg, seed=1)

@@ -20,17 +20,26 @@ def _condition(h, w, seed):
     return c
 
 
+# the three variants of the default run cover the odd-size pads, the generic kernel path and
+# every optional block together; the shipped models' own configs are checked against the
+# reference below; the single-feature variants run with `-m slow`
+_SLOW = pytest.mark.slow
+
+
 @pytest.mark.parametrize("cfg", [
-    ModelConfig(height=30, width=50),                                   # stride 1, even sizes
-    ModelConfig(height=37, width=61, output_stride=2),                  # odd sizes, SAME pads 1 / 2
-    ModelConfig(height=29, width=45, kernel=3),                         # kernel 3: the generic paths
-    ModelConfig(height=30, width=50, output_stride=2, prior="learned", prior_hidden=8),
-    ModelConfig(height=37, width=61, output_stride=2, skips=True),      # skips, odd sizes
-    ModelConfig(height=30, width=50, skips=True),                       # skips at every level
-    ModelConfig(height=30, width=50, output_stride=2, input_stride=2),  # 2 x 2 pooled input
-    ModelConfig(height=38, width=62, output_stride=2, input_stride=2, skips=True),
-], ids=["stride1", "odd-stride2", "kernel3", "learned-prior", "skips-stride2", "skips-stride1",
-        "input-stride2", "input-stride2-skips"])
+    pytest.param(ModelConfig(height=30, width=50), id="stride1", marks=_SLOW),          # stride 1, even sizes
+    pytest.param(ModelConfig(height=37, width=61, output_stride=2), id="odd-stride2"),  # odd sizes, SAME pads 1 / 2
+    pytest.param(ModelConfig(height=29, width=45, kernel=3), id="kernel3"),             # kernel 3: the generic paths
+    pytest.param(ModelConfig(height=30, width=50, output_stride=2, prior="learned", prior_hidden=8),
+                 id="learned-prior", marks=_SLOW),
+    pytest.param(ModelConfig(height=37, width=61, output_stride=2, skips=True), id="skips-stride2",
+                 marks=_SLOW),                                                          # skips, odd sizes
+    pytest.param(ModelConfig(height=30, width=50, skips=True), id="skips-stride1", marks=_SLOW),
+    pytest.param(ModelConfig(height=30, width=50, output_stride=2, input_stride=2), id="input-stride2",
+                 marks=_SLOW),                                                          # 2 x 2 pooled input
+    pytest.param(ModelConfig(height=38, width=62, output_stride=2, input_stride=2, skips=True, prior="learned",
+                             prior_hidden=8), id="input-stride2-skips-learned-prior"),
+])
 def test_fast_pass_equals_the_flax_module(cfg):
     gd, params, stats = random_model(cfg, seed=3)
     cond = _condition(cfg.height, cfg.width, 0)

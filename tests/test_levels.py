@@ -158,7 +158,7 @@ def test_conventional_planner_on_a_tiny_sample_of_each_level(name):
     cfg = dataclasses.replace(exp.planner, search=dataclasses.replace(exp.planner.search, time_limit_s=2.0))
     check = problem.make_pose_check(cfg)
     solved = 0
-    for i in range(2):
+    for i in range(1):         # one lot: nearly all of the test's time is compiling the level's steps
         sc = levels.sample(np.random.default_rng([21, i]), exp, pose_ok=check)
         r = search.plan(problem.prepare(sc, cfg), cfg)
         if r.success:

@@ -103,6 +103,7 @@ def test_budget_is_respected(config):
     assert not r.success and r.reason.startswith("time limit reached")
 
 
+@pytest.mark.slow      # the non-default heuristics, each its own compile
 def test_heuristic_switches_still_plan(fixed_problems, config):
     for rs, holo in ((True, False), (False, True)):
         cfg = dataclasses.replace(config, search=dataclasses.replace(config.search, use_rs=rs, use_holonomic=holo))
@@ -137,6 +138,7 @@ def test_tpcap_paths_are_valid_when_found(path):
     assert rep.ok, rep.problems
 
 
+@pytest.mark.slow      # a map shape of its own; the ten TPCAP cases run in the default run
 def test_own_small_tpcap_style_case(tmp_path, config):
     # A case written in TPCAP's format, far from the origin, with an unnormalised heading.
     off = 1.0e9
@@ -193,6 +195,7 @@ def test_fallback_has_only_the_remaining_budget(fixed_problems, config):
     assert r.fallback and r.expanded_nodes <= 30
 
 
+@pytest.mark.slow      # batched pops are an option, off by default
 def test_batched_pops_give_valid_paths_and_respect_the_budget(fixed_problems, config):
     batched = dataclasses.replace(config, search=dataclasses.replace(config.search, pop_batch=4))
     for n in (1, 2, 3, 4):

@@ -63,12 +63,6 @@ def test_the_planner_s_switch_shortcuts_its_path_and_datasets_ignore_it():
     assert np.isclose(cut.cost, shortcut.path_cost(cut.path, cfg.costs, v.wheelbase_m, v.max_steer_rad,
                                                    shortcut._steer_set(pr)), rtol=1e-3)
     assert cut.shortcut_time_s > 0 and cut.time_s >= cut.search_time_s + cut.shortcut_time_s
-    # the exact test behind the cover, for the pairs the cover refused: a valid path again,
-    # never dearer than the search's
-    shortcut.warmup(pr, cfg, exact=True)
-    new_x, info_x = shortcut.shorten(pr, cfg, plain.path, exact=True)
-    assert info_x["exact_pairs"] > 0 and checker.check_path(sc, new_x).ok
-    assert info_x["cost_after"] <= plain.cost + 1e-3
     # expert data records the search's own paths, so the switch leaves a dataset's key alone
     exp_on = dataclasses.replace(exp, search=on.search)
     assert dataset.dataset_key(exp_on) == dataset.dataset_key(exp)
@@ -76,3 +70,18 @@ def test_the_planner_s_switch_shortcuts_its_path_and_datasets_ignore_it():
     assert len(paths) == 1 and np.array_equal(paths[0], plain.path)
     with pytest.raises(config.ConfigError, match="shortcut_m"):
         config.from_dict({"search": {"shortcut_m": -1.0}})
+
+
+@pytest.mark.slow      # compiles the shot with the exact footprint test (~15 s); off by default
+def test_the_exact_retry_gives_a_valid_path_never_dearer():
+    """The exact test behind the cover, for the pairs the cover refused: a valid path again,
+    never dearer than the search's."""
+    cfg = config.load("configs/default.json").planner
+    sc = world.load_fixed_scenario(2)
+    pr = problem.prepare(sc, cfg)
+    plain = search.plan(pr, cfg)
+    assert plain.success
+    shortcut.warmup(pr, cfg, exact=True)
+    new_x, info_x = shortcut.shorten(pr, cfg, plain.path, exact=True)
+    assert info_x["exact_pairs"] > 0 and checker.check_path(sc, new_x).ok
+    assert info_x["cost_after"] <= plain.cost + 1e-3
