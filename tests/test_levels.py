@@ -157,14 +157,11 @@ def test_conventional_planner_on_a_tiny_sample_of_each_level(name):
     exp = config.load(config.level_config(name))
     cfg = dataclasses.replace(exp.planner, search=dataclasses.replace(exp.planner.search, time_limit_s=2.0))
     check = problem.make_pose_check(cfg)
-    solved = 0
-    for i in range(1):         # one lot: nearly all of the test's time is compiling the level's steps
-        sc = levels.sample(np.random.default_rng([21, i]), exp, pose_ok=check)
-        r = search.plan(problem.prepare(sc, cfg), cfg)
-        if r.success:
-            solved += 1
-            assert checker.check_path(sc, r.path).ok
-        else:
-            assert r.reason and r.time_s <= 2.0 + 0.5
-    if name != "extreme":
-        assert solved >= 1
+    # one lot: nearly all of the test's time is compiling the level's steps
+    sc = levels.sample(np.random.default_rng([21, 0]), exp, pose_ok=check)
+    r = search.plan(problem.prepare(sc, cfg), cfg)
+    if r.success:
+        assert checker.check_path(sc, r.path).ok
+    else:
+        assert r.reason and r.time_s <= 2.0 + 0.5
+        assert name == "extreme"           # the other levels must solve it
