@@ -336,6 +336,15 @@ class GuidanceConfig:
       map keeps the same area and `threshold` is not used. 0: the fixed tau (Algorithm 2 as
       written). On `complex` validation lots the open-list nodes follow the map's area above
       tau more than its recall (docs/experiments.md, hard levels), which a fixed tau leaves to vary by lot.
+    escape_first: where the guided search's last guided stage exhausts its open list (the
+      refined cells with `refine_guided`) and `escape.after_exhausted` would leave an end
+      without room once the unguided search exhausted too, leave it now, before the unguided
+      search: escape, then plan guided between the poses with room (that plan falls back as
+      any does); only if that fails does the unguided search run, with what is left of the
+      budget (and no second escape). The conventional planner escapes only after its own
+      refined search ran dry; a guided search that ran dry at such an end was, on `extreme`,
+      mostly one whose conventional twin ran dry too (16 of its 33 held-out fallbacks) and then
+      repeated that whole unguided search first. False (the default): fall back first.
     resume_threshold: with `resume_fallback`, the tau of a first resumed stage: a guided search
       that runs dry restores only the pruned successors at or above this lower tau and goes on
       pruning below it; only if that runs dry too does it go on unguided (restoring the rest).
@@ -366,6 +375,7 @@ class GuidanceConfig:
     wait_for_map: bool = True
     refine_guided: bool = False
     resume_fallback: bool = False
+    escape_first: bool = False
     heuristic_boost: float = 0.0
     ridge_boost: float = 0.0
     inference: str = "inline"

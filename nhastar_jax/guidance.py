@@ -47,6 +47,9 @@ class Guidance:
     # GuidanceConfig.resume_fallback: on an exhausted open list, restore the pruned successors
     # and go on unguided in the same tree instead of searching again from the start
     resume_fallback: bool = False
+    # GuidanceConfig.escape_first: where the last guided stage runs dry at an end without
+    # room, escape (escape.after_exhausted) before the unguided search
+    escape_first: bool = False
     # GuidanceConfig.heuristic_boost: a below-threshold successor that survives pruning gets
     # its heuristic term multiplied by 1 + this
     heuristic_boost: float = 0.0
@@ -71,6 +74,7 @@ def search_knobs(cfg: GuidanceConfig) -> dict:
     """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
+                escape_first=cfg.escape_first,
                 heuristic_boost=cfg.heuristic_boost, ridge_boost=cfg.ridge_boost, area=cfg.area,
                 resume_threshold=cfg.resume_threshold,
                 unguided_expansions=cfg.unguided_expansions, keep_best=cfg.keep_best,

@@ -108,6 +108,8 @@ def results_block(models: dict, t1s: dict | None) -> str:
                   + (f", ridge boost {g.ridge_boost:g}" if g.ridge_boost else "")
                   + " (chosen on the validation split)"
                   + ("; an exhausted guided search resumes unguided in its own tree" if g.resume_fallback else "")
+                  + ("; an exhausted guided search leaves an end without room before it falls back"
+                     if g.escape_first else "")
                   + ".")
     if t1s:
         runs = next(iter(next(iter(t1s.values())).values()))["runs"]

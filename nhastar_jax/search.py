@@ -495,6 +495,7 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
             and guided_some(result) and not (refine_first and exhausted(result)):
         result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided", tight)
         result.fallback = True
+    escaped = False                  # GuidanceConfig.escape_first: the escape was tried already
     if exhausted(result) and s.refine_cells:
         fine = refined(problem, config)
         guided = guidance is not None and not result.fallback
@@ -504,16 +505,32 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
                        + f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test", True,
                        resume and guided)
         if guided and refine_first and not result.success and fallback and restart(result):
+            # GuidanceConfig.escape_first: an end without room is left now, and the guided
+            # plan between the poses with room comes before the unguided search
+            ends = _escape_ends(problem, config) if guidance.escape_first and exhausted(result) else None
+            if ends is not None:
+                result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
+                if result.success:
+                    return result
+                escaped = True
             result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
             result.fallback = True
-    if exhausted(result) and config.escape.enabled and config.escape.after_exhausted \
-            and _holonomically_connected(problem, config):
+    ends = _escape_ends(problem, config) if exhausted(result) and not escaped else None
+    if ends is not None:
         # the in-slot manoeuvre the cells could not express: leave the end(s) without room
         # first (escape.py), then plan between poses with room in what is left of the budget
-        ends = tuple(not escape.has_room(problem, p) for p in (problem.scenario.start, problem.scenario.goal))
-        if any(ends):
-            result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
+        result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
     return result
+
+
+def _escape_ends(problem: Problem, config: PlannerConfig) -> tuple[bool, bool] | None:
+    """Which ends (start, goal) an exhausted search leaves first (`escape.after_exhausted`):
+    those without room, or None where no escape applies (off, none without room, or a start
+    the holonomic map does not reach from the goal)."""
+    if not (config.escape.enabled and config.escape.after_exhausted and _holonomically_connected(problem, config)):
+        return None
+    ends = tuple(not escape.has_room(problem, p) for p in (problem.scenario.start, problem.scenario.goal))
+    return ends if any(ends) else None
 
 
 def _holonomically_connected(problem: Problem, config: PlannerConfig) -> bool:
@@ -666,7 +683,7 @@ def _after(first: PlanResult, second: PlanResult) -> PlanResult:
     inference both report is counted once."""
     for f in ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s",
               "heuristic_time_s", "search_time_s", "pruned_successors", "inference_wait_s",
-              "unpruned_before_map", "step_time_s", "shot_time_s"):
+              "unpruned_before_map", "step_time_s", "shot_time_s", "escape_expansions"):
         setattr(second, f, getattr(second, f) + getattr(first, f))
     if first.inference_time_s is not None:
         second.time_s -= second.inference_time_s or 0.0

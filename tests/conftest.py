@@ -45,9 +45,10 @@ def fixed_problems(config):
 #: test files by their measured share of the suite's time, heaviest first (most of it is XLA
 #: compiling); with `-n 2 --dist loadfile` a file runs on one worker, so starting the longest
 #: files first keeps one worker from starting a long file just as the other runs out of work
-HEAVIEST_FIRST = ("test_search.py", "test_cvae.py", "test_guidance.py", "test_scripts.py",
-                  "test_inference.py", "test_levels.py", "test_dataset.py", "test_motion.py",
-                  "test_escape.py", "test_sharding.py")
+HEAVIEST_FIRST = ("test_cvae.py", "test_guidance.py", "test_search.py", "test_levels.py",
+                  "test_dataset.py", "test_inference.py", "test_sharding.py", "test_shortcut.py",
+                  "test_motion.py", "test_escape.py", "test_scripts.py", "test_runtime.py",
+                  "test_reeds_shepp.py", "test_pythonrobotics.py")
 
 
 def pytest_collection_modifyitems(items):

@@ -136,3 +136,36 @@ def test_an_exhausted_extreme_search_escapes_its_goal_and_solves_the_lot():
         "escaping: the goal is without room after the search exhausted and escaping it failed: "
         "escape budget reached (3 expansions)"), r2.reason
     assert r2.escape_expansions == 3 and 0.5 * wall < r2.time_s <= wall
+
+
+@pytest.mark.slow
+def test_escape_first_leaves_an_end_without_room_before_the_unguided_search():
+    # held-out extreme lot 6 (above): its goal has no room and the search exhausts its open
+    # list. A map that blocks every successor (p 1) makes each guided stage run dry at its
+    # first expansion, so what follows is the fallback order alone.
+    from nhastar_jax import evaluate
+    from nhastar_jax.guidance import Guidance
+    exp = config_lib.load(config_lib.level_config("extreme"))
+    cfg = exp.planner
+    cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, shortcut_m=0.0))
+    pr = search.prepare(evaluate.heldout_scenario(6, exp), cfg)
+    block = Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
+                     inference_time_s=0.0, refine_guided=True, escape_first=True)
+    r = search.plan(pr, cfg, guidance=block)
+    # guided 1 m -> guided 0.5 m -> escape -> the plan between the poses with room (whose own
+    # guided searches run dry and fall back there), and no unguided search of the whole lot
+    assert r.success and r.reason.startswith(
+        "no path with 1 m cells (open list exhausted); guided with 0.5 m cells and the exact "
+        "footprint test: open list exhausted; escaping: guided search failed"), r.reason
+    assert "goal without room: left by" in r.reason and r.escape_expansions > 0
+    assert r.fallback and r.time_s <= cfg.search.time_limit_s
+    rep = checker.check_path(pr.scenario, r.path)
+    assert rep.ok, rep.problems
+    # a failed escape (its budget of 3 expansions) is followed by the unguided search of the
+    # lot, which runs dry, and there is no second escape
+    tiny = dataclasses.replace(cfg, escape=dataclasses.replace(cfg.escape, max_expansions=3))
+    r2 = search.plan(pr, tiny, guidance=block)
+    assert not r2.success and r2.fallback and r2.escape_expansions == 3
+    assert r2.reason.count("; escaping: ") == 1 and "escape budget reached (3 expansions)" in r2.reason
+    assert r2.reason.endswith("unguided: open list exhausted"), r2.reason
+    assert r2.expanded_nodes <= cfg.search.max_expansions and r2.time_s <= cfg.search.time_limit_s

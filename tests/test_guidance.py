@@ -1,5 +1,6 @@
 """Algorithm 2's pruning rule, the fallback, determinism, and the shipped model's guidance."""
 import dataclasses
+import math
 import os
 
 import jax.numpy as jnp
@@ -263,6 +264,54 @@ def test_a_resumed_search_that_exhausts_is_followed_by_a_fresh_unguided_one(fixe
         assert r.fallback and r.success == restarts
         if restarts:
             assert r.reason.endswith("unguided: reached goal") and checker.check_path(pr.scenario, r.path).ok
+
+
+def test_escape_first_orders_the_stages_after_the_last_guided_search(fixed_problems, config, monkeypatch):
+    """GuidanceConfig.escape_first, the order of the stages alone, with stand-in searches
+    (tests/test_escape.py plans it for real on an extreme lot, -m slow): where the guided
+    0.5 m search runs dry and an end has no room, the escape comes before the unguided search;
+    a successful escape ends the plan there, a failed one is followed by the unguided search
+    and not tried again. Without it, the unguided search comes first (and, where it solves
+    the lot, there is no escape)."""
+    pr = fixed_problems[4]
+    block = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
+                              inference_time_s=0.0, refine_guided=True)
+    cfg = dataclasses.replace(config, escape=dataclasses.replace(config.escape, enabled=True,
+                                                                  after_exhausted=True))
+    calls = []
+
+    def result(ok, reason):
+        return search.PlanResult(success=ok, reason=reason, path=np.zeros((0, 4)), path_length_m=0.0,
+                                 gear_switches=0, cost=1.0 if ok else math.inf, expanded_nodes=5,
+                                 open_list_nodes=9, analytic_attempts=1, time_s=0.01,
+                                 heuristic_time_s=0.0, search_time_s=0.01, inference_time_s=None)
+
+    def stand_in_search(problem, c, guide, *args):
+        # the guided searches run dry; the unguided one solves the lot
+        calls.append(("guided" if guide is not None else "unguided", problem.cells.xy_cell_m))
+        return result(guide is None, "reached goal" if guide is None else "open list exhausted")
+
+    def stand_in_escaping(problem, c, guide, seed, fallback, order, ends=None, first=None):
+        calls.append(("escape", ends))
+        return search._joined(first, result(escaped, "reached goal" if escaped else "escaping it failed"))
+    monkeypatch.setattr(search, "warmup", lambda *a, **k: None)
+    monkeypatch.setattr(search, "_search", stand_in_search)
+    monkeypatch.setattr(search, "_plan_escaping", stand_in_escaping)
+    monkeypatch.setattr(search.escape, "has_room", lambda problem, pose: pose is not problem.scenario.goal)
+    coarse, fine = cfg.search.xy_cell_m, search.refined(pr, cfg).cells.xy_cell_m
+    guided = [("guided", coarse), ("guided", fine)]
+    for first, escaped, stages in (
+            (True, True, guided + [("escape", (False, True))]),
+            (True, False, guided + [("escape", (False, True)), ("unguided", fine)]),
+            (False, None, guided + [("unguided", fine)])):
+        calls.clear()
+        r = search.plan(pr, cfg, guidance=dataclasses.replace(block, escape_first=first))
+        assert calls == stages, (first, escaped, calls)
+        assert r.success and r.fallback == (stages[-1][0] == "unguided")
+        # every stage's expansions and time are the plan's (5 and 0.01 s each)
+        assert r.expanded_nodes == 5 * len(stages) and r.time_s == pytest.approx(0.01 * len(stages))
+        if escaped is False:
+            assert r.reason.endswith("escaping it failed); unguided: reached goal"), r.reason
 
 
 def test_fallback_gets_no_budget_beyond_the_conventional_planners(fixed_problems, config):
