@@ -18,7 +18,7 @@ from nhastar_jax import files, world
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = ["plan.py", "train.py", "make_dataset.py", "evaluate.py", "benchmark.py", "bench_expand.py",
            "render_scenario.py", "tune_guidance.py", "render_levels.py", "bench_inference.py",
-           "bench_scaling.py", "compare_inference.py"]
+           "bench_scaling.py", "compare_inference.py", "ab_guidance.py"]
 KEYS = ["scenario", "planner", "seed", "success", "reason", "time_s", "inference_time_s", "expanded_nodes",
         "open_list_nodes", "path_length_m", "gear_switches", "map", "obstacles", "vehicle", "start", "goal", "path"]
 
@@ -175,6 +175,11 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
         ("train.py", ["--data", tmp_path / "none.npz"], "no dataset there"),
         ("evaluate.py", ["--json", tmp_path / "adir"], "path is a directory"),
         ("benchmark.py", ["--random", 0, "--pythonrobotics", tmp_path / "adir"], "not a PythonRobotics checkout"),
+        ("ab_guidance.py", ["--set", "nope=1"], "--set: unknown keys ['nope']"),
+        ("ab_guidance.py", ["--set", "ridge_boost=x"], "field 'ridge_boost' must be a finite number, got 'x'"),
+        ("ab_guidance.py", ["--set", "prob=3"], "field 'prob' must lie in [0, 1]"),
+        ("ab_guidance.py", ["--set", "escape_first"], "expected KEY=VALUE"),
+        ("ab_guidance.py", ["--set", "escape_first=true", "--json", tmp_path / "adir"], "path is a directory"),
     ]
     for name, args, needle in cases:
         code, _, err = script(name, *args, capsys=capsys)
@@ -227,3 +232,20 @@ def test_json_output_turns_nan_into_null(tmp_path):
     p = tmp_path / "x.json"
     files.write_json(str(p), {"a": float("nan"), "b": [np.float32(1.5), np.inf], "c": np.int64(3)})
     assert json.loads(p.read_text()) == {"a": None, "b": [1.5, None], "c": 3}
+
+
+@pytest.mark.slow
+def test_ab_guidance_pairs_two_knob_settings_on_validation_lots(tmp_path, capsys):
+    """scripts/ab_guidance.py on two paper-lot validation lots: both variants and the
+    conventional planner on each, every path checked, and the tuning rule's pick."""
+    j = tmp_path / "ab.json"
+    code, out, err = script("ab_guidance.py", "--set", "prob=1.0", "--num", 2, "--json", j, capsys=capsys)
+    assert code == 0, err
+    d = json.loads(j.read_text())
+    assert d["knobs_b"] == {"prob": 1.0} and len(d["rows"]) == 2 and d["pick"] in ("A", "B")
+    for k in ("A", "B"):
+        assert d["summary"][k]["pairs"] == 2 and d["summary"][k]["all_valid"]
+        assert all(r[k]["valid"] for r in d["rows"]) and all(r["hybrid"]["valid"] for r in d["rows"])
+    # A is the stored knobs: p 0.8, B prunes every low successor
+    assert all(r["B"]["open_list"] <= r["hybrid"]["open_list"] or r["B"]["fallback"] for r in d["rows"])
+    assert f"the tuning rule takes {d['pick']}" in out
