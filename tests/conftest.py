@@ -46,7 +46,7 @@ def fixed_problems(config):
 #: compiling); with `-n 2 --dist loadfile` a file runs on one worker, so starting the longest
 #: files first keeps one worker from starting a long file just as the other runs out of work
 HEAVIEST_FIRST = ("test_cvae.py", "test_guidance.py", "test_search.py", "test_levels.py",
-                  "test_dataset.py", "test_inference.py", "test_sharding.py", "test_shortcut.py",
+                  "test_dataset.py", "test_inference.py", "test_shortcut.py",
                   "test_motion.py", "test_escape.py", "test_scripts.py", "test_runtime.py",
                   "test_reeds_shepp.py", "test_pythonrobotics.py")
 

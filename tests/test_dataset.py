@@ -89,6 +89,7 @@ def test_same_bytes_with_one_and_two_workers(tiny, tmp_path):
     assert open(tiny[0], "rb").read() == open(out2, "rb").read()
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_same_bytes_and_resumes(tiny, tmp_path):
     """A local 2-CPU Ray instance, one task per chunk; then a resume that skips finished chunks."""
     ray = pytest.importorskip("ray", reason="the cluster extra: pip install -e '.[cluster]'")
