@@ -17,6 +17,7 @@ Example: python scripts/ab_guidance.py --level extreme --set escape_first=false 
 """
 import dataclasses
 import json
+import math
 
 from nhastar_jax import cli, evaluate, files, guidance, problem, report, schema
 from nhastar_jax.config import GuidanceConfig
@@ -70,7 +71,7 @@ def main(argv=None):
         rows.append(row)
     summary = {k: summarise(rows, k) for k in ("A", "B")}
     pick = evaluate.choose_guidance([dict(summary[k], name=k) for k in ("A", "B")])["name"]
-    differ = [r for r in rows if any(r["A"][f] != r["B"][f] for f in ("success", "open_list", "cost", "fallback"))]
+    differ = [r for r in rows if not all(same(r["A"][f], r["B"][f]) for f in ("success", "open_list", "cost", "fallback"))]
     print(report.table([dict(variant=k, **summary[k]) for k in ("A", "B")],
                        ["variant", "success_rate", "median_time_ratio", "median_open_list_ratio",
                         "median_cost_ratio", "fallback_rate", "sum_time_s"]))
@@ -81,6 +82,11 @@ def main(argv=None):
         files.write_json(a.json, {"level": exp.level.name, "knobs_b": changed, "start": a.start,
                                   "summary": summary, "pick": pick, "rows": rows})
     return 0
+
+
+def same(a, b) -> bool:
+    """Equal, counting two NaNs (a failed plan's cost) as equal."""
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 
 
 def summarise(rows: list[dict], k: str, paired: bool = True) -> dict:
