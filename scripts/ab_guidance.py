@@ -55,7 +55,8 @@ def main(argv=None):
     exp = cli.experiment_from_args(a)
     guide_a = guidance.load_guide(a.checkpoint or guidance.checkpoint_for(exp.level.name), level=exp.level)
     guide_b = guidance.Guide(guide_a.model, knobs(a.sets, guide_a.cfg), level=exp.level)
-    changed = {k: v for k, v in dataclasses.asdict(guide_b.cfg).items() if dataclasses.asdict(guide_a.cfg)[k] != v}
+    stored = dataclasses.asdict(guide_a.cfg)
+    changed = {k: v for k, v in dataclasses.asdict(guide_b.cfg).items() if stored[k] != v}
     print(f"A: the stored knobs; B: {changed or 'the same (nothing changed)'}")
     from tqdm.auto import tqdm
     cfg = exp.planner
@@ -75,7 +76,7 @@ def main(argv=None):
     print(report.table([dict(variant=k, **summary[k]) for k in ("A", "B")],
                        ["variant", "success_rate", "median_time_ratio", "median_open_list_ratio",
                         "median_cost_ratio", "fallback_rate", "sum_time_s"]))
-    print(f"conventional: success {summarise(rows, 'hybrid', paired=False)['success_rate']:.3f}, "
+    print(f"conventional: success {summary['A']['baseline_success_rate']:.3f}, "
           f"summed time {sum(r['hybrid']['time_s'] for r in rows):.1f} s; "
           f"A and B differ on {len(differ)} of {len(rows)} lots; the tuning rule takes {pick}")
     if a.json:
@@ -89,15 +90,15 @@ def same(a, b) -> bool:
     return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 
 
-def summarise(rows: list[dict], k: str, paired: bool = True) -> dict:
-    out = {"success_rate": sum(r[k]["success"] for r in rows) / len(rows),
-           "baseline_success_rate": sum(r["hybrid"]["success"] for r in rows) / len(rows),
-           "all_valid": all(r[k]["valid"] for r in rows if r[k]["success"]),
-           "fallback_rate": sum(bool(r[k]["fallback"]) for r in rows) / len(rows),
-           "sum_time_s": sum(r[k]["time_s"] for r in rows)}
-    if paired:
-        out.update(evaluate.paired([{"hybrid": r["hybrid"], k: r[k]} for r in rows], k))
-    return out
+def summarise(rows: list[dict], k: str) -> dict:
+    """Variant k's success, fallback and summed time, and its paired medians against the
+    conventional planner (the fields `evaluate.choose_guidance` reads among them)."""
+    return {"success_rate": sum(r[k]["success"] for r in rows) / len(rows),
+            "baseline_success_rate": sum(r["hybrid"]["success"] for r in rows) / len(rows),
+            "all_valid": all(r[k]["valid"] for r in rows if r[k]["success"]),
+            "fallback_rate": sum(bool(r[k]["fallback"]) for r in rows) / len(rows),
+            "sum_time_s": sum(r[k]["time_s"] for r in rows),
+            **evaluate.paired([{"hybrid": r["hybrid"], k: r[k]} for r in rows], k)}
 
 
 if __name__ == "__main__":
