@@ -51,6 +51,9 @@ class SearchConfig:
       refine_gears: the refined cells are also split by the gear that reached a pose, so a
         car that drove past a parallel slot forwards may come back through the same cells in
         reverse, the textbook parallel manoeuvre that one cell per (x, y, heading) closes off.
+      start_refined: the first search is already the refined one (with the exact footprint
+        test), with no search in the unrefined cells before it: for levels where those run dry
+        on most lots (measured in the README, Scenario levels). Needs refine_cells.
       max_expansions, time_limit_s: search budget.
       shortcut_m: after a search succeeds, the shortcut pass (`nhastar_jax.shortcut`) splices
         cheaper collision-free Reeds-Shepp words into its path, from splice points this far
@@ -71,6 +74,7 @@ class SearchConfig:
     pop_batch: int = 1
     refine_cells: bool = True
     refine_gears: bool = False
+    start_refined: bool = False
     max_expansions: int = 20000
     time_limit_s: float = 20.0
     shortcut_m: float = 0.0
@@ -88,6 +92,8 @@ class SearchConfig:
             out.append(("max_expansions", "must be at least 1"))
         if not self.shortcut_m >= 0:
             out.append(("shortcut_m", "must be >= 0 (0: no shortcut pass)"))
+        if self.start_refined and not self.refine_cells:
+            out.append(("start_refined", "needs refine_cells (it starts with the refined cells)"))
         if not 1 <= self.pop_batch <= 256:
             out.append(("pop_batch", "must lie in 1..256"))
         return out
@@ -478,7 +484,7 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
 #: Planner and level fields that did not exist when a shipped dataset was generated, with the
 #: value that reproduces the behaviour of before.
 LATER_FIELDS = {("motion", "short_when"): "all_blocked", ("level", "start_slot_prob"): 0.0,
-                ("search", "refine_gears"): False}
+                ("search", "refine_gears"): False, ("search", "start_refined"): False}
 
 
 def level_config(name: str) -> str:

@@ -412,7 +412,10 @@ def prewarm(problem: Problem, config: PlannerConfig, guided: bool) -> None:
     g = None
     if guided:
         g = Guidance(dmap=np.ones(problem.scenario.shape_hw, np.float32))
-    warmup(problem, config, g, not validate_query(problem))
+    if config.search.start_refined and config.search.refine_cells:
+        warmup(refined(problem, config), config, g, True)       # the first search's cells
+    else:
+        warmup(problem, config, g, not validate_query(problem))
     boxed_ends(problem, config)                   # compiles the escape when an end is boxed in
     if config.escape.enabled and config.escape.after_exhausted:
         escape.warmup(problem, config.escape)     # an exhausted search may escape
@@ -474,16 +477,27 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
     order = None if action_order is None else np.asarray(action_order, dtype=np.int64)
     if order is not None and sorted(order.tolist()) != list(range(n_act)):
         raise ValueError(f"action_order must be a permutation of 0..{n_act - 1}")
-    warmup(problem, config, guidance, tight)
     s = config.search
+    # SearchConfig.start_refined: the first search is already the refined one (and uses the
+    # exact test); `problem` stays the one the escapes start from
+    fine_first = s.start_refined and s.refine_cells
+    first = refined(problem, config) if fine_first else problem
+    tight = tight or fine_first
+    warmup(first, config, guidance, tight)
     # GuidanceConfig.refine_guided: an exhausted guided search refines its cells before it
     # falls back (guided coarse -> guided fine -> unguided fine)
-    refine_first = guidance is not None and guidance.refine_guided and s.refine_cells
+    refine_first = guidance is not None and guidance.refine_guided and s.refine_cells and not fine_first
+    # with the refined cells first, an exhausted guided search escapes (escape_first) before
+    # the unguided search, as the refined guided stage does below
+    hold = refine_first or (fine_first and guidance is not None and guidance.escape_first)
     # GuidanceConfig.resume_fallback: where it would fall back on an exhausted open list, the
     # guided search goes on unguided in its own tree instead
     resume = guidance is not None and guidance.resume_fallback and fallback
-    result = _search(problem, config, guidance, seed, order, s.max_expansions, s.time_limit_s, tight,
-                     resume and not refine_first)
+    result = _search(first, config, guidance, seed, order, s.max_expansions, s.time_limit_s, tight,
+                     resume and not hold)
+    if fine_first:
+        result.reason = (("guided " if guidance is not None else "") + f"with {first.cells.xy_cell_m:g} m "
+                         f"cells and the exact footprint test: {result.reason}")
     exhausted = lambda r: not r.success and r.reason.endswith("open list exhausted")  # noqa: E731
     # A resumed search keeps the cells its guided part closed, so it can exhaust where a fresh
     # unguided search would not: then that runs too, with what is left of the budget.
@@ -492,11 +506,16 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
     # unguided search already: no fallback repeats it
     guided_some = lambda r: r.unpruned_before_map < r.expanded_nodes                   # noqa: E731
     if guidance is not None and not result.success and fallback and restart(result) \
-            and guided_some(result) and not (refine_first and exhausted(result)):
-        result = _then(result, problem, config, None, seed, order, "guided search failed", "unguided", tight)
+            and guided_some(result) and not (hold and exhausted(result)):
+        result = _then(result, first, config, None, seed, order, "guided search failed", "unguided", tight)
         result.fallback = True
     escaped = False                  # GuidanceConfig.escape_first: the escape was tried already
-    if exhausted(result) and s.refine_cells:
+    if fine_first and guidance is not None and hold and exhausted(result) and fallback and not result.fallback:
+        result, escaped = _escape_then_unguided(result, problem, first, config, guidance, seed, fallback,
+                                                action_order, order)
+        if result.success and escaped:
+            return result
+    elif exhausted(result) and s.refine_cells and not fine_first:
         fine = refined(problem, config)
         guided = guidance is not None and not result.fallback
         result = _then(result, fine, config, guidance if guided else None, seed, order,
@@ -505,22 +524,35 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
                        + f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test", True,
                        resume and guided)
         if guided and refine_first and not result.success and fallback and restart(result):
-            # GuidanceConfig.escape_first: an end without room is left now, and the guided
-            # plan between the poses with room comes before the unguided search
-            ends = _escape_ends(problem, config) if guidance.escape_first and exhausted(result) else None
-            if ends is not None:
-                result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
-                if result.success:
-                    return result
-                escaped = True
-            result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
-            result.fallback = True
+            result, escaped = _escape_then_unguided(result, problem, fine, config, guidance, seed, fallback,
+                                                    action_order, order)
+            if result.success and escaped:
+                return result
     ends = _escape_ends(problem, config) if exhausted(result) and not escaped else None
     if ends is not None:
         # the in-slot manoeuvre the cells could not express: leave the end(s) without room
         # first (escape.py), then plan between poses with room in what is left of the budget
         result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
     return result
+
+
+def _escape_then_unguided(result: PlanResult, problem: Problem, fine: Problem, config: PlannerConfig,
+                          guidance: Guidance, seed: int, fallback: bool, action_order, order
+                          ) -> tuple[PlanResult, bool]:
+    """After the last guided stage (in the refined cells `fine`) failed: with
+    GuidanceConfig.escape_first and an end without room, the escape and the guided plan between
+    the poses with room (from `problem`, the unrefined one); where that fails or does not apply,
+    the unguided search in `fine`. Returns the result and whether the escape was tried (a
+    successful escape's result is the plan)."""
+    ends = _escape_ends(problem, config) if guidance.escape_first and result.reason.endswith(
+        "open list exhausted") else None
+    if ends is not None:
+        result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
+        if result.success:
+            return result, True
+    result = _then(result, fine, config, None, seed, order, "guided search failed", "unguided", True)
+    result.fallback = True
+    return result, ends is not None
 
 
 def _escape_ends(problem: Problem, config: PlannerConfig) -> tuple[bool, bool] | None:

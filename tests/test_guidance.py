@@ -266,18 +266,23 @@ def test_a_resumed_search_that_exhausts_is_followed_by_a_fresh_unguided_one(fixe
             assert r.reason.endswith("unguided: reached goal") and checker.check_path(pr.scenario, r.path).ok
 
 
-def test_escape_first_orders_the_stages_after_the_last_guided_search(fixed_problems, config, monkeypatch):
+@pytest.mark.parametrize("start_refined", [False, True])
+def test_escape_first_orders_the_stages_after_the_last_guided_search(fixed_problems, config, monkeypatch,
+                                                                      start_refined):
     """GuidanceConfig.escape_first, the order of the stages alone, with stand-in searches
     (tests/test_escape.py plans it for real on an extreme lot, -m slow): where the guided
     0.5 m search runs dry and an end has no room, the escape comes before the unguided search;
     a successful escape ends the plan there, a failed one is followed by the unguided search
     and not tried again. Without it, the unguided search comes first (and, where it solves
-    the lot, there is no escape)."""
+    the lot, there is no escape). With SearchConfig.start_refined the guided search in the
+    unrefined cells is left out and nothing else changes; the escape still starts from the
+    unrefined problem (its inner plan refines the cells itself)."""
     pr = fixed_problems[4]
     block = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
                               inference_time_s=0.0, refine_guided=True)
     cfg = dataclasses.replace(config, escape=dataclasses.replace(config.escape, enabled=True,
-                                                                  after_exhausted=True))
+                                                                  after_exhausted=True),
+                              search=dataclasses.replace(config.search, start_refined=start_refined))
     calls = []
 
     def result(ok, reason):
@@ -293,21 +298,24 @@ def test_escape_first_orders_the_stages_after_the_last_guided_search(fixed_probl
 
     def stand_in_escaping(problem, c, guide, seed, fallback, order, ends=None, first=None):
         calls.append(("escape", ends))
+        assert problem.cells.xy_cell_m == coarse
         return search._joined(first, result(escaped, "reached goal" if escaped else "escaping it failed"))
     monkeypatch.setattr(search, "warmup", lambda *a, **k: None)
     monkeypatch.setattr(search, "_search", stand_in_search)
     monkeypatch.setattr(search, "_plan_escaping", stand_in_escaping)
     monkeypatch.setattr(search.escape, "has_room", lambda problem, pose: pose is not problem.scenario.goal)
     coarse, fine = cfg.search.xy_cell_m, search.refined(pr, cfg).cells.xy_cell_m
-    guided = [("guided", coarse), ("guided", fine)]
+    guided = [("guided", fine)] if start_refined else [("guided", coarse), ("guided", fine)]
     for first, escaped, stages in (
             (True, True, guided + [("escape", (False, True))]),
             (True, False, guided + [("escape", (False, True)), ("unguided", fine)]),
-            (False, None, guided + [("unguided", fine)])):
+            (False, None, guided + [("unguided", fine)]),
+            (None, None, [("unguided", fine if start_refined else coarse)])):
         calls.clear()
-        r = search.plan(pr, cfg, guidance=dataclasses.replace(block, escape_first=first))
+        g = None if first is None else dataclasses.replace(block, escape_first=first)
+        r = search.plan(pr, cfg, guidance=g)
         assert calls == stages, (first, escaped, calls)
-        assert r.success and r.fallback == (stages[-1][0] == "unguided")
+        assert r.success and r.fallback == (g is not None and stages[-1][0] == "unguided")
         # every stage's expansions and time are the plan's (5 and 0.01 s each)
         assert r.expanded_nodes == 5 * len(stages) and r.time_s == pytest.approx(0.01 * len(stages))
         if escaped is False:

@@ -389,3 +389,23 @@ def test_fused_step_carries_the_shot_and_the_same_expansion(fixed_problems, conf
         np.testing.assert_array_equal(out[n_act:].ravel()[:analytic.PACKED_SHOT], verdict)
         found += bool(verdict[0] > 0.5)
     assert 0 < found < len(rows)            # both verdicts were compared
+
+
+def test_start_refined_searches_the_refined_cells_first(fixed_problems, config):
+    """SearchConfig.start_refined: the plan is the refined cells' search (exact test) alone,
+    with no search in the unrefined cells before it; the path is valid; a config that asks
+    for it without refine_cells is refused, naming the field."""
+    pr = fixed_problems[2]
+    cfg = dataclasses.replace(config, search=dataclasses.replace(config.search, start_refined=True))
+    r = search.plan(pr, cfg)
+    fine = search.refined(pr, cfg)
+    assert fine.cells.xy_cell_m == config.search.xy_cell_m / 2
+    assert r.success and r.reason == f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test: reached goal"
+    assert checker.check_path(pr.scenario, r.path).ok
+    s = cfg.search
+    alone = search._search(fine, cfg, None, 0, None, s.max_expansions, s.time_limit_s, True)
+    assert alone.success and (r.expanded_nodes, r.open_list_nodes) == (alone.expanded_nodes, alone.open_list_nodes)
+    staged = search.plan(pr, config)
+    assert staged.reason == "reached goal" and staged.expanded_nodes != r.expanded_nodes
+    with pytest.raises(config_lib.ConfigError, match="start_refined"):
+        config_lib.from_dict({"search": {"start_refined": True, "refine_cells": False}})
