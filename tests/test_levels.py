@@ -125,6 +125,7 @@ def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
     planner = schema.to_dict(exp.planner)
     del planner["motion"]["short_when"]                   # added with the levels
     del planner["search"]["refine_gears"]                 # added for the extreme level
+    del planner["search"]["start_refined"]                # added for the extreme level, later
     del planner["search"]["shortcut_m"]                   # never in the key (expert paths are unshortcut)
     del planner["escape"]                                 # added for boxed-in ends (escape.py)
     ds = schema.to_dict(dataclasses.replace(exp.dataset, num_scenarios=0))
