@@ -112,8 +112,8 @@ def test_the_config_refuses_bad_escape_values():
 
 @pytest.mark.slow
 def test_an_exhausted_extreme_search_escapes_its_goal_and_solves_the_lot():
-    # held-out extreme lot 6: a parallel slot whose in-slot manoeuvre the 1 m / 0.5 m cells
-    # cannot express; the search exhausts its open list (refinement included)
+    # held-out extreme lot 6: a parallel slot whose in-slot manoeuvre the 0.5 m cells (the
+    # level's first search, search.start_refined) cannot express; the search exhausts its open list
     from nhastar_jax import evaluate
     exp = config_lib.load(config_lib.level_config("extreme"))
     cfg = exp.planner
@@ -122,8 +122,9 @@ def test_an_exhausted_extreme_search_escapes_its_goal_and_solves_the_lot():
     assert search.boxed_ends(pr, cfg) == (False, False) and not escape.has_room(pr, sc.goal)
     r = search.plan(pr, cfg)
     # the search (refined cells included) ran dry first, then the escape and the search to its end
-    assert r.success and ("0.5 m cells and the exact footprint test: open list exhausted; escaping: "
-                          "reached goal; goal without room: left by") in r.reason, r.reason
+    assert r.success and r.reason.startswith("with 0.5 m cells and the exact footprint test: open list "
+                                             "exhausted; escaping: "), r.reason
+    assert "reached goal; goal without room: left by" in r.reason, r.reason
     assert r.escape_expansions > 0 and r.time_s <= cfg.search.time_limit_s
     rep = checker.check_path(sc, r.path)
     assert rep.ok, rep.problems
@@ -152,11 +153,13 @@ def test_escape_first_leaves_an_end_without_room_before_the_unguided_search():
     block = Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
                      inference_time_s=0.0, refine_guided=True, escape_first=True)
     r = search.plan(pr, cfg, guidance=block)
-    # guided 1 m -> guided 0.5 m -> escape -> the plan between the poses with room (whose own
-    # guided searches run dry and fall back there), and no unguided search of the whole lot
+    # (the level searches the refined cells first: search.start_refined) guided 0.5 m ->
+    # escape -> the plan between the poses with room (whose own guided search runs dry and
+    # falls back there), and no unguided search of the whole lot
+    assert cfg.search.start_refined
     assert r.success and r.reason.startswith(
-        "no path with 1 m cells (open list exhausted); guided with 0.5 m cells and the exact "
-        "footprint test: open list exhausted; escaping: guided search failed"), r.reason
+        "guided with 0.5 m cells and the exact footprint test: open list exhausted; escaping: "
+        "guided search failed"), r.reason
     assert "goal without room: left by" in r.reason and r.escape_expansions > 0
     assert r.fallback and r.time_s <= cfg.search.time_limit_s
     rep = checker.check_path(pr.scenario, r.path)
