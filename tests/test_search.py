@@ -128,7 +128,9 @@ TPCAP_CFG = config_lib.load(config_lib.TPCAP_CONFIG).planner
 
 
 @pytest.mark.skipif(not TPCAP_FILES, reason="../shared/tpcap not present")
-@pytest.mark.parametrize("path", TPCAP_FILES[:3], ids=os.path.basename)   # all ten: benchmark.py
+# all ten: benchmark.py; the first here, the next two with -m slow
+@pytest.mark.parametrize("path", [p if i == 0 else pytest.param(p, marks=pytest.mark.slow)
+                                  for i, p in enumerate(TPCAP_FILES[:3])], ids=os.path.basename)
 def test_tpcap_paths_are_valid_when_found(path):
     cfg = TPCAP_CFG
     sc = tpcap.load_tpcap(path)
