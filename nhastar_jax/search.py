@@ -412,10 +412,8 @@ def prewarm(problem: Problem, config: PlannerConfig, guided: bool) -> None:
     g = None
     if guided:
         g = Guidance(dmap=np.ones(problem.scenario.shape_hw, np.float32))
-    if config.search.start_refined and config.search.refine_cells:
-        warmup(refined(problem, config), config, g, True)       # the first search's cells
-    else:
-        warmup(problem, config, g, not validate_query(problem))
+    first = _first_problem(problem, config)
+    warmup(first, config, g, first is not problem or not validate_query(problem))
     boxed_ends(problem, config)                   # compiles the escape when an end is boxed in
     if config.escape.enabled and config.escape.after_exhausted:
         escape.warmup(problem, config.escape)     # an exhausted search may escape
@@ -480,8 +478,8 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
     s = config.search
     # SearchConfig.start_refined: the first search is already the refined one (and uses the
     # exact test); `problem` stays the one the escapes start from
-    fine_first = s.start_refined and s.refine_cells
-    first = refined(problem, config) if fine_first else problem
+    first = _first_problem(problem, config)
+    fine_first = first is not problem
     tight = tight or fine_first
     warmup(first, config, guidance, tight)
     # GuidanceConfig.refine_guided: an exhausted guided search refines its cells before it
@@ -498,7 +496,7 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
     if fine_first:
         result.reason = (("guided " if guidance is not None else "") + f"with {first.cells.xy_cell_m:g} m "
                          f"cells and the exact footprint test: {result.reason}")
-    exhausted = lambda r: not r.success and r.reason.endswith("open list exhausted")  # noqa: E731
+    exhausted = _exhausted
     # A resumed search keeps the cells its guided part closed, so it can exhaust where a fresh
     # unguided search would not: then that runs too, with what is left of the budget.
     restart = lambda r: not r.fallback or exhausted(r)                                 # noqa: E731
@@ -510,7 +508,7 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
         result = _then(result, first, config, None, seed, order, "guided search failed", "unguided", tight)
         result.fallback = True
     escaped = False                  # GuidanceConfig.escape_first: the escape was tried already
-    if fine_first and guidance is not None and hold and exhausted(result) and fallback and not result.fallback:
+    if fine_first and hold and exhausted(result) and fallback:
         result, escaped = _escape_then_unguided(result, problem, first, config, guidance, seed, fallback,
                                                 action_order, order)
         if result.success and escaped:
@@ -536,6 +534,18 @@ def _plan(problem: Problem, config: PlannerConfig, guidance: Guidance | None, se
     return result
 
 
+def _first_problem(problem: Problem, config: PlannerConfig) -> Problem:
+    """The problem a plan's first search runs on: `problem` itself, or with
+    SearchConfig.start_refined (and refine_cells) its refined cells (searched with the exact test)."""
+    s = config.search
+    return refined(problem, config) if s.start_refined and s.refine_cells else problem
+
+
+def _exhausted(r: PlanResult) -> bool:
+    """Whether a search failed by running out of open nodes (not of budget)."""
+    return not r.success and r.reason.endswith("open list exhausted")
+
+
 def _escape_then_unguided(result: PlanResult, problem: Problem, fine: Problem, config: PlannerConfig,
                           guidance: Guidance, seed: int, fallback: bool, action_order, order
                           ) -> tuple[PlanResult, bool]:
@@ -544,8 +554,7 @@ def _escape_then_unguided(result: PlanResult, problem: Problem, fine: Problem, c
     the poses with room (from `problem`, the unrefined one); where that fails or does not apply,
     the unguided search in `fine`. Returns the result and whether the escape was tried (a
     successful escape's result is the plan)."""
-    ends = _escape_ends(problem, config) if guidance.escape_first and result.reason.endswith(
-        "open list exhausted") else None
+    ends = _escape_ends(problem, config) if guidance.escape_first and _exhausted(result) else None
     if ends is not None:
         result = _plan_escaping(problem, config, guidance, seed, fallback, action_order, ends, result)
         if result.success:
