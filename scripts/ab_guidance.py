@@ -10,17 +10,29 @@ which of the two the tuning rule takes (success kept, median cost ratio <= 1.05,
 open-list nodes within 0.02, then the fastest: `evaluate.choose_guidance`). It changes no
 checkpoint: store a choice in its meta.json yourself.
 
+--checkpoint-b DIR gives variant B another model (with its own stored knobs, and --set on top
+of them): two models compared on the same lots.
+
 Knobs are GuidanceConfig fields with JSON values (a bare word is a string), e.g.
 --set escape_first=true --set ridge_boost=2 --set inference=thread.
 
-Example: python scripts/ab_guidance.py --level extreme --set escape_first=false --num 180
+--planner-set SECTION.FIELD=VALUE changes the planner of variant B (a motion, search, costs or
+escape field, e.g. --planner-set search.start_refined=false). Then the conventional planner runs
+twice per lot, as configured (conventional A) and with B's planner (conventional B); it prints
+conventional B against A, and B against both conventional planners. The tuning rule then
+compares A and B against conventional A (the same reference); whether B's planner should be the
+baseline is conventional B's line (the learned method is measured against the best
+conventional planner).
+
+Examples: python scripts/ab_guidance.py --level extreme --set escape_first=false --num 180
+          python scripts/ab_guidance.py --level extreme --planner-set search.start_refined=false
 """
 import dataclasses
 import json
 import math
 
 from nhastar_jax import cli, evaluate, files, guidance, problem, report, schema
-from nhastar_jax.config import GuidanceConfig
+from nhastar_jax.config import GuidanceConfig, PlannerConfig
 
 
 def knobs(pairs: list[str], base: GuidanceConfig) -> GuidanceConfig:
@@ -37,50 +49,87 @@ def knobs(pairs: list[str], base: GuidanceConfig) -> GuidanceConfig:
     return schema.build(GuidanceConfig, d, "--set")
 
 
+def planner_knobs(pairs: list[str], base: PlannerConfig) -> PlannerConfig:
+    """`base` with SECTION.FIELD=VALUE overrides (JSON values), checked as the config file is."""
+    d = schema.to_dict(base)
+    for kv in pairs:
+        key, sep, text = kv.partition("=")
+        section, dot, field = key.partition(".")
+        if not sep or not dot:
+            raise schema.ConfigError(f"--planner-set {kv}: expected SECTION.FIELD=VALUE, "
+                                     "e.g. search.start_refined=false")
+        if section not in d:
+            raise schema.ConfigError(f"--planner-set {kv}: unknown section '{section}'; known: {sorted(d)}")
+        try:
+            d[section][field] = json.loads(text)
+        except json.JSONDecodeError:
+            d[section][field] = text
+    return schema.build(PlannerConfig, d, "--planner-set")
+
+
 def main(argv=None):
     p = cli.parser(__doc__)
     cli.add_config_arg(p)
     p.add_argument("--checkpoint", help="model directory (default: the level's shipped model)")
+    p.add_argument("--checkpoint-b", help="variant B's model, with its own stored knobs (default: A's model)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                    help="a GuidanceConfig knob of variant B (repeatable)")
+    p.add_argument("--planner-set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   dest="planner_sets", help="a planner field of variant B, for the conventional "
+                   "planner as well as the guided one (repeatable)")
     p.add_argument("--start", type=cli.nonneg_int, default=0, help="first validation-stream lot")
     p.add_argument("--num", type=cli.pos_int, default=60, help="validation-stream lots")
     p.add_argument("--json", help="write every lot's rows and the summary here")
     a = p.parse_args(argv)
-    if not a.sets:
-        p.error("give at least one --set KEY=VALUE (variant B)")
+    if not (a.sets or a.planner_sets or a.checkpoint_b):
+        p.error("give variant B: --set KEY=VALUE, --planner-set SECTION.FIELD=VALUE or --checkpoint-b DIR")
     if a.json:
         files.check_output(a.json)
     knobs(a.sets, GuidanceConfig())            # bad knobs are refused before any work
     exp = cli.experiment_from_args(a)
+    cfg = exp.planner
+    cfg_b = planner_knobs(a.planner_sets, cfg)
+    planner_changed = schema.diff(schema.to_dict(cfg), schema.to_dict(cfg_b))
     guide_a = guidance.load_guide(a.checkpoint or guidance.checkpoint_for(exp.level.name), level=exp.level)
-    guide_b = guidance.Guide(guide_a.model, knobs(a.sets, guide_a.cfg), level=exp.level)
+    base_b = guidance.load_guide(a.checkpoint_b, level=exp.level) if a.checkpoint_b else guide_a
+    guide_b = guidance.Guide(base_b.model, knobs(a.sets, base_b.cfg), level=exp.level)
     stored = dataclasses.asdict(guide_a.cfg)
     changed = {k: v for k, v in dataclasses.asdict(guide_b.cfg).items() if stored[k] != v}
-    print(f"A: the stored knobs; B: {changed or 'the same (nothing changed)'}")
+    print(f"A: the stored knobs; B: {'the model ' + a.checkpoint_b + ', ' if a.checkpoint_b else ''}"
+          f"{changed or 'the same knobs'}"
+          + (f", planner {', '.join(f'{k}={json.dumps(v)}' for k, v in planner_fields(cfg_b, planner_changed).items())}"
+             if planner_changed else ""))
     from tqdm.auto import tqdm
-    cfg = exp.planner
     lots = evaluate.validation_stream(a.start + a.num, exp)[a.start:]
     rows = []
     for j, (i, sc) in enumerate(tqdm(lots, desc="lots")):
         pr = problem.prepare(sc, cfg)
-        order = [("hybrid", None), ("A", guide_a), ("B", guide_b)]
+        pr_b = problem.prepare(sc, cfg_b) if planner_changed else pr
+        order = [("hybrid", None, pr, cfg), ("A", guide_a, pr, cfg), ("B", guide_b, pr_b, cfg_b)]
+        if planner_changed:
+            order.append(("hybrid_b", None, pr_b, cfg_b))
         row = {"i": int(i)}
-        for name, g in order[j % 3:] + order[:j % 3]:
-            r = evaluate.run(pr, cfg) if g is None else evaluate.neural_run(pr, cfg, g, 0)
+        for name, g, q, c in order[j % len(order):] + order[:j % len(order)]:
+            r = evaluate.run(q, c) if g is None else evaluate.neural_run(q, c, g, 0)
             row[name] = evaluate.strip(r)
         rows.append(row)
     summary = {k: summarise(rows, k) for k in ("A", "B")}
+    if planner_changed:
+        summary["B_own"] = summarise(rows, "B", "hybrid_b")
+        summary["hybrid_b"] = summarise(rows, "hybrid_b")
     pick = evaluate.choose_guidance([dict(summary[k], name=k) for k in ("A", "B")])["name"]
     differ = [r for r in rows if not all(same(r["A"][f], r["B"][f]) for f in ("success", "open_list", "cost", "fallback"))]
-    print(report.table([dict(variant=k, **summary[k]) for k in ("A", "B")],
+    names = {"A": "A / conventional A", "B": "B / conventional A",
+             "B_own": "B / conventional B", "hybrid_b": "conventional B / conventional A"}
+    print(report.table([dict(variant=names[k] if planner_changed else k, **summary[k]) for k in summary],
                        ["variant", "success_rate", "median_time_ratio", "median_open_list_ratio",
                         "median_cost_ratio", "fallback_rate", "sum_time_s"]))
     print(f"conventional: success {summary['A']['baseline_success_rate']:.3f}, "
           f"summed time {sum(r['hybrid']['time_s'] for r in rows):.1f} s; "
           f"A and B differ on {len(differ)} of {len(rows)} lots; the tuning rule takes {pick}")
     if a.json:
-        files.write_json(a.json, {"level": exp.level.name, "knobs_b": changed, "start": a.start,
+        files.write_json(a.json, {"level": exp.level.name, "knobs_b": changed, "checkpoint_b": a.checkpoint_b,
+                                  "planner_b": planner_fields(cfg_b, planner_changed), "start": a.start,
                                   "summary": summary, "pick": pick, "rows": rows})
     return 0
 
@@ -90,15 +139,21 @@ def same(a, b) -> bool:
     return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 
 
-def summarise(rows: list[dict], k: str) -> dict:
+def planner_fields(cfg: PlannerConfig, dotted: list[str]) -> dict:
+    """The values of the dotted planner fields `dotted` in `cfg` (what variant B changed)."""
+    d = schema.to_dict(cfg)
+    return {k: d[k.split(".")[0]][k.split(".")[1]] for k in dotted}
+
+
+def summarise(rows: list[dict], k: str, base: str = "hybrid") -> dict:
     """Variant k's success, fallback and summed time, and its paired medians against the
-    conventional planner (the fields `evaluate.choose_guidance` reads among them)."""
+    conventional planner `base` (the fields `evaluate.choose_guidance` reads among them)."""
     return {"success_rate": sum(r[k]["success"] for r in rows) / len(rows),
-            "baseline_success_rate": sum(r["hybrid"]["success"] for r in rows) / len(rows),
+            "baseline_success_rate": sum(r[base]["success"] for r in rows) / len(rows),
             "all_valid": all(r[k]["valid"] for r in rows if r[k]["success"]),
             "fallback_rate": sum(bool(r[k]["fallback"]) for r in rows) / len(rows),
             "sum_time_s": sum(r[k]["time_s"] for r in rows),
-            **evaluate.paired([{"hybrid": r["hybrid"], k: r[k]} for r in rows], k)}
+            **evaluate.paired([{"hybrid": r[base], k: r[k]} for r in rows], k)}
 
 
 if __name__ == "__main__":

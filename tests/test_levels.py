@@ -94,24 +94,24 @@ def test_a_start_parked_in_another_slot_leaves_it_first():
             abs(np.sin(sc.start[2] - np.pi / 2))
         assert along <= np.sin(noise), sc.start                                   # along the slot's axis
         assert world.footprint_clear(sc, sc.start, exp.motion.margin_m) and check(sc, sc.start)
-    # The shipped extreme model's data was made before search.refine_gears and
-    # search.start_refined (which the level now plans with): with those fields back at their
-    # old values, the key is the data's
+    # The shipped extreme model's data is the level's config as it stands (the twenty-third
+    # session's: refined-first expert paths, three per lot); the fields added for the level
+    # each enter the key
     off = config.load(config.level_config("extreme"))
     assert off.level.start_slot_prob == 0.0 and off.search.refine_gears and off.search.start_refined
-    before = dataclasses.replace(off, search=dataclasses.replace(off.search, refine_gears=False,
-                                                                 start_refined=False),
-                                 escape=dataclasses.replace(off.escape, after_exhausted=False))
-    assert dataset.dataset_key(off) != dataset.dataset_key(before)
-    staged = dataclasses.replace(off, search=dataclasses.replace(off.search, start_refined=False))
-    assert dataset.dataset_key(staged) != dataset.dataset_key(off)       # it changes the expert paths
-    # escape.after_exhausted (solves searches that were resampled before) enters the key alone
-    gears_only = dataclasses.replace(before, escape=off.escape)
-    assert dataset.dataset_key(gears_only) != dataset.dataset_key(before)
-    off = before
     key = dataset.dataset_key(off)
     with open(os.path.join(config.REPO, "checkpoints", "cvae_extreme", "meta.json")) as f:
         assert json.load(f)["dataset"] == key            # the shipped model's data keeps its key
+    staged = dataclasses.replace(off, search=dataclasses.replace(off.search, start_refined=False))
+    assert dataset.dataset_key(staged) != key            # it changes the expert paths
+    before = dataclasses.replace(staged, search=dataclasses.replace(staged.search, refine_gears=False),
+                                 escape=dataclasses.replace(off.escape, after_exhausted=False))
+    assert dataset.dataset_key(before) not in (key, dataset.dataset_key(staged))
+    # escape.after_exhausted (solves searches that were resampled before) enters the key alone
+    gears_only = dataclasses.replace(before, escape=off.escape)
+    assert dataset.dataset_key(gears_only) != dataset.dataset_key(before)
+    five = dataclasses.replace(off, dataset=dataclasses.replace(off.dataset, trajectories=5))
+    assert dataset.dataset_key(five) != key
     on = dataclasses.replace(off, level=dataclasses.replace(off.level, start_slot_prob=0.5))
     assert dataset.dataset_key(on) != key
 

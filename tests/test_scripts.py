@@ -180,6 +180,11 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
         ("ab_guidance.py", ["--set", "prob=3"], "field 'prob' must lie in [0, 1]"),
         ("ab_guidance.py", ["--set", "escape_first"], "expected KEY=VALUE"),
         ("ab_guidance.py", ["--set", "escape_first=true", "--json", tmp_path / "adir"], "path is a directory"),
+        ("ab_guidance.py", ["--checkpoint-b", tmp_path / "nockpt"], "nockpt: no checkpoint there"),
+        ("ab_guidance.py", ["--planner-set", "start_refined=true"], "expected SECTION.FIELD=VALUE"),
+        ("ab_guidance.py", ["--planner-set", "guidance.prob=1"], "unknown section 'guidance'"),
+        ("ab_guidance.py", ["--planner-set", "search.nope=1"], "--planner-set: search: unknown keys ['nope']"),
+        ("ab_guidance.py", ["--planner-set", "search.max_expansions=0.5"], "field 'max_expansions' must be a whole number"),
     ]
     for name, args, needle in cases:
         code, _, err = script(name, *args, capsys=capsys)
@@ -249,3 +254,17 @@ def test_ab_guidance_pairs_two_knob_settings_on_validation_lots(tmp_path, capsys
     # A is the stored knobs: p 0.8, B prunes every low successor
     assert all(r["B"]["open_list"] <= r["hybrid"]["open_list"] or r["B"]["fallback"] for r in d["rows"])
     assert f"the tuning rule takes {d['pick']}" in out
+    # a planner variant: B plans with the exact test from the start, conventional B too, and
+    # each is reported against both conventional planners
+    j = tmp_path / "abp.json"
+    code, out, err = script("ab_guidance.py", "--planner-set", "search.start_refined=true", "--num", 2,
+                            "--json", j, capsys=capsys)
+    assert code == 0, err
+    d = json.loads(j.read_text())
+    assert d["knobs_b"] == {} and d["planner_b"] == {"search.start_refined": True}
+    assert set(d["summary"]) == {"A", "B", "B_own", "hybrid_b"}
+    for r in d["rows"]:
+        assert all(r[k]["valid"] for k in ("hybrid", "A", "B", "hybrid_b"))
+        assert "cells and the exact footprint test" in r["hybrid_b"]["reason"]
+        assert "cells and the exact footprint test" not in r["hybrid"]["reason"]
+    assert "conventional B / conventional A" in out
