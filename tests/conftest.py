@@ -21,15 +21,6 @@ if hasattr(os, "sched_setaffinity"):
     if _worker.startswith("gw") and len(MACHINE_CORES) >= int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
         os.sched_setaffinity(0, {MACHINE_CORES[int(_worker[2:]) % len(MACHINE_CORES)]})
 
-# LLVM's optimisation level for XLA:CPU's generated code: 0 in the suite (inherited by the
-# subprocesses). Most of the suite's time is XLA compiling small programs it then runs a few
-# times; at level 0 tests/test_levels.py and tests/test_shortcut.py took 120 s against 194 s
-# (the same 18 passed, one core each, the same run). It changes how fast the code runs, not
-# what it computes (the HLO and its float semantics are XLA's, before LLVM); the benchmarks and
-# every script outside the suite keep XLA's default. NHASTAR_TEST_XLA_OPT=default turns it off.
-if os.environ.get("NHASTAR_TEST_XLA_OPT", "0") != "default" and \
-        "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="nhastar-jax-cache-"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
