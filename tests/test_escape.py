@@ -41,6 +41,7 @@ def test_case7_goal_is_boxed_in_and_the_escape_reaches_it(case7):
     assert r.cost >= r.path_length_m + cfg.costs.switch_m * r.gear_switches * 0.5
 
 
+@pytest.mark.slow      # the goal's twin above stays in the default run
 def test_case7_swapped_start_is_boxed_in(case7):
     sc, cfg = case7
     rev = dataclasses.replace(sc, start=sc.goal, goal=sc.start)

@@ -209,6 +209,7 @@ def test_batched_pops_give_valid_paths_and_respect_the_budget(fixed_problems, co
     assert not r.success and r.expanded_nodes == 6 and r.reason == "expansion budget reached (6)"
 
 
+@pytest.mark.slow      # a start only clear by the exact test: ~28 s, nearly all compiling
 def test_start_in_the_covers_band_plans_with_the_exact_test(config):
     # 0.1 m from a parked car: the disc cover rejects it, the exact footprint clears it
     sc = _with(world.load_fixed_scenario(1), start=np.array([6.0, 6.2, math.pi / 2]))
@@ -249,6 +250,7 @@ def test_short_arcs_where_every_full_arc_collides(config):
     assert checker.check_path(sc, r1.path).ok
 
 
+@pytest.mark.slow      # every default planner test checks its paths with the independent checker
 def test_a_shot_is_refused_when_only_its_cusp_comes_too_close():
     """The jitted shot checks a word's segment ends as well as its uniform samples. An obstacle
     point that only the discs of the cover at a cusp come within the margin of (the cusp lies

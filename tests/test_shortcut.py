@@ -45,6 +45,7 @@ def test_a_needless_gear_switch_is_cut_and_the_price_is_the_search_s():
     assert s.search_cost == r.cost and s.search_path is r.path and s.shortcut_time_s > 0
 
 
+@pytest.mark.slow      # the pass itself stays in the default run (the test above)
 def test_the_planner_s_switch_shortcuts_its_path_and_datasets_ignore_it():
     exp = config.load("configs/default.json")
     cfg = exp.planner
