@@ -42,11 +42,16 @@ def knobs(pairs: list[str], base: GuidanceConfig) -> GuidanceConfig:
         key, sep, text = kv.partition("=")
         if not sep:
             raise schema.ConfigError(f"--set {kv}: expected KEY=VALUE, e.g. escape_first=true")
-        try:
-            d[key] = json.loads(text)
-        except json.JSONDecodeError:
-            d[key] = text              # a bare word: a string knob's value (inference=thread)
+        d[key] = json_or_word(text)
     return schema.build(GuidanceConfig, d, "--set")
+
+
+def json_or_word(text: str):
+    """A knob's value: JSON, or else a bare word as a string (inference=thread)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
 
 
 def planner_knobs(pairs: list[str], base: PlannerConfig) -> PlannerConfig:
@@ -60,10 +65,7 @@ def planner_knobs(pairs: list[str], base: PlannerConfig) -> PlannerConfig:
                                      "e.g. search.start_refined=false")
         if section not in d:
             raise schema.ConfigError(f"--planner-set {kv}: unknown section '{section}'; known: {sorted(d)}")
-        try:
-            d[section][field] = json.loads(text)
-        except json.JSONDecodeError:
-            d[section][field] = text
+        d[section][field] = json_or_word(text)
     return schema.build(PlannerConfig, d, "--planner-set")
 
 
@@ -89,7 +91,8 @@ def main(argv=None):
     exp = cli.experiment_from_args(a)
     cfg = exp.planner
     cfg_b = planner_knobs(a.planner_sets, cfg)
-    planner_changed = schema.diff(schema.to_dict(cfg), schema.to_dict(cfg_b))
+    planner_b = changed_fields(cfg, cfg_b)         # {"search.start_refined": true, ...}
+    planner_changed = bool(planner_b)
     guide_a = guidance.load_guide(a.checkpoint or guidance.checkpoint_for(exp.level.name), level=exp.level)
     base_b = guidance.load_guide(a.checkpoint_b, level=exp.level) if a.checkpoint_b else guide_a
     guide_b = guidance.Guide(base_b.model, knobs(a.sets, base_b.cfg), level=exp.level)
@@ -97,8 +100,7 @@ def main(argv=None):
     changed = {k: v for k, v in dataclasses.asdict(guide_b.cfg).items() if stored[k] != v}
     print(f"A: the stored knobs; B: {'the model ' + a.checkpoint_b + ', ' if a.checkpoint_b else ''}"
           f"{changed or 'the same knobs'}"
-          + (f", planner {', '.join(f'{k}={json.dumps(v)}' for k, v in planner_fields(cfg_b, planner_changed).items())}"
-             if planner_changed else ""))
+          + (", planner " + ", ".join(f"{k}={json.dumps(v)}" for k, v in planner_b.items()) if planner_b else ""))
     from tqdm.auto import tqdm
     lots = evaluate.validation_stream(a.start + a.num, exp)[a.start:]
     rows = []
@@ -129,7 +131,7 @@ def main(argv=None):
           f"A and B differ on {len(differ)} of {len(rows)} lots; the tuning rule takes {pick}")
     if a.json:
         files.write_json(a.json, {"level": exp.level.name, "knobs_b": changed, "checkpoint_b": a.checkpoint_b,
-                                  "planner_b": planner_fields(cfg_b, planner_changed), "start": a.start,
+                                  "planner_b": planner_b, "start": a.start,
                                   "summary": summary, "pick": pick, "rows": rows})
     return 0
 
@@ -139,10 +141,16 @@ def same(a, b) -> bool:
     return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 
 
-def planner_fields(cfg: PlannerConfig, dotted: list[str]) -> dict:
-    """The values of the dotted planner fields `dotted` in `cfg` (what variant B changed)."""
-    d = schema.to_dict(cfg)
-    return {k: d[k.split(".")[0]][k.split(".")[1]] for k in dotted}
+def changed_fields(a, b) -> dict:
+    """The fields where config `b` differs from `a`, by dotted name, with b's values."""
+    db = schema.to_dict(b)
+    out = {}
+    for name in schema.diff(schema.to_dict(a), db):
+        v = db
+        for part in name.split("."):
+            v = v[part]
+        out[name] = v
+    return out
 
 
 def summarise(rows: list[dict], k: str, base: str = "hybrid") -> dict:
