@@ -68,14 +68,27 @@ def prepare(params: dict, stats: dict, cfg: ModelConfig) -> dict:
 
 def _conv_one_channel(x, kernel, bias):
     """(H, W) -> (ceil(H/2), ceil(W/2), cout): conv (k, s2, SAME) of one input channel, as a
-    matmul of the k * k strided shifts, padded as SAME pads."""
+    matmul of the k * k shifts, padded as SAME pads.
+
+    For an even k the shifts come from the input rearranged into 2 x 2 blocks (space to
+    depth: (H', W', 4)), from which tap (2R + a, 2C + b) is block shift (R, C), phase (a, b):
+    (k/2)^2 contiguous slices instead of k^2 strided ones (k 4 on the 150 x 250 lot: 0.22
+    against 0.48 ms, measured 2026-12-21; XLA's convolution takes 0.75 ms)."""
     h, w = x.shape
     k = kernel.shape[0]
     ho, wo = -(-h // 2), -(-w // 2)
     ph, pw = max(2 * (ho - 1) + k - h, 0), max(2 * (wo - 1) + k - w, 0)
-    xp = jnp.pad(x, ((ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2)))
-    cols = jnp.stack([xp[r:r + 2 * ho:2, c:c + 2 * wo:2] for r in range(k) for c in range(k)], -1)
-    return cols @ kernel.reshape(k * k, -1) + bias
+    if k % 2:
+        xp = jnp.pad(x, ((ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2)))
+        cols = jnp.stack([xp[r:r + 2 * ho:2, c:c + 2 * wo:2] for r in range(k) for c in range(k)], -1)
+        return cols @ kernel.reshape(k * k, -1) + bias
+    m = k // 2
+    hb, wb = ho + m - 1, wo + m - 1               # blocks that hold every tap of every output
+    xp = jnp.pad(x, ((ph // 2, 2 * hb - h - ph // 2), (pw // 2, 2 * wb - w - pw // 2)))
+    blocks = xp.reshape(hb, 2, wb, 2).transpose(0, 2, 1, 3).reshape(hb, wb, 4)
+    cols = jnp.concatenate([blocks[r:r + ho, c:c + wo] for r in range(m) for c in range(m)], -1)
+    taps = kernel.reshape(m, 2, m, 2, -1).transpose(0, 2, 1, 3, 4).reshape(k * k, -1)
+    return cols @ taps + bias
 
 
 def _conv(x, kernel, bias):
