@@ -22,10 +22,17 @@ import os
 from nhastar_jax import cli, dataset, evaluate, files, guidance, report, schema
 from nhastar_jax.config import REPO
 
-MODELS = {"default": (guidance.DEFAULT_CHECKPOINT, "the project's default model (BCE on a soft target, "
-                                                   "0.2 m decoder output)"),
-          "paper": (guidance.PAPER_CHECKPOINT, "the paper's model as written (L2 + 0.1 KL, "
-                                               "full-resolution decoder)")}
+MODELS = {"default": (guidance.DEFAULT_CHECKPOINT, "the project's default model (BCE on a soft target"),
+          "paper": (guidance.PAPER_CHECKPOINT, "the paper's model as written (L2 + 0.1 KL")}
+
+
+def about(text: str, guide) -> str:
+    """A shipped model's line in the Results block: its loss in words, then its layout as the
+    checkpoint says it (so the line cannot go stale when the model is retrained)."""
+    m = guide.model.config
+    res = guide.experiment.lot.resolution_m * m.output_stride if guide.experiment is not None else None
+    out = f", {res:g} m decoder output" if res is not None else ""
+    return f"{text}, conv {'/'.join(str(c) for c in m.channels)}{out})"
 
 
 def _write(a, numbers: dict, text: str) -> None:
@@ -92,7 +99,8 @@ def main(argv=None):
     out, models, t1s = {}, {}, {}
     for name, guide in guides.items():
         print(f"== {name}: {chosen[name][0]}")
-        m = {"guidance": guide.cfg, "about": chosen[name][1]}
+        m = {"guidance": guide.cfg, "about": about(chosen[name][1], guide) if name in MODELS and not a.checkpoint
+             else chosen[name][1]}
         res = {"guidance": schema.to_dict(guide.cfg), "level": exp.level.name}
         if paper:                      # Table I is the paper's four scenarios of its own lot
             t1s[name] = res["table1"] = evaluate.table1(guide, exp.planner, a.runs)

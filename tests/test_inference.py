@@ -30,6 +30,8 @@ _SLOW = pytest.mark.slow
     pytest.param(ModelConfig(height=30, width=50), id="stride1", marks=_SLOW),          # stride 1, even sizes
     pytest.param(ModelConfig(height=37, width=61, output_stride=2), id="odd-stride2"),  # odd sizes, SAME pads 1 / 2
     pytest.param(ModelConfig(height=29, width=45, kernel=3), id="kernel3"),             # kernel 3: the generic paths
+    pytest.param(ModelConfig(height=37, width=61, channels=(4, 8, 16, 32), output_stride=4),
+                 id="four-levels-stride4", marks=_SLOW),                               # deeper, a 0.4 m map
     pytest.param(ModelConfig(height=30, width=50, output_stride=2, prior="learned", prior_hidden=8),
                  id="learned-prior", marks=_SLOW),
     pytest.param(ModelConfig(height=37, width=61, output_stride=2, skips=True), id="skips-stride2",
