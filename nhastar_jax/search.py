@@ -966,7 +966,13 @@ def _search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, 
             t_wait = time.perf_counter()
             guidance = dataclasses.replace(guidance, dmap=ready_map(guidance.dmap))
             wait = time.perf_counter() - t_wait
-            use = consts = _consts(problem, config, hmap, guidance, tight)
+            if open_consts and guidance.area <= 0:
+                # the map of ones' constants with the map: at a fixed tau their scalars are
+                # the same (the ones map only keeps everything), so only the map changes
+                # (~0.13 ms of a paper-lot plan, on caches the network has just used)
+                use = consts = open_consts[0]._replace(dmap=jnp.asarray(guidance.dmap, jnp.float32))
+            else:
+                use = consts = _consts(problem, config, hmap, guidance, tight)
             early = False
         # the step's input, each row filled in place by `_fill_node` (a fresh array per call);
         # a batch is padded to its fixed size with copies of its first node (ignored)

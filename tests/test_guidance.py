@@ -2,6 +2,7 @@
 import dataclasses
 import math
 import os
+import time
 
 import jax.numpy as jnp
 import numpy as np
@@ -379,6 +380,24 @@ def test_a_query_the_start_shot_solves_never_waits_for_the_map(config):
                                                                t_query=time.perf_counter()))
         assert not fut.done()
     assert r.success and r.expanded_nodes == 1 and r.inference_wait_s == 0.0 and r.time_s < 0.3
+
+
+def test_inline_map_searches_as_a_ready_map_with_every_knob(fixed_problems, config):
+    """An inline map reuses the constants its start's shot ran with (the map of ones') with
+    the map swapped in: with p < 1, the heuristic and ridge boosts and a fixed tau the search
+    is the one a ready map gives (same draws, nodes, pruning and path)."""
+    pr = fixed_problems[2]
+    search.prewarm(pr, config, guided=True)
+    knobs = dict(threshold=0.5, prob=0.8, heuristic_boost=1.0, ridge_boost=0.5)
+    ref = search.plan(pr, config, guidance=guidance.Guidance(dmap=_half_map(18.5), **knobs), seed=3,
+                      fallback=False)
+    r = search.plan(pr, config, guidance=guidance.Guidance(dmap=guidance.InlineMap(lambda: _half_map(18.5)),
+                                                           inference_time_s=None, t_query=time.perf_counter(),
+                                                           **knobs), seed=3, fallback=False)
+    assert r.pruned_successors > 0 and r.success and checker.check_path(pr.scenario, r.path).ok
+    assert (r.expanded_nodes, r.open_list_nodes, r.pruned_successors) == \
+        (ref.expanded_nodes, ref.open_list_nodes, ref.pruned_successors)
+    np.testing.assert_array_equal(r.path, ref.path)
 
 
 def test_inline_inference_runs_once_when_the_search_first_prunes(fixed_problems, config):
