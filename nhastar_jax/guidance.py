@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import functools
 import os
 import time
 
@@ -111,14 +110,6 @@ class InlineMap(concurrent.futures.Future):
             except BaseException as e:           # re-raised below, as a worker's would be
                 self.set_exception(e)
         return super().result(timeout)
-
-
-@functools.lru_cache(maxsize=64)
-def query_key(seed: int) -> jax.Array:
-    """The sampler's PRNG key for a query seed, made once per seed: `jax.random.key` is a
-    small computation of its own, ~0.5 ms at a query's first call on caches a plan has just
-    used (measured 2026-12-21, paper lot), ~0.03 ms warm; the key itself never changes."""
-    return jax.random.key(seed)
 
 
 def map_ready(dmap) -> bool:
@@ -275,7 +266,7 @@ class Guide:
         if self.cfg.inference == "process":
             self.inference_process()
         if not self._warm:
-            np.asarray(self._sample(np.zeros((m.height, m.width), np.uint8), query_key(0)))
+            np.asarray(self._sample(np.zeros((m.height, m.width), np.uint8), inference.query_key(0)))
             self._warm = True
         if resolution_m is not None and resolution_m not in self._arrows:
             pose = np.zeros(3, np.float32)
@@ -287,10 +278,10 @@ class Guide:
         the obstacle raster and put it on the device) the arrows are drawn there
         (`inference.make_arrows`), else in NumPy on a raster made again."""
         if problem is None:
-            return self._sample(world.condition_image(sc), query_key(int(seed)))
+            return self._sample(world.condition_image(sc), inference.query_key(int(seed)))
         condition = self._draw_arrows(sc.resolution_m)(
             problem.occupancy_device, *(np.asarray(v, np.float32) for v in (sc.start, sc.goal, sc.origin)))
-        return self._sample(condition, query_key(int(seed)))
+        return self._sample(condition, inference.query_key(int(seed)))
 
     def distribution_map(self, sc: world.Scenario, seed: int = 0, problem=None) -> tuple[np.ndarray, float]:
         """(H, W) float32 map and the seconds it took, after warm-up: the condition image

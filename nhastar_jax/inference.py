@@ -23,6 +23,8 @@ the Flax modules on random weights and on the shipped models.
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -226,6 +228,15 @@ def make_arrows(resolution_m: float):
     ~0.25 ms more, an optimisation barrier or not (measured, 2026-12-16), against ~0.05 ms."""
     return jax.jit(lambda occupancy, start, goal, origin: condition_image(occupancy, start, goal, origin,
                                                                           resolution_m))
+
+
+@functools.lru_cache(maxsize=64)
+def query_key(seed: int) -> jax.Array:
+    """A `make_sampler` sampler's PRNG key for a query seed, made once per seed (the Guide's
+    and the inference process's): `jax.random.key` is a small computation of its own, ~0.5 ms
+    at a query's first call on caches a plan has just used (measured 2026-12-21, paper lot),
+    ~0.03 ms warm; the key itself never changes."""
+    return jax.random.key(seed)
 
 
 def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):

@@ -66,7 +66,7 @@ def _serve(conn, model_config, weights, num_samples, temperature, shape_hw, shm_
         weights = jax.device_put(weights)
         sample = inference.make_sampler(model_config, num_samples, temperature)
         arrows = {}
-        np.asarray(sample(weights, jnp.zeros((h, w), jnp.uint8), jax.random.key(0)))
+        np.asarray(sample(weights, jnp.zeros((h, w), jnp.uint8), inference.query_key(0)))
         conn.send(("ready", os.getpid()))
     except BaseException as e:                        # said to the parent, which raises it
         conn.send(("error", f"{type(e).__name__}: {e}"))
@@ -82,7 +82,7 @@ def _serve(conn, model_config, weights, num_samples, temperature, shape_hw, shm_
                 if resolution_m not in arrows:
                     arrows[resolution_m] = inference.make_arrows(resolution_m)
                 cond = arrows[resolution_m](cond, *(np.asarray(p, np.float32) for p in poses))
-            dmap[...] = np.asarray(sample(weights, cond, jax.random.key(seed)))
+            dmap[...] = np.asarray(sample(weights, cond, inference.query_key(int(seed))))
             conn.send(("ok", seq))
         except Exception as e:
             conn.send(("error", f"{type(e).__name__}: {e}"))

@@ -710,12 +710,3 @@ def test_with_the_shortcut_pass_the_neural_planner_is_also_compared_with_the_uns
     for r in rows:
         r["hybrid"]["search_cost"] = None
     assert "neural_vs_unshortcut_hybrid" not in evaluate.summarise(rows, ablations=False)
-
-
-def test_query_key_is_made_once_per_seed_and_is_the_seed_key():
-    """The sampler's key is cached per seed (a fresh `jax.random.key` cost ~0.5 ms a query) and
-    is the key `jax.random.key(seed)` makes, so the maps are the same."""
-    import jax
-    assert guidance.query_key(5) is guidance.query_key(5)
-    np.testing.assert_array_equal(jax.random.key_data(guidance.query_key(5)), jax.random.key_data(jax.random.key(5)))
-    assert not np.array_equal(jax.random.key_data(guidance.query_key(5)), jax.random.key_data(guidance.query_key(6)))

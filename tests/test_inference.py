@@ -181,3 +181,11 @@ def test_inference_process_error_is_one_line_for_scripts(capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("error: guidance: field 'inference' is 'process'")
     assert "ended (exit code -9)" in err and "'inline'" in err
+
+
+def test_query_key_is_made_once_per_seed_and_is_the_seed_key():
+    """The sampler's key is cached per seed (a fresh `jax.random.key` cost ~0.5 ms a query) and
+    is the key `jax.random.key(seed)` makes, so the maps are the same."""
+    assert inference.query_key(5) is inference.query_key(5)
+    np.testing.assert_array_equal(jax.random.key_data(inference.query_key(5)), jax.random.key_data(jax.random.key(5)))
+    assert not np.array_equal(jax.random.key_data(inference.query_key(5)), jax.random.key_data(inference.query_key(6)))
