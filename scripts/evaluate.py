@@ -22,17 +22,18 @@ import os
 from nhastar_jax import cli, dataset, evaluate, files, guidance, report, schema
 from nhastar_jax.config import REPO
 
-MODELS = {"default": (guidance.DEFAULT_CHECKPOINT, "the project's default model (BCE on a soft target"),
-          "paper": (guidance.PAPER_CHECKPOINT, "the paper's model as written (L2 + 0.1 KL")}
+#: name -> (checkpoint, what it is, its loss in words)
+MODELS = {"default": (guidance.DEFAULT_CHECKPOINT, "the project's default model", "BCE on a soft target"),
+          "paper": (guidance.PAPER_CHECKPOINT, "the paper's model as written", "L2 + 0.1 KL")}
 
 
-def about(text: str, guide) -> str:
-    """A shipped model's line in the Results block: its loss in words, then its layout as the
-    checkpoint says it (so the line cannot go stale when the model is retrained)."""
+def about(what: str, loss: str, guide) -> str:
+    """A shipped model's line in the Results block: what it is, its loss in words, then its
+    layout as the checkpoint says it (so the line cannot go stale when the model is retrained)."""
     m = guide.model.config
     res = guide.experiment.lot.resolution_m * m.output_stride if guide.experiment is not None else None
     out = f", {res:g} m decoder output" if res is not None else ""
-    return f"{text}, conv {'/'.join(str(c) for c in m.channels)}{out})"
+    return f"{what} ({loss}, conv {'/'.join(str(c) for c in m.channels)}{out})"
 
 
 def _write(a, numbers: dict, text: str) -> None:
@@ -83,7 +84,7 @@ def main(argv=None):
     elif not a.model and level_model != guidance.DEFAULT_CHECKPOINT:       # a hard level's own model
         chosen = {exp.level.name: (level_model, f"the {exp.level.name} level's model")}
     else:
-        chosen = {k: MODELS[k] for k in (a.model or MODELS)}
+        chosen = {k: MODELS[k][:2] for k in (a.model or MODELS)}
     guides = {name: guidance.load_guide(path, level=exp.level) for name, (path, _) in chosen.items()}
     paper = exp.level.name == "paper"
     data = dataset.load(a.data) if os.path.isfile(a.data) else None
@@ -99,7 +100,7 @@ def main(argv=None):
     out, models, t1s = {}, {}, {}
     for name, guide in guides.items():
         print(f"== {name}: {chosen[name][0]}")
-        m = {"guidance": guide.cfg, "about": about(chosen[name][1], guide) if name in MODELS and not a.checkpoint
+        m = {"guidance": guide.cfg, "about": about(*MODELS[name][1:], guide) if name in MODELS and not a.checkpoint
              else chosen[name][1]}
         res = {"guidance": schema.to_dict(guide.cfg), "level": exp.level.name}
         if paper:                      # Table I is the paper's four scenarios of its own lot
