@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 
 import numpy as np
 
@@ -117,8 +118,12 @@ def paired(rows: list[dict], a: str, b: str = "hybrid") -> dict:
         v = [r[a][k] / r[b][k] for r in both if r[b][k] > 0]
         return float(np.median(v)) if v else math.nan
     t, o = med("time_s"), med("open_list")
+    cost = np.array([r[a]["cost"] / r[b]["cost"] for r in both if r[b]["cost"] > 0])
     return {"pairs": len(both), "median_time_ratio": t, "median_open_list_ratio": o,
             "median_expanded_ratio": med("expanded"), "median_cost_ratio": med("cost"),
+            # the median hides a path-quality tail: a greedier search is costlier on some lots
+            "mean_cost_ratio": float(cost.mean()) if cost.size else math.nan,
+            "p90_cost_ratio": float(np.percentile(cost, 90)) if cost.size else math.nan,
             "median_time_reduction_pct": 100 * (1 - t), "median_open_list_reduction_pct": 100 * (1 - o)}
 
 
@@ -211,12 +216,37 @@ def oracle_map(pr: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarra
 
 
 ABLATIONS = ("oracle", "constant", "neural_p0.5", "neural_p1.0", "hybrid_weak", "neural_weak")
+#: The conventional planner's heuristic weights the held-out study also runs (`heldout(weights=)`):
+#: weighted A* buys speed with path cost, as the guide's pruning and boosts do, so the guided
+#: planner is also compared with a conventional planner allowed the same cost (`cost_matched`).
+BASELINE_WEIGHTS = (2.0, 3.0, 4.0, 6.0, 8.0)
+_WEIGHTED = re.compile(r"^hybrid_w(\d[\d.]*)$")
+
+
+def weighted_key(weight: float) -> str:
+    """The row key of the conventional planner at heuristic weight `weight`: "hybrid_w3"."""
+    return f"hybrid_w{weight:g}"
+
+
+def with_weight(cfg: PlannerConfig, weight: float) -> PlannerConfig:
+    """`cfg` with SearchConfig.heuristic_weight `weight` (weighted A*: f = g + w h)."""
+    return dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, heuristic_weight=float(weight)))
+
+
+def _weights(weights, cfg: PlannerConfig) -> tuple:
+    """The extra baseline weights of a held-out study: positive, other than the planner's own."""
+    ws = tuple(dict.fromkeys(float(w) for w in (weights or ())))
+    bad = [w for w in ws if not (math.isfinite(w) and w > 0)]
+    if bad:
+        raise ValueError(f"baseline weights must be finite and > 0, got {bad}")
+    return tuple(w for w in ws if w != cfg.search.heuristic_weight)
 
 
 def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablations=True,
-            progress: bool = True) -> dict:
+            progress: bool = True, weights=()) -> dict:
     """Paired comparison on held-out scenarios, with the ablations (True: all of ABLATIONS;
-    False: none; or a sequence of their names).
+    False: none; or a sequence of their names) and the conventional planner at each of the
+    heuristic `weights` too (rows `weighted_key(w)`, run after the pair; see `summarise`).
 
     The oracle (the scenario's own expert paths as the map) and the constant map (pruning at
     random) carry no inference: they bound what a map can do, they are not planners one could run.
@@ -225,6 +255,7 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
     from tqdm.auto import tqdm
     cfg = exp.planner
     weak = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, use_holonomic=False))
+    weights = _weights(weights, cfg)
     tau, p = guide.cfg.threshold, guide.cfg.prob
     # the ablation maps get the model's fallback and boost, and a fixed tau (a per-map one
     # would be 0 on the constant map, which would then prune nothing)
@@ -253,6 +284,8 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
         if "hybrid_weak" in which:        # the weak pair goes together
             row["hybrid_weak"] = strip(run(pr, weak, None, seed))
             row["neural_weak"] = strip(neural_run(pr, weak, guide, seed))
+        for w in weights:
+            row[weighted_key(w)] = strip(run(pr, with_weight(cfg, w), None, seed))
         rows.append(row)
     return {"rows": rows, "summary": summarise(rows, which)}
 
@@ -290,10 +323,19 @@ def conventional_study(exp: Experiment, n: int = 200, progress: bool = True) -> 
 
 
 def summarise(rows: list[dict], ablations=True) -> dict:
+    """The held-out study's aggregates and paired medians; with conventional rows at other
+    heuristic weights (`heldout(weights=)`) also `weighted_baselines` and `cost_matched`."""
     which = _ablations(ablations)
-    keys = ["hybrid", "neural"] + [a for a in ABLATIONS if a in which]
+    weighted = sorted((k for k in (rows[0] if rows else {}) if _WEIGHTED.match(k)),
+                      key=lambda k: float(_WEIGHTED.match(k).group(1)))
+    keys = ["hybrid", "neural"] + [a for a in ABLATIONS if a in which] + weighted
     s = {"n": len(rows), "planners": {k: aggregate([r[k] for r in rows]) for k in keys},
          "paired_vs_hybrid": {k: paired(rows, k) for k in keys if k not in ("hybrid", "hybrid_weak")}}
+    if weighted:
+        s["weighted_baselines"] = {k: {"weight": float(_WEIGHTED.match(k).group(1)),
+                                       "vs_hybrid": s["paired_vs_hybrid"][k],
+                                       "neural_vs": paired(rows, "neural", k)} for k in weighted}
+        s["cost_matched"] = cost_matched(s)
     if "neural_weak" in which:
         s["paired_vs_hybrid"]["neural_weak"] = paired(rows, "neural_weak", "hybrid_weak")
     s["median_recall_of_hybrid_path"] = _median([r["recall_of_hybrid_path"] for r in rows])
@@ -305,6 +347,23 @@ def summarise(rows: list[dict], ablations=True) -> dict:
     if any(r["hybrid"].get("search_cost") is not None for r in rows):
         s["neural_vs_unshortcut_hybrid"] = unshortcut_paired(rows, "neural")
     return s
+
+
+def cost_matched(s: dict) -> dict:
+    """The conventional baseline allowed the neural planner's path cost: of the conventional
+    planner as configured and at each weight run, the fastest (median time ratio against the
+    configured one) whose mean cost ratio is no higher than the neural planner's, and the
+    neural planner's paired medians against it. The fastest is the hardest to beat, so the
+    choice cannot flatter the guide."""
+    ref = s["paired_vs_hybrid"]["neural"]["mean_cost_ratio"]
+    cands = [("hybrid", 1.0, None)] + [(k, b["vs_hybrid"]["median_time_ratio"], b)
+                                        for k, b in s.get("weighted_baselines", {}).items()
+                                        if b["vs_hybrid"]["mean_cost_ratio"] <= ref]
+    key, _, b = min(cands, key=lambda c: c[1])
+    return {"baseline": key, "weight": None if b is None else b["weight"],
+            "neural_mean_cost_ratio": ref,
+            "baseline_mean_cost_ratio": 1.0 if b is None else b["vs_hybrid"]["mean_cost_ratio"],
+            "neural_vs": s["paired_vs_hybrid"]["neural"] if b is None else b["neural_vs"]}
 
 
 def unshortcut_paired(rows: list[dict], a: str) -> dict:
@@ -602,6 +661,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                           "median_open_list_ratio": pair["median_open_list_ratio"],
                           "median_time_ratio": pair["median_time_ratio"],
                           "median_cost_ratio": pair["median_cost_ratio"],
+                          "mean_cost_ratio": pair["mean_cost_ratio"],
                           "fallback_rate": float(np.mean([r["neural"]["fallback"] for r in rows])),
                           **(quality[(k, temp)][t] if t is not None
                              else {"recall": math.nan, "free_above": math.nan})})

@@ -133,3 +133,30 @@ def levels_figure(samples: dict, path: str, results: dict | None = None):
             ax.set_xlabel("")
             ax.set_ylabel("")
     return files.save_figure(fig, path, dpi=80)
+
+
+def tradeoff_figure(summaries: dict, path: str, title: str = "") -> str:
+    """Speed against path cost on the held-out lots: the conventional planner at each heuristic
+    weight run (a line through weighted A*'s trade-off) and each model's neural planner (a
+    star), as paired median time ratio against mean cost ratio, both against the conventional
+    planner as configured. A star below the line is faster than a conventional planner of the
+    same mean path cost. `summaries`: {model name: `evaluate.summarise` output}."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    first = next(iter(summaries.values()))
+    wb = first.get("weighted_baselines", {})
+    xs = [1.0] + [b["vs_hybrid"]["mean_cost_ratio"] for b in wb.values()]
+    ys = [1.0] + [b["vs_hybrid"]["median_time_ratio"] for b in wb.values()]
+    labels = ["as configured"] + [f"w {b['weight']:g}" for b in wb.values()]
+    ax.plot(xs, ys, "o-", c="tab:gray", label="conventional Hybrid A* (heuristic weight)")
+    for x, y, t in zip(xs, ys, labels):
+        ax.annotate(t, (x, y), textcoords="offset points", xytext=(5, 4), fontsize=8)
+    for (name, s), c in zip(summaries.items(), plt.get_cmap("tab10").colors[1:]):
+        p = s["paired_vs_hybrid"]["neural"]
+        ax.plot([p["mean_cost_ratio"]], [p["median_time_ratio"]], "*", ms=14, c=c,
+                label=f"neural, {name} (inference included)")
+    ax.set_xlabel("mean path-cost ratio (against the conventional planner as configured)")
+    ax.set_ylabel("median time ratio")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "speed against path cost, held-out lots", fontsize=10)
+    return files.save_figure(fig, path)

@@ -62,8 +62,30 @@ def heldout(s: dict) -> str:
                      "time ratio": _f(pr.get("median_time_ratio", math.nan), ".3f"),
                      "open-list ratio": _f(pr.get("median_open_list_ratio", math.nan), ".3f"),
                      "cost ratio": _f(pr.get("median_cost_ratio", math.nan), ".3f"),
+                     "mean cost ratio": _f(pr.get("mean_cost_ratio", math.nan), ".3f"),
                      "fallback": _f(st["fallback_rate"], ".1f", 100, "%")})
     return table(rows, list(rows[0]))
+
+
+def weighted_lines(s: dict) -> str:
+    """The held-out study against the conventional planner at higher heuristic weights: what
+    each weight buys and costs, and the neural planner against the cost-matched one."""
+    parts = [f"weight {b['weight']:g}: time ratio {_f(b['vs_hybrid']['median_time_ratio'], '.3f')}, "
+             f"mean cost ratio {_f(b['vs_hybrid']['mean_cost_ratio'], '.3f')}"
+             for b in s["weighted_baselines"].values()]
+    m = s["cost_matched"]
+    nv = m["neural_vs"]
+    who = ("the conventional planner as configured (no weight run is as cheap as the neural "
+           "planner's paths)" if m["weight"] is None else f"weight {m['weight']:g}")
+    return (f"**Against a greedier conventional planner.** Weighted A* trades path cost for speed "
+            f"as pruning and the heuristic boosts do, so the conventional planner also ran at higher "
+            f"heuristic weights on the same lots ({'; '.join(parts)}). The neural planner's mean "
+            f"cost ratio is {_f(m['neural_mean_cost_ratio'], '.3f')}; the fastest conventional "
+            f"planner whose paths are no dearer on average is {who} (mean cost ratio "
+            f"{_f(m['baseline_mean_cost_ratio'], '.3f')}). Against it the neural planner's median "
+            f"time ratio is **{_f(nv['median_time_ratio'], '.3f')}**, open-list ratio "
+            f"{_f(nv['median_open_list_ratio'], '.3f')}, cost ratio {_f(nv['median_cost_ratio'], '.3f')} "
+            f"(mean {_f(nv['mean_cost_ratio'], '.3f')}).")
 
 
 def replace_results_block(readme_path: str, text: str) -> bool:
@@ -132,6 +154,8 @@ def results_block(models: dict, t1s: dict | None) -> str:
                    f"where {hard['definition']}): median open-list ratio "
                    f"{_f(hard['paired']['median_open_list_ratio'], '.3f')}, time ratio "
                    f"{_f(hard['paired']['median_time_ratio'], '.3f')}."]
+            if s.get("weighted_baselines"):
+                md += ["", weighted_lines(s)]
             u = s.get("neural_vs_unshortcut_hybrid")
             if u:
                 md += ["", f"Both planners ran the shortcut pass (search.shortcut_m); it took the "

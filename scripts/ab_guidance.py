@@ -125,7 +125,7 @@ def main(argv=None):
              "B_own": "B / conventional B", "hybrid_b": "conventional B / conventional A"}
     print(report.table([dict(variant=names[k] if planner_changed else k, **summary[k]) for k in summary],
                        ["variant", "success_rate", "median_time_ratio", "median_open_list_ratio",
-                        "median_cost_ratio", "fallback_rate", "sum_time_s"]))
+                        "median_cost_ratio", "mean_cost_ratio", "fallback_rate", "sum_time_s"]))
     print(f"conventional: success {summary['A']['baseline_success_rate']:.3f}, "
           f"summed time {sum(r['hybrid']['time_s'] for r in rows):.1f} s; "
           f"A and B differ on {len(differ)} of {len(rows)} lots; the tuning rule takes {pick}")

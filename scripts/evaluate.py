@@ -62,6 +62,11 @@ def main(argv=None):
     p.add_argument("--no-ablations", action="store_true")
     p.add_argument("--ablations", nargs="+", choices=evaluate.ABLATIONS,
                    help="only these ablations (default: all; the weak pair runs together)")
+    p.add_argument("--baseline-weights", nargs="*", type=cli.pos_float, metavar="W",
+                   default=list(evaluate.BASELINE_WEIGHTS),
+                   help="also run the conventional planner at these heuristic weights on the held-out "
+                        "lots, and compare the neural planner with the fastest of them whose mean "
+                        "path cost is no higher than its own (default: %(default)s; none: no values)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--figdir", default=os.path.join(REPO, "docs", "figures"))
     p.add_argument("--json", default=None, help="write all numbers here")
@@ -107,7 +112,8 @@ def main(argv=None):
             t1s[name] = res["table1"] = evaluate.table1(guide, exp.planner, a.runs)
         if a.num > 0:
             h = evaluate.heldout(guide, exp, a.num, a.seed,
-                                 ablations=False if a.no_ablations else (a.ablations or True))
+                                 ablations=False if a.no_ablations else (a.ablations or True),
+                                 weights=a.baseline_weights)
             m["summary"] = h["summary"]
             res["heldout"] = {"summary": h["summary"], "rows": h["rows"]}
         if data is not None:
@@ -118,6 +124,12 @@ def main(argv=None):
         models[name], out[name] = m, res
     text = report.results_block(models, t1s)
     print(text)
+    with_weights = {n: m["summary"] for n, m in models.items() if m.get("summary", {}).get("weighted_baselines")}
+    if not a.no_figures and with_weights:
+        from nhastar_jax import plot
+        print("wrote " + plot.tradeoff_figure(
+            with_weights, os.path.join(a.figdir, f"tradeoff_{exp.level.name}.png"),
+            f"{exp.level.name} level, {a.num} held-out lots: speed against path cost"))
     if not a.no_figures and not paper:
         for name, guide in guides.items():
             if guide.experiment is not None and guide.experiment.level == exp.level:

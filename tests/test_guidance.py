@@ -619,11 +619,14 @@ def test_ablation_subsets_are_named_and_the_weak_pair_goes_together():
 def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
     from nhastar_jax import evaluate, report
     guide = guidance.load_guide()
-    h = evaluate.heldout(guide, config_lib.load(), n=2, ablations=True, progress=False)
+    h = evaluate.heldout(guide, config_lib.load(), n=2, ablations=True, progress=False, weights=(3.0, 1.5))
     s = h["summary"]
-    assert s["n"] == 2 and set(s["planners"]) == {"hybrid", "neural", *evaluate.ABLATIONS}
+    # weight 1.5 is the planner's own: not run twice
+    assert s["n"] == 2 and set(s["planners"]) == {"hybrid", "neural", *evaluate.ABLATIONS, "hybrid_w3"}
+    assert set(s["weighted_baselines"]) == {"hybrid_w3"} and s["cost_matched"]["baseline"] in ("hybrid", "hybrid_w3")
     for row in h["rows"]:
         assert row["hybrid"]["valid"] and row["neural"]["valid"] and row["oracle"]["valid"]
+        assert row["hybrid_w3"]["valid"]
         assert row["neural"]["inference_time_s"] > 0 and row["oracle"]["inference_time_s"] == 0.0
     q = {0.1: {"recall": 0.95, "free_above": 0.3}, 0.2: {"recall": 0.9, "free_above": 0.12},
          0.4: {"recall": 0.5, "free_above": 0.05}}
@@ -638,6 +641,39 @@ def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
     assert "Held-out scenarios, `default`" in text and "| oracle |" in text
     assert "carry no inference" in text and "paper (its own Hybrid A*)" in text and "50.9%" in text
     assert "covers 0.900 of the conventional path's poses over 12.0% of free space" in text
+
+
+def test_the_neural_planner_is_also_compared_with_the_fastest_conventional_planner_as_cheap_as_it():
+    """Weighted A* buys speed with path cost: the cost-matched baseline is the fastest weight whose
+    mean cost ratio is no higher than the neural planner's, and the neural ratios are against it."""
+    from nhastar_jax import evaluate, report
+
+    def r(t, c, ol=100):
+        return {"success": True, "valid": True, "time_s": t, "search_time_s": t, "cost": c,
+                "open_list": ol, "expanded": ol // 2, "length_m": c, "gear_switches": 1, "fallback": False}
+    # per lot: conventional (w 1.5), neural, w 2 (a bit faster, cheap), w 4 (fast, dear)
+    lots = [(1.0, 10.0, 0.8, 11.0, 0.9, 10.0, 0.5, 13.0), (2.0, 20.0, 1.0, 22.0, 1.6, 20.5, 1.0, 25.0),
+            (1.0, 10.0, 0.7, 10.5, 0.8, 10.2, 0.6, 11.0)]
+    rows = [{"hybrid": r(a, b), "neural": r(c, d, 50), "hybrid_w2": r(e, f), "hybrid_w4": r(g, h),
+             "start_heading_deg": 0.0, "recall_of_hybrid_path": 0.5} for a, b, c, d, e, f, g, h in lots]
+    s = evaluate.summarise(rows, ablations=False)
+    nm = np.mean([11 / 10, 22 / 20, 10.5 / 10])
+    np.testing.assert_allclose(s["paired_vs_hybrid"]["neural"]["mean_cost_ratio"], nm)
+    np.testing.assert_allclose(s["paired_vs_hybrid"]["neural"]["p90_cost_ratio"],
+                               np.percentile([1.1, 1.1, 1.05], 90))
+    assert [b["weight"] for b in s["weighted_baselines"].values()] == [2.0, 4.0]
+    m = s["cost_matched"]
+    assert m["baseline"] == "hybrid_w2" and m["weight"] == 2.0      # w 4 is faster but dearer
+    np.testing.assert_allclose(m["neural_vs"]["median_time_ratio"], np.median([0.8 / 0.9, 1.0 / 1.6, 0.7 / 0.8]))
+    text = report.results_block({"m": {"guidance": config_lib.GuidanceConfig(), "about": "x", "summary": s}}, {})
+    assert "| hybrid_w4 |" in text and "the fastest conventional planner whose paths are no dearer on average is weight 2" in text
+    assert f"**{m['neural_vs']['median_time_ratio']:.3f}**" in text
+    # a neural planner cheaper than every weight run is compared with the configured planner
+    for row in rows:
+        row["neural"]["cost"] = row["hybrid"]["cost"]
+    assert evaluate.summarise(rows, ablations=False)["cost_matched"]["baseline"] == "hybrid"
+    with pytest.raises(ValueError, match="finite and > 0"):
+        evaluate._weights([0.0], config_lib.load().planner)
 
 
 def test_choose_guidance_keeps_success_and_cost_then_fewest_nodes_then_fastest():
