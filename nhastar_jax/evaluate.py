@@ -333,9 +333,10 @@ def summarise(rows: list[dict], ablations=True) -> dict:
          "paired_vs_hybrid": {k: paired(rows, k) for k in keys if k not in ("hybrid", "hybrid_weak")}}
     if weighted:
         s["weighted_baselines"] = {k: {"weight": float(_WEIGHTED.match(k).group(1)),
-                                       "vs_hybrid": s["paired_vs_hybrid"][k],
-                                       "neural_vs": paired(rows, "neural", k)} for k in weighted}
-        s["cost_matched"] = cost_matched(s)
+                                       "vs_hybrid": s["paired_vs_hybrid"][k]} for k in weighted}
+        # the neural planner, and the oracle map (what any map could do here), each against
+        # the conventional planner allowed its path cost
+        s["cost_matched"] = {a: cost_matched(s, rows, a) for a in ("neural", "oracle") if a in keys}
     if "neural_weak" in which:
         s["paired_vs_hybrid"]["neural_weak"] = paired(rows, "neural_weak", "hybrid_weak")
     s["median_recall_of_hybrid_path"] = _median([r["recall_of_hybrid_path"] for r in rows])
@@ -349,21 +350,20 @@ def summarise(rows: list[dict], ablations=True) -> dict:
     return s
 
 
-def cost_matched(s: dict) -> dict:
-    """The conventional baseline allowed the neural planner's path cost: of the conventional
-    planner as configured and at each weight run, the fastest (median time ratio against the
-    configured one) whose mean cost ratio is no higher than the neural planner's, and the
-    neural planner's paired medians against it. The fastest is the hardest to beat, so the
-    choice cannot flatter the guide."""
-    ref = s["paired_vs_hybrid"]["neural"]["mean_cost_ratio"]
+def cost_matched(s: dict, rows: list[dict], a: str = "neural") -> dict:
+    """The conventional baseline allowed planner `a`'s path cost: of the conventional planner
+    as configured and at each weight run, the fastest (median time ratio against the configured
+    one) whose mean cost ratio is no higher than `a`'s, and `a`'s paired medians against it.
+    The fastest is the hardest to beat, so the choice cannot flatter the guide."""
+    ref = s["paired_vs_hybrid"][a]["mean_cost_ratio"]
     cands = [("hybrid", 1.0, None)] + [(k, b["vs_hybrid"]["median_time_ratio"], b)
                                         for k, b in s.get("weighted_baselines", {}).items()
                                         if b["vs_hybrid"]["mean_cost_ratio"] <= ref]
     key, _, b = min(cands, key=lambda c: c[1])
-    return {"baseline": key, "weight": None if b is None else b["weight"],
-            "neural_mean_cost_ratio": ref,
+    return {"planner": a, "baseline": key, "weight": None if b is None else b["weight"],
+            "mean_cost_ratio": ref,
             "baseline_mean_cost_ratio": 1.0 if b is None else b["vs_hybrid"]["mean_cost_ratio"],
-            "neural_vs": s["paired_vs_hybrid"]["neural"] if b is None else b["neural_vs"]}
+            "vs_baseline": paired(rows, a, key)}
 
 
 def unshortcut_paired(rows: list[dict], a: str) -> dict:
@@ -423,18 +423,31 @@ def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progr
 
 # ----------------------------------------------------------------------------- tuning rule
 
-def choose_guidance(sweep: list[dict]) -> dict:
+RULES = ("nodes", "matched")
+
+
+def choose_guidance(sweep: list[dict], rule: str = "nodes") -> dict:
     """The (K, tau) to ship from a validation sweep.
 
-    Algorithm 2 saves nodes; the decoder costs the same whatever tau. So: among settings that
-    keep the baseline's success and a median path-cost ratio <= 1.05, those within 0.02 of the
-    fewest median open-list nodes, and of those the fastest (inference included). Minimising
-    time alone would pick a tau that prunes nothing.
+    Both rules keep the settings that keep the baseline's success and a median path-cost ratio
+    <= 1.05. "nodes" (the paper's measure): Algorithm 2 saves nodes and the decoder costs the
+    same whatever tau, so those within 0.02 of the fewest median open-list nodes, and of those
+    the fastest (inference included); minimising time against the configured planner alone
+    would pick a tau that prunes nothing. "matched": the fastest against the conventional
+    planner allowed the setting's mean path cost (`matched_time_ratio`, from a sweep with
+    baseline weights): speed bought with path cost, which a heuristic weight buys too, does
+    not count, and a tau that prunes nothing is no faster than the conventional planner.
     """
     if not sweep:
         raise ValueError("empty sweep")
+    if rule not in RULES:
+        raise ValueError(f"unknown rule {rule!r}; known: {', '.join(RULES)}")
     ok = [s for s in sweep if s["success_rate"] >= s["baseline_success_rate"] and s["median_cost_ratio"] <= 1.05]
     pool = ok or sweep
+    if rule == "matched":
+        if any(s.get("matched_time_ratio") is None for s in pool):
+            raise ValueError("the matched rule needs a sweep with baseline weights (matched_time_ratio)")
+        return min(pool, key=lambda s: s["matched_time_ratio"])
     best_ol = min(s["median_open_list_ratio"] for s in pool)
     return min((s for s in pool if s["median_open_list_ratio"] <= best_ol + 0.02),
                key=lambda s: s["median_time_ratio"])
@@ -589,10 +602,33 @@ def area_bounded_recall(quality: dict, max_free_above: float = 0.15) -> dict:
 THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
 
 
+def matched_time(rows: list[dict], ladder: list[dict], w0: float) -> dict:
+    """A sweep setting against the conventional planner allowed its path cost. `rows`: the
+    setting's {"hybrid", "neural"} runs per lot (paired in time); `ladder`: per lot the
+    conventional runs {weight: run} made together (`w0` the configured weight). The baseline
+    is the fastest weight (median time ratio to `w0` in the ladder) whose mean cost ratio to
+    `w0` is no higher than the setting's; the setting's time ratio against it is the median
+    over lots of (neural / hybrid) x (w0 / w), each factor measured in one go."""
+    ok = [i for i, r in enumerate(rows) if r["neural"]["success"] and r["hybrid"]["success"]
+          and all(x["success"] for x in ladder[i].values())]
+    if not ok:
+        return {"matched_weight": None, "matched_time_ratio": math.nan}
+    mean_cost = float(np.mean([rows[i]["neural"]["cost"] / rows[i]["hybrid"]["cost"] for i in ok]))
+
+    def vs(w, k):
+        return [ladder[i][w][k] / ladder[i][w0][k] for i in ok]
+    cands = [w for w in ladder[ok[0]] if np.mean(vs(w, "cost")) <= mean_cost] or [w0]
+    w = min(cands, key=lambda w: np.median(vs(w, "time_s")))
+    ratio = np.median([rows[i]["neural"]["time_s"] / rows[i]["hybrid"]["time_s"]
+                       * ladder[i][w0]["time_s"] / ladder[i][w]["time_s"] for i in ok])
+    return {"matched_weight": float(w), "matched_time_ratio": float(ratio)}
+
+
 def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True,
                    temperatures=(1.0,), guidance_base=None, boosts=None, probs=None, areas=(),
-                   resume_thresholds=None, plan_problems=None, unguided=None, ridges=None) -> dict:
+                   resume_thresholds=None, plan_problems=None, unguided=None, ridges=None,
+                   weights=(), rule: str = "nodes") -> dict:
     """Map quality, inference latency and a planner sweep over (K, temperature, tau, the
     heuristic boost: `boosts`, default the base config's alone, and the pruning probability:
     `probs`, default `prob` alone, the paper's 0.8) on the validation split. `areas` adds
@@ -600,7 +636,9 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     their rows have tau None and no map-quality columns. `resume_thresholds` sweeps
     GuidanceConfig.resume_threshold (default the base config's alone), `unguided`
     GuidanceConfig.unguided_expansions (likewise), `ridges` GuidanceConfig.ridge_boost
-    (likewise). `plan_problems`, if given,
+    (likewise). `weights` also runs the conventional planner at those heuristic weights on
+    every planned lot (once, before the sweep) and gives each row `matched_time_ratio`
+    (`matched_time`), which `rule` "matched" minimises. `plan_problems`, if given,
     are planned instead of the first `n_plan` validation scenarios of `data` (for example the
     `validation_stream` lots, which keep the hard ones the dataset resampled).
 
@@ -637,6 +675,11 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     resumes = tuple(resume_thresholds) if resume_thresholds else (base.resume_threshold,)
     gates = tuple(unguided) if unguided else (base.unguided_expansions,)
     ridges = tuple(ridges) if ridges else (base.ridge_boost,)
+    w0, weights = cfg.search.heuristic_weight, _weights(weights, cfg)
+    if rule == "matched" and not weights:
+        raise ValueError("the matched rule needs baseline weights")
+    ladder = [{w: run(pr, with_weight(cfg, w)) for w in (w0, *weights)}
+              for pr in tqdm(problems if weights else [], desc="weight ladder", disable=not progress)]
     sweep = []
     levels = [(t, 0.0) for t in thresholds] + [(None, float(a)) for a in areas]
     with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(resumes) * len(gates)
@@ -665,7 +708,9 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                           "fallback_rate": float(np.mean([r["neural"]["fallback"] for r in rows])),
                           **(quality[(k, temp)][t] if t is not None
                              else {"recall": math.nan, "free_above": math.nan})})
-    best = choose_guidance(sweep)
+            if ladder:
+                sweep[-1].update(matched_time(rows, ladder, w0))
+    best = choose_guidance(sweep, rule)
     chosen = dataclasses.replace(base, threshold=base.threshold if best["tau"] is None else best["tau"],
                                  area=best["area"], prob=best["prob"], num_samples=best["K"],
                                  temperature=best["temperature"], heuristic_boost=best["boost"],

@@ -154,6 +154,10 @@ def tradeoff_figure(summaries: dict, path: str, title: str = "") -> str:
         p = s["paired_vs_hybrid"]["neural"]
         ax.plot([p["mean_cost_ratio"]], [p["median_time_ratio"]], "*", ms=14, c=c,
                 label=f"neural, {name} (inference included)")
+    o = first["paired_vs_hybrid"].get("oracle")
+    if o:
+        ax.plot([o["mean_cost_ratio"]], [o["median_time_ratio"]], "D", ms=7, c="tab:green",
+                label="oracle map (no inference)")
     ax.set_xlabel("mean path-cost ratio (against the conventional planner as configured)")
     ax.set_ylabel("median time ratio")
     ax.grid(alpha=0.3)

@@ -69,23 +69,31 @@ def heldout(s: dict) -> str:
 
 def weighted_lines(s: dict) -> str:
     """The held-out study against the conventional planner at higher heuristic weights: what
-    each weight buys and costs, and the neural planner against the cost-matched one."""
+    each weight buys and costs, and the neural planner (and the oracle map) against the
+    cost-matched one."""
     parts = [f"weight {b['weight']:g}: time ratio {_f(b['vs_hybrid']['median_time_ratio'], '.3f')}, "
              f"mean cost ratio {_f(b['vs_hybrid']['mean_cost_ratio'], '.3f')}"
              for b in s["weighted_baselines"].values()]
-    m = s["cost_matched"]
-    nv = m["neural_vs"]
-    who = ("the conventional planner as configured (no weight run is as cheap as the neural "
-           "planner's paths)" if m["weight"] is None else f"weight {m['weight']:g}")
-    return (f"**Against a greedier conventional planner.** Weighted A* trades path cost for speed "
+
+    def who(m):
+        return ("the conventional planner as configured" if m["weight"] is None
+                else f"weight {m['weight']:g}") + f" (mean cost ratio {_f(m['baseline_mean_cost_ratio'], '.3f')})"
+    m = s["cost_matched"]["neural"]
+    nv = m["vs_baseline"]
+    text = (f"**Against a greedier conventional planner.** Weighted A* trades path cost for speed "
             f"as pruning and the heuristic boosts do, so the conventional planner also ran at higher "
             f"heuristic weights on the same lots ({'; '.join(parts)}). The neural planner's mean "
-            f"cost ratio is {_f(m['neural_mean_cost_ratio'], '.3f')}; the fastest conventional "
-            f"planner whose paths are no dearer on average is {who} (mean cost ratio "
-            f"{_f(m['baseline_mean_cost_ratio'], '.3f')}). Against it the neural planner's median "
-            f"time ratio is **{_f(nv['median_time_ratio'], '.3f')}**, open-list ratio "
+            f"cost ratio is {_f(m['mean_cost_ratio'], '.3f')}; the fastest conventional planner "
+            f"whose paths are no dearer on average is {who(m)}. Against it the neural planner's "
+            f"median time ratio is **{_f(nv['median_time_ratio'], '.3f')}**, open-list ratio "
             f"{_f(nv['median_open_list_ratio'], '.3f')}, cost ratio {_f(nv['median_cost_ratio'], '.3f')} "
             f"(mean {_f(nv['mean_cost_ratio'], '.3f')}).")
+    o = s["cost_matched"].get("oracle")
+    if o:
+        text += (f" The oracle map (no inference; mean cost ratio {_f(o['mean_cost_ratio'], '.3f')}) "
+                 f"against {who(o)}: time ratio {_f(o['vs_baseline']['median_time_ratio'], '.3f')}, "
+                 f"open-list ratio {_f(o['vs_baseline']['median_open_list_ratio'], '.3f')}.")
+    return text
 
 
 def replace_results_block(readme_path: str, text: str) -> bool:

@@ -7,7 +7,11 @@ threshold, the recall of the conventional planner's path poses and the fraction 
 above it, and the inference latency for each K; then it
 runs conventional and neural Hybrid A* on a subset for each (K, tau, boost, p) and picks the setting with
 the fewest median open-list nodes (within 0.02 of the best, the fastest, inference included)
-whose success rate matches the baseline and whose median path-cost ratio is at most 1.05.
+whose success rate matches the baseline and whose median path-cost ratio is at most 1.05
+(--rule nodes). With --baseline-weights W ... the conventional planner also runs at those
+heuristic weights, and --rule matched picks the setting fastest against the fastest of them
+whose mean path cost is no higher than the setting's: weighted A* buys speed with path cost
+too, and a guide must beat it at the same cost.
 With --level or --config the planner (and the knobs not swept) are that experiment's, the
 planner the knobs will serve; else the checkpoint's training experiment's.
 The chosen knobs are stored with the checkpoint (its meta.json); the sweep goes to
@@ -66,8 +70,17 @@ def main(argv=None):
     p.add_argument("--results", help="sweep JSON (default: docs/results/guidance_sweep_NAME.json, "
                                      "NAME the checkpoint's folder name)")
     p.add_argument("--figure", help="map figure (default: docs/figures/map_quality_NAME.png)")
+    p.add_argument("--baseline-weights", type=cli.pos_float, nargs="+", default=[], metavar="W",
+                   help="also run the conventional planner at these heuristic weights on the planned lots; "
+                        "each setting then gets matched_time_ratio, its time against the fastest of them "
+                        "whose mean path cost is no higher than its own")
+    p.add_argument("--rule", choices=evaluate.RULES, default="nodes",
+                   help="nodes: fewest open-list nodes (within 0.02), then fastest; matched: fastest "
+                        "against the cost-matched conventional planner (needs --baseline-weights)")
     p.add_argument("--dry-run", action="store_true", help="report only; leave the checkpoint's knobs alone")
     a = p.parse_args(argv)
+    if a.rule == "matched" and not a.baseline_weights:
+        p.error("--rule matched needs --baseline-weights")
     name = os.path.basename(os.path.abspath(a.checkpoint))
     a.results = a.results or os.path.join(REPO, "docs", "results", f"guidance_sweep_{name}.json")
     a.figure = a.figure or os.path.join(REPO, "docs", "figures", f"map_quality_{name}.png")
@@ -100,7 +113,7 @@ def main(argv=None):
                                   n_plan=a.plan_scenarios, temperatures=a.temperatures, guidance_base=base,
                                   boosts=a.boosts, probs=a.probs, areas=a.areas or (),
                                   resume_thresholds=a.resume_thresholds, unguided=a.unguided_expansions,
-                                  ridges=a.ridges,
+                                  ridges=a.ridges, weights=a.baseline_weights, rule=a.rule,
                                   plan_problems=[problem.prepare(sc, exp.planner) for _, sc in
                                                  evaluate.validation_stream(a.plan_scenarios, exp)]
                                   if a.stream else None)

@@ -623,7 +623,8 @@ def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
     s = h["summary"]
     # weight 1.5 is the planner's own: not run twice
     assert s["n"] == 2 and set(s["planners"]) == {"hybrid", "neural", *evaluate.ABLATIONS, "hybrid_w3"}
-    assert set(s["weighted_baselines"]) == {"hybrid_w3"} and s["cost_matched"]["baseline"] in ("hybrid", "hybrid_w3")
+    assert set(s["weighted_baselines"]) == {"hybrid_w3"} and set(s["cost_matched"]) == {"neural", "oracle"}
+    assert s["cost_matched"]["neural"]["baseline"] in ("hybrid", "hybrid_w3")
     for row in h["rows"]:
         assert row["hybrid"]["valid"] and row["neural"]["valid"] and row["oracle"]["valid"]
         assert row["hybrid_w3"]["valid"]
@@ -643,7 +644,7 @@ def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
     assert "covers 0.900 of the conventional path's poses over 12.0% of free space" in text
 
 
-def test_the_neural_planner_is_also_compared_with_the_fastest_conventional_planner_as_cheap_as_it():
+def test_the_neural_planner_is_also_compared_with_the_fastest_conventional_planner_as_cheap_as_it(tmp_path):
     """Weighted A* buys speed with path cost: the cost-matched baseline is the fastest weight whose
     mean cost ratio is no higher than the neural planner's, and the neural ratios are against it."""
     from nhastar_jax import evaluate, report
@@ -662,16 +663,19 @@ def test_the_neural_planner_is_also_compared_with_the_fastest_conventional_plann
     np.testing.assert_allclose(s["paired_vs_hybrid"]["neural"]["p90_cost_ratio"],
                                np.percentile([1.1, 1.1, 1.05], 90))
     assert [b["weight"] for b in s["weighted_baselines"].values()] == [2.0, 4.0]
-    m = s["cost_matched"]
+    m = s["cost_matched"]["neural"]
     assert m["baseline"] == "hybrid_w2" and m["weight"] == 2.0      # w 4 is faster but dearer
-    np.testing.assert_allclose(m["neural_vs"]["median_time_ratio"], np.median([0.8 / 0.9, 1.0 / 1.6, 0.7 / 0.8]))
+    np.testing.assert_allclose(m["vs_baseline"]["median_time_ratio"], np.median([0.8 / 0.9, 1.0 / 1.6, 0.7 / 0.8]))
     text = report.results_block({"m": {"guidance": config_lib.GuidanceConfig(), "about": "x", "summary": s}}, {})
     assert "| hybrid_w4 |" in text and "the fastest conventional planner whose paths are no dearer on average is weight 2" in text
-    assert f"**{m['neural_vs']['median_time_ratio']:.3f}**" in text
+    assert f"**{m['vs_baseline']['median_time_ratio']:.3f}**" in text and "oracle map" not in text
+    from nhastar_jax import plot
+    fig = plot.tradeoff_figure({"m": s}, str(tmp_path / "tradeoff.png"))
+    assert os.path.getsize(fig) > 1000
     # a neural planner cheaper than every weight run is compared with the configured planner
     for row in rows:
         row["neural"]["cost"] = row["hybrid"]["cost"]
-    assert evaluate.summarise(rows, ablations=False)["cost_matched"]["baseline"] == "hybrid"
+    assert evaluate.summarise(rows, ablations=False)["cost_matched"]["neural"]["baseline"] == "hybrid"
     with pytest.raises(ValueError, match="finite and > 0"):
         evaluate._weights([0.0], config_lib.load().planner)
 
@@ -689,6 +693,34 @@ def test_choose_guidance_keeps_success_and_cost_then_fewest_nodes_then_fastest()
              row(1, 0.5, 0.05, ol=0.45, time=0.5)]         # fastest, but prunes too little
     best = evaluate.choose_guidance(sweep)
     assert (best["K"], best["temperature"], best["tau"]) == (2, 1.0, 0.2)
+
+
+def test_the_matched_rule_takes_the_setting_fastest_against_the_conventional_planner_of_its_cost():
+    from nhastar_jax import evaluate
+
+    def run(t, c):
+        return {"success": True, "time_s": t, "cost": c}
+    # two lots; the ladder (weights 1.5, 3) is measured in one go, the setting's pair in another
+    ladder = [{1.5: run(1.0, 10.0), 3.0: run(0.5, 10.5)}, {1.5: run(2.0, 20.0), 3.0: run(1.0, 21.0)}]
+    greedy = [{"hybrid": run(2.0, 10.0), "neural": run(1.2, 11.0)}, {"hybrid": run(4.0, 20.0), "neural": run(2.0, 22.0)}]
+    cheap = [{"hybrid": run(1.0, 10.0), "neural": run(0.8, 10.0)}, {"hybrid": run(2.0, 20.0), "neural": run(1.8, 20.0)}]
+    g = evaluate.matched_time(greedy, ladder, 1.5)        # mean cost 1.1 >= weight 3's 1.05
+    assert g["matched_weight"] == 3.0
+    np.testing.assert_allclose(g["matched_time_ratio"], np.median([0.6 * 2.0, 0.5 * 2.0]))
+    c = evaluate.matched_time(cheap, ladder, 1.5)         # as cheap as the configured planner
+    assert c["matched_weight"] == 1.5
+    np.testing.assert_allclose(c["matched_time_ratio"], np.median([0.8, 0.9]))
+
+    def row(ol, matched, cost=1.0):
+        return {"success_rate": 1.0, "baseline_success_rate": 1.0, "median_open_list_ratio": ol,
+                "median_time_ratio": 0.7, "median_cost_ratio": cost, "matched_time_ratio": matched}
+    sweep = [row(0.3, 1.1), row(0.6, 0.85), row(0.5, 0.7, cost=1.08)]
+    assert evaluate.choose_guidance(sweep)["median_open_list_ratio"] == 0.3             # nodes
+    assert evaluate.choose_guidance(sweep, "matched")["matched_time_ratio"] == 0.85     # cost kept
+    with pytest.raises(ValueError, match="unknown rule"):
+        evaluate.choose_guidance(sweep, "fastest")
+    with pytest.raises(ValueError, match="baseline weights"):
+        evaluate.choose_guidance([{k: v for k, v in sweep[0].items() if k != "matched_time_ratio"}], "matched")
 
 
 def test_without_waiting_the_search_expands_unpruned_until_the_map_arrives(fixed_problems, config):
