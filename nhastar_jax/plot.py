@@ -139,8 +139,9 @@ def tradeoff_figure(summaries: dict, path: str, title: str = "") -> str:
     """Speed against path cost on the held-out lots: the conventional planner at each heuristic
     weight run (a line through weighted A*'s trade-off) and each model's neural planner (a
     star), as paired median time ratio against mean cost ratio, both against the conventional
-    planner as configured. A star below the line is faster than a conventional planner of the
-    same mean path cost. `summaries`: {model name: `evaluate.summarise` output}."""
+    planner as configured (the line and the oracle from the first summary's run). A star below
+    the line is faster than a conventional planner of the same mean path cost. `summaries`:
+    {model name: `evaluate.summarise` output}."""
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
     first = next(iter(summaries.values()))
     wb = first.get("weighted_baselines", {})
@@ -156,7 +157,7 @@ def tradeoff_figure(summaries: dict, path: str, title: str = "") -> str:
                 label=f"neural, {name} (inference included)")
     o = first["paired_vs_hybrid"].get("oracle")
     if o:
-        ax.plot([o["mean_cost_ratio"]], [o["median_time_ratio"]], "D", ms=7, c="tab:green",
+        ax.plot([o["mean_cost_ratio"]], [o["median_time_ratio"]], "D", ms=7, c="black",
                 label="oracle map (no inference)")
     ax.set_xlabel("mean path-cost ratio (against the conventional planner as configured)")
     ax.set_ylabel("median time ratio")
