@@ -120,7 +120,14 @@ def main(argv=None):
             test = [i for i in range(len(data["split"])) if data["split"][i] == 2]
             q, _ = evaluate.split_map_quality(guide, data, test, evaluate.THRESHOLDS, True, "test maps")
             m.update(quality=q, quality_n=len(test), bounded=evaluate.area_bounded_recall(q))
-            res["map_quality_test"] = {"by_tau": q, "area_bounded": m["bounded"], "n": len(test)}
+            keys = {"dataset_key": data["metadata"].get("config_key"),
+                    "model_dataset_key": guide.model.meta.get("dataset")}
+            res["map_quality_test"] = {"by_tau": q, "area_bounded": m["bounded"], "n": len(test), **keys}
+            if keys["dataset_key"] != keys["model_dataset_key"]:
+                # the key also changes when the config schema grows, so this is said, not refused
+                print(f"note: model {name} was trained on dataset {keys['model_dataset_key']}, {a.data} is "
+                      f"{keys['dataset_key']}: its test split is of the same level, but check that its lots "
+                      f"are not ones the model was trained on")
         models[name], out[name] = m, res
     text = report.results_block(models, t1s)
     print(text)
