@@ -350,16 +350,25 @@ def summarise(rows: list[dict], ablations=True) -> dict:
     return s
 
 
+def fastest_as_cheap(configured, weighted: list[tuple], mean_cost: float):
+    """The conventional baseline allowed a planner's mean cost ratio `mean_cost`: `configured`
+    (the planner as configured, always eligible: the issues' targets are against it) or, of the
+    `weighted` (key, median time ratio, mean cost ratio) against it, the fastest whose mean cost
+    ratio is no higher. The fastest is the hardest to beat, so the choice cannot flatter the
+    guide. Returns the key."""
+    eligible = [(configured, 1.0)] + [(k, t) for k, t, c in weighted if c <= mean_cost]
+    return min(eligible, key=lambda kt: kt[1])[0]
+
+
 def cost_matched(s: dict, rows: list[dict], a: str = "neural") -> dict:
-    """The conventional baseline allowed planner `a`'s path cost: of the conventional planner
-    as configured and at each weight run, the fastest (median time ratio against the configured
-    one) whose mean cost ratio is no higher than `a`'s, and `a`'s paired medians against it.
-    The fastest is the hardest to beat, so the choice cannot flatter the guide."""
+    """The conventional baseline allowed planner `a`'s path cost (`fastest_as_cheap` over the
+    weights run, median time and mean cost ratios against the configured planner), and `a`'s
+    paired medians against it."""
     ref = s["paired_vs_hybrid"][a]["mean_cost_ratio"]
-    cands = [("hybrid", 1.0, None)] + [(k, b["vs_hybrid"]["median_time_ratio"], b)
-                                        for k, b in s.get("weighted_baselines", {}).items()
-                                        if b["vs_hybrid"]["mean_cost_ratio"] <= ref]
-    key, _, b = min(cands, key=lambda c: c[1])
+    wb = s.get("weighted_baselines", {})
+    key = fastest_as_cheap("hybrid", [(k, b["vs_hybrid"]["median_time_ratio"], b["vs_hybrid"]["mean_cost_ratio"])
+                                      for k, b in wb.items()], ref)
+    b = wb.get(key)
     return {"planner": a, "baseline": key, "weight": None if b is None else b["weight"],
             "mean_cost_ratio": ref,
             "baseline_mean_cost_ratio": 1.0 if b is None else b["vs_hybrid"]["mean_cost_ratio"],
@@ -606,9 +615,9 @@ def matched_time(rows: list[dict], ladder: list[dict], w0: float) -> dict:
     """A sweep setting against the conventional planner allowed its path cost. `rows`: the
     setting's {"hybrid", "neural"} runs per lot (paired in time); `ladder`: per lot the
     conventional runs {weight: run} made together (`w0` the configured weight). The baseline
-    is the fastest weight (median time ratio to `w0` in the ladder) whose mean cost ratio to
-    `w0` is no higher than the setting's; the setting's time ratio against it is the median
-    over lots of (neural / hybrid) x (w0 / w), each factor measured in one go."""
+    is `fastest_as_cheap` over the ladder (median time and mean cost ratios to `w0`); the
+    setting's time ratio against it is the median over lots of (neural / hybrid) x (w0 / w),
+    each factor measured in one go."""
     ok = [i for i, r in enumerate(rows) if r["neural"]["success"] and r["hybrid"]["success"]
           and all(x["success"] for x in ladder[i].values())]
     if not ok:
@@ -617,8 +626,8 @@ def matched_time(rows: list[dict], ladder: list[dict], w0: float) -> dict:
 
     def vs(w, k):
         return [ladder[i][w][k] / ladder[i][w0][k] for i in ok]
-    cands = [w for w in ladder[ok[0]] if np.mean(vs(w, "cost")) <= mean_cost] or [w0]
-    w = min(cands, key=lambda w: np.median(vs(w, "time_s")))
+    w = fastest_as_cheap(w0, [(w, np.median(vs(w, "time_s")), np.mean(vs(w, "cost")))
+                              for w in ladder[ok[0]] if w != w0], mean_cost)
     ratio = np.median([rows[i]["neural"]["time_s"] / rows[i]["hybrid"]["time_s"]
                        * ladder[i][w0]["time_s"] / ladder[i][w]["time_s"] for i in ok])
     return {"matched_weight": float(w), "matched_time_ratio": float(ratio)}
