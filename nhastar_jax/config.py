@@ -281,11 +281,17 @@ class TrainConfig:
     # Soft target exp(-d^2 / (2 sigma^2)) of the distance d to the path [m]; 0 keeps the
     # dataset's binary trace.
     target_sigma_m: float = 0.0
+    # For "single": the probability of drawing trajectory 0, the conventional planner's own
+    # path (planned without cost jitter); the other paths share the rest evenly. 0 draws every
+    # path alike (what every model before it was trained with).
+    first_path_prob: float = 0.0
 
     def problems(self):
         out = []
         if self.target not in ("single", "union"):
             out.append(("target", "must be 'single' or 'union'"))
+        if not 0 <= self.first_path_prob <= 1:
+            out.append(("first_path_prob", "must lie in [0, 1]"))
         if not self.target_sigma_m >= 0:
             out.append(("target_sigma_m", "must be >= 0"))
         if not self.learning_rate > 0:

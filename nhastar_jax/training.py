@@ -179,9 +179,17 @@ def training_targets(data: dict, exp: Experiment) -> tuple[np.ndarray, np.ndarra
     return dataset_lib.trajectory_images(data)
 
 
-def batch_targets(traces, counts, idx, rng: np.random.Generator) -> np.ndarray:
-    """One trajectory per example, drawn uniformly among the scenario's paths."""
-    j = np.floor(rng.random(len(idx)) * counts[idx]).astype(np.int64)
+def batch_targets(traces, counts, idx, rng: np.random.Generator, first_prob: float = 0.0) -> np.ndarray:
+    """One trajectory per example: drawn uniformly among the scenario's paths, or, with
+    `first_prob` > 0, trajectory 0 with that probability and the others evenly otherwise."""
+    u = rng.random(len(idx))
+    n = counts[idx]
+    if first_prob <= 0:
+        j = np.floor(u * n).astype(np.int64)
+    else:
+        rest = (u - first_prob) / max(1.0 - first_prob, 1e-12)       # uniform on [0, 1) past q
+        j = np.where((u < first_prob) | (n == 1), 0,
+                     1 + np.minimum(np.floor(rest * (n - 1)), n - 2)).astype(np.int64)
     return traces[idx, j]
 
 
@@ -323,7 +331,8 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
             key = jax.random.fold_in(jax.random.fold_in(base_key, epoch), i)
             rng = np.random.default_rng([t.seed, epoch, i])
             new_state, mt = train_step(jstate, shard_batch(mesh, cond[idx]),
-                                       shard_batch(mesh, batch_targets(traces, counts, idx, rng)), key)
+                                       shard_batch(mesh, batch_targets(traces, counts, idx, rng,
+                                                                            t.first_path_prob)), key)
             mt = {k: float(v) for k, v in mt.items()}
             if not all(math.isfinite(v) for v in mt.values()):
                 raise TrainingError(f"non-finite loss at epoch {epoch + 1}, step {i + 1} ({mt}); "
@@ -442,6 +451,7 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
         f"* Prior p(z | c): {prior}.",
         f"* Loss: {rec}, {m.rec_reduction} over pixels, + {m.beta} x KL{fb}{hybrid}; target: "
         f"{'one expert path per step' if t.target == 'single' else 'the union of the expert paths'}"
+        f"{f' (the conventional planner own path, trajectory 0, with probability {t.first_path_prob})' if t.target == 'single' and t.first_path_prob > 0 else ''}"
         f"{f', soft with sigma {t.target_sigma_m} m' if t.target_sigma_m > 0 else ', binary trace'}.",
         f"* Training: seed {t.seed}, batch {t.batch_size}, Adam lr {t.learning_rate}, mirror "
         f"augmentation {t.flip_augment}; {len(hist)} epochs up to the exported checkpoint (the "

@@ -10,7 +10,7 @@ import optax
 import pytest
 from flax import nnx
 
-from nhastar_jax import checkpoint, cvae, guidance, training
+from nhastar_jax import checkpoint, config, cvae, guidance, training
 from nhastar_jax.config import Experiment, ModelConfig, TrainConfig
 from random_models import random_module
 
@@ -216,6 +216,24 @@ def test_batch_targets_draw_each_scenarios_own_paths():
         for i in range(3):
             seen[i].add(int(got[i, 0, 0]) - 10 * i)
     assert seen == {0: {0}, 1: {0, 1, 2, 3}, 2: {0, 1}}
+
+
+def test_batch_targets_first_path_prob_weights_trajectory_zero():
+    traces = np.zeros((3, 4, 1, 1), np.int64)
+    traces[:, :, 0, 0] = np.arange(4)
+    counts = np.array([1, 4, 3])
+    rng = np.random.default_rng(1)
+    got = np.stack([training.batch_targets(traces, counts, np.arange(3), rng, 0.5)[:, 0, 0]
+                    for _ in range(4000)])
+    assert set(got[:, 0]) == {0}                                   # one path: always it
+    freq = np.bincount(got[:, 1], minlength=4) / len(got)
+    np.testing.assert_allclose(freq, [0.5, 1 / 6, 1 / 6, 1 / 6], atol=0.03)
+    freq = np.bincount(got[:, 2], minlength=4) / len(got)
+    np.testing.assert_allclose(freq, [0.5, 0.25, 0.25, 0.0], atol=0.03)   # never past its count
+    only = training.batch_targets(traces, counts, np.arange(3), rng, 1.0)
+    assert (only[:, 0, 0] == 0).all()
+    with pytest.raises(Exception, match="first_path_prob"):
+        config.from_dict({"train": {"first_path_prob": 1.5}})
 
 
 def test_crop_keeps_top_left_corner():
