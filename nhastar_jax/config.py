@@ -396,6 +396,10 @@ class GuidanceConfig:
     unguided_expansions: int = 0
     keep_best: bool = False
     keep_all: bool = False
+    # The map as the mean of the lot's and its mirror image's (mirrored back): the lot is
+    # mirror-symmetric across x = W/2 and training mirrors it (`train.flip_augment`), so the
+    # two views are two guesses of one map. Twice the network's work per query.
+    mirror: bool = False
 
     def problems(self):
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob", "resume_threshold")

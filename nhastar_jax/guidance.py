@@ -165,21 +165,22 @@ def keep_best(keep: jax.Array, pruned: jax.Array, values: jax.Array, on, every=F
     return keep | rescue, pruned & ~rescue
 
 
-def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
+def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0,
+                 mirror: bool = False):
     """Jitted test-time decoder over the Flax module: (params, stats, condition (H, W) uint8,
     key) -> (H, W) map. The reference for `inference.make_sampler`, the faster pass `Guide` uses.
 
     The distribution map is the mean of `num_samples` decodings with z ~ p(z | c), its spread
     scaled by the temperature t (N(0, t^2 I) for the paper's prior; 1: the prior itself). The
     condition encoder runs once per query; only the decoder runs per sample (one batched
-    call); a decoder of output stride s has each of its pixels repeated s x s.
+    call); a decoder of output stride s has each of its pixels repeated s x s. With `mirror`
+    the map is averaged with the mirror image's (`inference.mirror_views`).
     """
     from flax import nnx
 
     from nhastar_jax import cvae
 
-    @jax.jit
-    def sample(params, stats, condition, key):
+    def sample_one(params, stats, condition, key):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         code, feats = model.condition(cvae.encode_condition_image(condition))
@@ -187,7 +188,10 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: floa
         logits = jax.vmap(lambda zi: model.decoder(code, zi, feats))(z)
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
-    return sample
+    if not mirror:
+        return jax.jit(sample_one)
+    return jax.jit(lambda params, stats, condition, key: inference.mirror_views(
+        lambda c, k: sample_one(params, stats, c, k))(condition, key))
 
 
 class Guide:
@@ -199,7 +203,7 @@ class Guide:
         self.level = level          # the level the caller plans on (a LevelConfig), if known
         # the fast test-time pass (`inference`), the same function as `make_sampler`'s
         self._weights = inference.device_weights(model)
-        self._fast = inference.make_sampler(model.config, cfg.num_samples, cfg.temperature)
+        self._fast = inference.make_sampler(model.config, cfg.num_samples, cfg.temperature, cfg.mirror)
         self._arrows = {}           # pixel size -> the query's arrows on the device (inference.make_arrows)
         self._warm = False
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
@@ -244,7 +248,7 @@ class Guide:
             from nhastar_jax import inference_process, runtime
             self._process = inference_process.InferenceProcess(
                 self.model.config, jax.tree.map(np.asarray, self._weights), self.cfg.num_samples,
-                self.cfg.temperature, runtime.spare_cores())
+                self.cfg.temperature, runtime.spare_cores(), self.cfg.mirror)
         return self._process
 
     def close(self) -> None:

@@ -239,16 +239,29 @@ def query_key(seed: int) -> jax.Array:
     return jax.random.key(seed)
 
 
-def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
+def mirror_views(sample_one):
+    """GuidanceConfig.mirror: the map as the mean of the lot's and its mirror image's maps,
+    the latter mirrored back (the lot is mirror-symmetric across x = W/2, and training
+    mirrors scenarios the same way, `train.flip_augment`). `sample_one(condition, key)` maps
+    one view; the mirror view draws its z from `fold_in(key, 1)`, so the lot's own view is
+    the unmirrored sampler's map bit for bit."""
+    def sample(condition, key):
+        a = sample_one(condition, key)
+        b = sample_one(condition[:, ::-1], jax.random.fold_in(key, 1))[:, ::-1]
+        return 0.5 * (a + b)
+    return sample
+
+
+def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0, mirror: bool = False):
     """Jitted test-time sampler: (weights from `prepare`, condition (H, W) uint8, key) -> (H, W)
     map, the mean of `num_samples` decodings with z ~ p(z | c) (spread scaled by the
     temperature t; N(0, t^2 I) for the paper's prior), each
-    output pixel repeated stride x stride. The same function as `guidance.make_sampler` (the
+    output pixel repeated stride x stride; with `mirror`, averaged with the mirror image's
+    (`mirror_views`: twice the work). The same function as `guidance.make_sampler` (the
     Flax reference), faster."""
     from nhastar_jax import cvae     # at call time, as in `condition_code`
 
-    @jax.jit
-    def sample(weights, condition, key):
+    def sample_one(weights, condition, key):
         code, levels = condition_levels(weights, condition, cfg.input_stride)
         z = sample_z(weights, code, jax.random.normal(key, (num_samples, cfg.latent_dim)), cfg, temperature)
         # the barrier keeps XLA from fusing the mean into the last layer's phase sums, which
@@ -256,7 +269,14 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
         logits = jax.lax.optimization_barrier(decode(weights, code, z, cfg, levels))
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
-    return sample
+    if not mirror:
+        return jax.jit(sample_one)
+
+    # the two views one after the other in one executable: batching them (vmap) was slower,
+    # 1.30 against 1.25 ms on the paper lot's default model (K 1 a view; 0.8 ms unmirrored at
+    # K 2), measured
+    return jax.jit(lambda weights, condition, key: mirror_views(
+        lambda c, k: sample_one(weights, c, k))(condition, key))
 
 
 def device_weights(model) -> dict:

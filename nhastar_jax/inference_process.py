@@ -49,7 +49,8 @@ class InferenceProcessError(RuntimeError):
                          f"the network on the search's thread)")
 
 
-def _serve(conn, model_config, weights, num_samples, temperature, shape_hw, shm_in, shm_out, cores) -> None:
+def _serve(conn, model_config, weights, num_samples, temperature, shape_hw, shm_in, shm_out, cores,
+           mirror=False) -> None:
     """The child: pin, build and warm the sampler, then answer queries until told to stop."""
     if cores:
         os.sched_setaffinity(0, set(cores))          # before the JAX backend starts
@@ -64,7 +65,7 @@ def _serve(conn, model_config, weights, num_samples, temperature, shape_hw, shm_
         raster = np.ndarray((h, w), np.uint8, buffer=inp.buf)
         dmap = np.ndarray((h, w), np.float32, buffer=out.buf)
         weights = jax.device_put(weights)
-        sample = inference.make_sampler(model_config, num_samples, temperature)
+        sample = inference.make_sampler(model_config, num_samples, temperature, mirror)
         arrows = {}
         np.asarray(sample(weights, jnp.zeros((h, w), jnp.uint8), inference.query_key(0)))
         conn.send(("ready", os.getpid()))
@@ -111,7 +112,8 @@ class ProcessMap(concurrent.futures.Future):
 class InferenceProcess:
     """A spawned process that makes distribution maps for one model, one query at a time."""
 
-    def __init__(self, model_config, weights: dict, num_samples: int, temperature: float, cores=None):
+    def __init__(self, model_config, weights: dict, num_samples: int, temperature: float, cores=None,
+                 mirror: bool = False):
         h, w = model_config.height, model_config.width
         self.shape_hw = (h, w)
         self._in = shared_memory.SharedMemory(create=True, size=h * w)
@@ -122,7 +124,7 @@ class InferenceProcess:
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_serve, name="nhastar-inference", daemon=True,
                                  args=(child, model_config, weights, num_samples, temperature, (h, w),
-                                       self._in.name, self._out.name, cores))
+                                       self._in.name, self._out.name, cores, mirror))
         self._finalizer = weakref.finalize(self, _shutdown, self._conn, self._proc, self._in, self._out)
         self._proc.start()
         child.close()

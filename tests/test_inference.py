@@ -80,6 +80,30 @@ def test_fast_pass_equals_the_flax_module(cfg):
         assert np.abs(np.asarray(m.sample_z(jax.numpy.asarray(code_ref), z, 0.0))).max() > 1e-3
 
 
+def test_mirror_views_average_the_mirrored_lot_and_are_mirror_equivariant():
+    """GuidanceConfig.mirror: the fast pass equals the Flax reference; at temperature 0 (one
+    z, no noise) the map of a mirrored lot is the mirrored map exactly; the mirror view is
+    really mirrored back (the mean of the lot's own map and the mirror view's, against both
+    computed by hand)."""
+    cfg = ModelConfig(height=30, width=50, channels=(4, 8), output_stride=2)
+    gd, params, stats = random_model(cfg, seed=4)
+    cond = _condition(cfg.height, cfg.width, 2)
+    key = jax.random.key(9)
+    w = inference.prepare(nnx.to_pure_dict(params), nnx.to_pure_dict(stats), cfg)
+    ref = np.asarray(guidance.make_sampler(gd, cfg, 2, 0.5, mirror=True)(params, stats, cond, key))
+    got = np.asarray(inference.make_sampler(cfg, 2, 0.5, mirror=True)(w, cond, key))
+    np.testing.assert_allclose(got, ref, atol=2e-5)
+    one = inference.make_sampler(cfg, 2, 0.5)
+    a = np.asarray(one(w, cond, key))
+    b = np.asarray(one(w, np.ascontiguousarray(cond[:, ::-1]), jax.random.fold_in(key, 1)))[:, ::-1]
+    np.testing.assert_allclose(got, 0.5 * (a + b), atol=1e-6)
+    assert np.abs(a - b).max() > 1e-3          # the views differ: an untrained net is not symmetric
+    det = inference.make_sampler(cfg, 1, 0.0, mirror=True)
+    m1 = np.asarray(det(w, cond, key))
+    m2 = np.asarray(det(w, np.ascontiguousarray(cond[:, ::-1]), key))
+    np.testing.assert_array_equal(m2, m1[:, ::-1])
+
+
 @pytest.mark.parametrize("name", ["cvae", "cvae_paper"])        # stride 2 and stride 1 decoders
 def test_guide_uses_the_fast_pass_and_it_equals_the_reference_on_the_shipped_models(name):
     m = checkpoint.load_model(f"checkpoints/{name}")
