@@ -637,7 +637,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                    n_plan: int = 60, prob: float = 0.8, progress: bool = True,
                    temperatures=(1.0,), guidance_base=None, boosts=None, probs=None, areas=(),
                    resume_thresholds=None, plan_problems=None, unguided=None, ridges=None,
-                   weights=(), rule: str = "nodes") -> dict:
+                   weights=(), rule: str = "nodes", keep_best=None) -> dict:
     """Map quality, inference latency and a planner sweep over (K, temperature, tau, the
     heuristic boost: `boosts`, default the base config's alone, and the pruning probability:
     `probs`, default `prob` alone, the paper's 0.8) on the validation split. `areas` adds
@@ -645,7 +645,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     their rows have tau None and no map-quality columns. `resume_thresholds` sweeps
     GuidanceConfig.resume_threshold (default the base config's alone), `unguided`
     GuidanceConfig.unguided_expansions (likewise), `ridges` GuidanceConfig.ridge_boost
-    (likewise). `weights` also runs the conventional planner at those heuristic weights on
+    (likewise), `keep_best` GuidanceConfig.keep_best (bools, likewise). `weights` also runs the conventional planner at those heuristic weights on
     every planned lot (once, before the sweep) and gives each row `matched_time_ratio`
     (`matched_time`), which `rule` "matched" minimises. `plan_problems`, if given,
     are planned instead of the first `n_plan` validation scenarios of `data` (for example the
@@ -684,6 +684,9 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     resumes = tuple(resume_thresholds) if resume_thresholds else (base.resume_threshold,)
     gates = tuple(unguided) if unguided else (base.unguided_expansions,)
     ridges = tuple(ridges) if ridges else (base.ridge_boost,)
+    keeps = tuple(bool(k) for k in keep_best) if keep_best else (base.keep_best,)
+    if any(keeps) and base.keep_all:
+        raise ValueError("keep_best cannot be swept on with the base config's keep_all")
     w0, weights = cfg.search.heuristic_weight, _weights(weights, cfg)
     if rule == "matched" and not weights:
         raise ValueError("the matched rule needs baseline weights")
@@ -692,14 +695,14 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     sweep = []
     levels = [(t, 0.0) for t in thresholds] + [(None, float(a)) for a in areas]
     with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(resumes) * len(gates)
-              * len(ridges) * len(problems), desc="tau sweep", disable=not progress) as bar:
-        for (k, temp), boost, rb, pp, rt, ug, (t, area) in ((st, b, rb, pp, rt, ug, lv) for st in settings
-                                                            for b in boosts for rb in ridges for pp in probs
-                                                            for rt in resumes for ug in gates for lv in levels):
+              * len(ridges) * len(keeps) * len(problems), desc="tau sweep", disable=not progress) as bar:
+        for (k, temp), boost, rb, kb, pp, rt, ug, (t, area) in (
+                (st, b, rb, kb, pp, rt, ug, lv) for st in settings for b in boosts for rb in ridges
+                for kb in keeps for pp in probs for rt in resumes for ug in gates for lv in levels):
             guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=pp, num_samples=k,
                                                      temperature=temp, heuristic_boost=boost, area=area,
                                                      resume_threshold=rt, unguided_expansions=ug,
-                                                     ridge_boost=rb))
+                                                     ridge_boost=rb, keep_best=kb))
             rows = []
             for pr in problems:
                 b = run(pr, cfg)
@@ -707,6 +710,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
                 bar.update(1)
             pair = paired(rows, "neural")
             sweep.append({"K": k, "temperature": temp, "tau": t, "area": area, "boost": boost, "ridge": rb,
+                          "keep_best": kb,
                           "prob": pp, "resume_threshold": rt, "unguided_expansions": ug,
                           "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
                           "baseline_success_rate": float(np.mean([r["hybrid"]["success"] for r in rows])),
@@ -723,7 +727,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     chosen = dataclasses.replace(base, threshold=base.threshold if best["tau"] is None else best["tau"],
                                  area=best["area"], prob=best["prob"], num_samples=best["K"],
                                  temperature=best["temperature"], heuristic_boost=best["boost"],
-                                 ridge_boost=best["ridge"],
+                                 ridge_boost=best["ridge"], keep_best=best.get("keep_best", base.keep_best),
                                  resume_threshold=best["resume_threshold"],
                                  unguided_expansions=best["unguided_expansions"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,

@@ -62,6 +62,10 @@ def main(argv=None):
     p.add_argument("--unguided-expansions", type=int, nargs="+",
                    help="guidance.unguided_expansions values swept: expansions a query makes unpruned "
                         "before it asks for the map (default: the base config's alone)")
+    p.add_argument("--keep-best", choices=["off", "on"], nargs="+",
+                   help="guidance.keep_best values swept: where pruning would remove every successor "
+                        "a node has left, keep the one the map rates highest (default: the base "
+                        "config's alone)")
     p.add_argument("--plan-scenarios", type=cli.pos_int, default=60, help="validation scenarios planned per tau")
     p.add_argument("--stream", action="store_true",
                    help="plan --plan-scenarios validation-stream lots (evaluate.validation_stream: the "
@@ -114,6 +118,7 @@ def main(argv=None):
                                   boosts=a.boosts, probs=a.probs, areas=a.areas or (),
                                   resume_thresholds=a.resume_thresholds, unguided=a.unguided_expansions,
                                   ridges=a.ridges, weights=a.baseline_weights, rule=a.rule,
+                                  keep_best=[k == "on" for k in a.keep_best] if a.keep_best else None,
                                   plan_problems=[problem.prepare(sc, exp.planner) for _, sc in
                                                  evaluate.validation_stream(a.plan_scenarios, exp)]
                                   if a.stream else None)
@@ -139,7 +144,8 @@ def main(argv=None):
         checkpoint.write_meta(a.checkpoint, {**meta, "guidance": schema.to_dict(chosen)})
     print(f"\nchosen: {f'area={chosen.area} (tau per map)' if chosen.area else f'tau={chosen.threshold}'}, p={chosen.prob}, K={chosen.num_samples}, "
           f"temperature={chosen.temperature}, heuristic boost={chosen.heuristic_boost}, ridge boost={chosen.ridge_boost}, "
-          f"resume threshold={chosen.resume_threshold}, unguided expansions={chosen.unguided_expansions}"
+          f"resume threshold={chosen.resume_threshold}, unguided expansions={chosen.unguided_expansions}, "
+          f"keep best={chosen.keep_best}"
           + ("" if a.dry_run else f" -> stored in {a.checkpoint}/meta.json") + f"; wrote {a.results}")
     maps = {(k, i): m for (k, temp, i), m in out["maps"].items() if temp == chosen.temperature}
     plot.map_quality_figure(data, maps, chosen.num_samples, chosen.threshold, a.figure)

@@ -778,3 +778,35 @@ def test_with_the_shortcut_pass_the_neural_planner_is_also_compared_with_the_uns
     for r in rows:
         r["hybrid"]["search_cost"] = None
     assert "neural_vs_unshortcut_hybrid" not in evaluate.summarise(rows, ablations=False)
+
+
+def test_guidance_sweep_sweeps_keep_best_and_ships_the_rule_s_choice(tmp_path, monkeypatch):
+    """tune_guidance's sweep over GuidanceConfig.keep_best: each value reaches the Guide that
+    plans its rows, the rows say which, and the chosen config is the rule's row's."""
+    from nhastar_jax import dataset, evaluate, problem
+    exp = config_lib.Experiment(dataset=config_lib.DatasetConfig(num_scenarios=10, trajectories=2, seed=5,
+                                                                 chunk_size=5))
+    out = tmp_path / "d.npz"
+    dataset.generate(exp, str(out), workers=1)
+    data = dataset.load(str(out))
+    assert (data["split"] == 1).any()
+    model = checkpoint.load_model("checkpoints/cvae")
+    made = []
+
+    class Recording(guidance.Guide):
+        def __init__(self, m, cfg, level=None):
+            made.append(cfg.keep_best)
+            super().__init__(m, cfg, level)
+
+    monkeypatch.setattr(evaluate, "Guide", Recording)
+    lots = [problem.prepare(sc, exp.planner) for _, sc in evaluate.validation_stream(2, exp)]
+    res = evaluate.guidance_sweep(model, data, exp, samples=(1,), thresholds=(0.5,), temperatures=(0.5,),
+                                  progress=False, plan_problems=lots, keep_best=(False, True))
+    assert [r["keep_best"] for r in res["sweep"]] == [False, True]
+    assert made[-2:] == [False, True]          # the planning Guides, after the map-quality one
+    assert all(r["success_rate"] == 1.0 for r in res["sweep"])
+    assert res["chosen"].keep_best == evaluate.choose_guidance(res["sweep"])["keep_best"]
+    with pytest.raises(ValueError, match="keep_all"):
+        evaluate.guidance_sweep(model, data, exp, samples=(1,), thresholds=(0.5,), temperatures=(0.5,),
+                                progress=False, plan_problems=lots, keep_best=(True,),
+                                guidance_base=dataclasses.replace(exp.guidance, keep_all=True))
