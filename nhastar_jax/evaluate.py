@@ -435,11 +435,15 @@ def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progr
 RULES = ("nodes", "matched")
 
 
+MAX_FALLBACK = 0.05       # issue 11's bound on the guided searches that fall back
+
+
 def choose_guidance(sweep: list[dict], rule: str = "nodes") -> dict:
     """The (K, tau) to ship from a validation sweep.
 
     Both rules keep the settings that keep the baseline's success and a median path-cost ratio
-    <= 1.05. "nodes" (the paper's measure): Algorithm 2 saves nodes and the decoder costs the
+    <= 1.05, and of those the ones whose fallback rate is at most MAX_FALLBACK where any is
+    (the issue's bounds: a fallback is a guided search that failed and was run again). "nodes" (the paper's measure): Algorithm 2 saves nodes and the decoder costs the
     same whatever tau, so those within 0.02 of the fewest median open-list nodes, and of those
     the fastest (inference included); minimising time against the configured planner alone
     would pick a tau that prunes nothing. "matched": the fastest against the conventional
@@ -452,7 +456,7 @@ def choose_guidance(sweep: list[dict], rule: str = "nodes") -> dict:
     if rule not in RULES:
         raise ValueError(f"unknown rule {rule!r}; known: {', '.join(RULES)}")
     ok = [s for s in sweep if s["success_rate"] >= s["baseline_success_rate"] and s["median_cost_ratio"] <= 1.05]
-    pool = ok or sweep
+    pool = [s for s in ok if s.get("fallback_rate", 0.0) <= MAX_FALLBACK] or ok or sweep
     if rule == "matched":
         if any(s.get("matched_time_ratio") is None for s in pool):
             raise ValueError("the matched rule needs a sweep with baseline weights (matched_time_ratio)")

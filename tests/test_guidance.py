@@ -693,6 +693,13 @@ def test_choose_guidance_keeps_success_and_cost_then_fewest_nodes_then_fastest()
              row(1, 0.5, 0.05, ol=0.45, time=0.5)]         # fastest, but prunes too little
     best = evaluate.choose_guidance(sweep)
     assert (best["K"], best["temperature"], best["tau"]) == (2, 1.0, 0.2)
+    # the fallback bound: the fewest-nodes rows fall back too often, so the next is chosen ...
+    fb = [dict(sweep[0], fallback_rate=0.08), dict(sweep[1], fallback_rate=0.06),
+          dict(sweep[4], fallback_rate=0.03), dict(sweep[2], fallback_rate=0.0)]
+    assert evaluate.choose_guidance(fb)["tau"] == 0.05
+    # ... and where none keeps it, the bound is dropped, not the sweep
+    none_ok = [dict(r, fallback_rate=0.2) for r in sweep]
+    assert evaluate.choose_guidance(none_ok)["tau"] == 0.2
 
 
 def test_the_matched_rule_takes_the_setting_fastest_against_the_conventional_planner_of_its_cost():
