@@ -100,7 +100,7 @@ def test_the_ridge_boost_defers_the_kept_high_successors_by_their_distance_below
         config_lib.from_dict({"guidance": {"ridge_boost": -1.0}}, "x.json")
 
 
-@pytest.mark.slow      # keep_best is off in every shipped config
+@pytest.mark.slow      # the shipped default model plans with keep_best: the load_guide() tests below use it
 def test_keep_best_keeps_the_highest_rated_successor_only_where_pruning_would_take_them_all(fixed_problems, config):
     """GuidanceConfig.keep_best: with every successor below tau and p = 1, Algorithm 2 prunes
     all of a node's successors; keep_best keeps the one of highest map value (and only it),
