@@ -433,8 +433,6 @@ def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progr
 # ----------------------------------------------------------------------------- tuning rule
 
 RULES = ("nodes", "matched")
-
-
 MAX_FALLBACK = 0.05       # issue 11's bound on the guided searches that fall back
 
 
@@ -443,8 +441,9 @@ def choose_guidance(sweep: list[dict], rule: str = "nodes") -> dict:
 
     Both rules keep the settings that keep the baseline's success and a median path-cost ratio
     <= 1.05, and of those the ones whose fallback rate is at most MAX_FALLBACK where any is
-    (the issue's bounds: a fallback is a guided search that failed and was run again). "nodes" (the paper's measure): Algorithm 2 saves nodes and the decoder costs the
-    same whatever tau, so those within 0.02 of the fewest median open-list nodes, and of those
+    (the issue's bounds: a fallback is a guided search that failed and was run again).
+    "nodes" (the paper's measure): Algorithm 2 saves nodes and the decoder costs the same
+    whatever tau, so those within 0.02 of the fewest median open-list nodes, and of those
     the fastest (inference included); minimising time against the configured planner alone
     would pick a tau that prunes nothing. "matched": the fastest against the conventional
     planner allowed the setting's mean path cost (`matched_time_ratio`, from a sweep with
@@ -731,7 +730,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresh
     chosen = dataclasses.replace(base, threshold=base.threshold if best["tau"] is None else best["tau"],
                                  area=best["area"], prob=best["prob"], num_samples=best["K"],
                                  temperature=best["temperature"], heuristic_boost=best["boost"],
-                                 ridge_boost=best["ridge"], keep_best=best.get("keep_best", base.keep_best),
+                                 ridge_boost=best["ridge"], keep_best=best["keep_best"],
                                  resume_threshold=best["resume_threshold"],
                                  unguided_expansions=best["unguided_expansions"])
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,

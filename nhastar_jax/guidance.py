@@ -174,7 +174,7 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: floa
     scaled by the temperature t (N(0, t^2 I) for the paper's prior; 1: the prior itself). The
     condition encoder runs once per query; only the decoder runs per sample (one batched
     call); a decoder of output stride s has each of its pixels repeated s x s. With `mirror`
-    the map is averaged with the mirror image's (`inference.mirror_views`).
+    the map is averaged with the mirror image's (`inference.jit_sampler`).
     """
     from flax import nnx
 
@@ -188,10 +188,7 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: floa
         logits = jax.vmap(lambda zi: model.decoder(code, zi, feats))(z)
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
-    if not mirror:
-        return jax.jit(sample_one)
-    return jax.jit(lambda params, stats, condition, key: inference.mirror_views(
-        lambda c, k: sample_one(params, stats, c, k))(condition, key))
+    return inference.jit_sampler(sample_one, mirror)
 
 
 class Guide:

@@ -239,17 +239,23 @@ def query_key(seed: int) -> jax.Array:
     return jax.random.key(seed)
 
 
-def mirror_views(sample_one):
-    """GuidanceConfig.mirror: the map as the mean of the lot's and its mirror image's maps,
-    the latter mirrored back (the lot is mirror-symmetric across x = W/2, and training
-    mirrors scenarios the same way, `train.flip_augment`). `sample_one(condition, key)` maps
-    one view; the mirror view draws its z from `fold_in(key, 1)`, so the lot's own view is
-    the unmirrored sampler's map bit for bit."""
-    def sample(condition, key):
-        a = sample_one(condition, key)
-        b = sample_one(condition[:, ::-1], jax.random.fold_in(key, 1))[:, ::-1]
+def jit_sampler(sample_one, mirror: bool = False):
+    """`sample_one(*weights, condition, key) -> (H, W) map` jitted; with `mirror`
+    (GuidanceConfig.mirror) the map is the mean of the lot's and its mirror image's maps, the
+    latter mirrored back (the lot is mirror-symmetric across x = W/2, and training mirrors
+    scenarios the same way, `train.flip_augment`). The mirror view draws its z from
+    `fold_in(key, 1)`, so the lot's own view has the unmirrored sampler's draws. The two views
+    run one after the other in one executable: batching them (vmap) was slower, 1.30 against
+    1.25 ms on the paper lot's default model (K 1 a view; 0.8 ms unmirrored at K 2), measured."""
+    if not mirror:
+        return jax.jit(sample_one)
+
+    def both(*args):
+        *weights, condition, key = args
+        a = sample_one(*weights, condition, key)
+        b = sample_one(*weights, condition[:, ::-1], jax.random.fold_in(key, 1))[:, ::-1]
         return 0.5 * (a + b)
-    return sample
+    return jax.jit(both)
 
 
 def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0, mirror: bool = False):
@@ -257,7 +263,7 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0, m
     map, the mean of `num_samples` decodings with z ~ p(z | c) (spread scaled by the
     temperature t; N(0, t^2 I) for the paper's prior), each
     output pixel repeated stride x stride; with `mirror`, averaged with the mirror image's
-    (`mirror_views`: twice the work). The same function as `guidance.make_sampler` (the
+    (`jit_sampler`: twice the work). The same function as `guidance.make_sampler` (the
     Flax reference), faster."""
     from nhastar_jax import cvae     # at call time, as in `condition_code`
 
@@ -269,14 +275,7 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0, m
         logits = jax.lax.optimization_barrier(decode(weights, code, z, cfg, levels))
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
-    if not mirror:
-        return jax.jit(sample_one)
-
-    # the two views one after the other in one executable: batching them (vmap) was slower,
-    # 1.30 against 1.25 ms on the paper lot's default model (K 1 a view; 0.8 ms unmirrored at
-    # K 2), measured
-    return jax.jit(lambda weights, condition, key: mirror_views(
-        lambda c, k: sample_one(weights, c, k))(condition, key))
+    return jit_sampler(sample_one, mirror)
 
 
 def device_weights(model) -> dict:

@@ -438,6 +438,8 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
              f"learned, N(mu_p(c), I) with mu_p an MLP ({m.prior_hidden} hidden units) on the condition code")
     hybrid = (f" + {m.prior_rec_weight} x the reconstruction of the map decoded from z ~ p(z | c)"
               if m.prior_rec_weight > 0 else "")
+    first = (f" (the conventional planner's own path, trajectory 0, with probability {t.first_path_prob})"
+             if t.target == "single" and t.first_path_prob > 0 else "")
     lines = [
         "# CVAE checkpoint card", "",
         f"* Dataset: `{os.path.basename(data_path)}`, {dmeta['num_scenarios']} scenarios (train "
@@ -451,7 +453,7 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
         f"* Prior p(z | c): {prior}.",
         f"* Loss: {rec}, {m.rec_reduction} over pixels, + {m.beta} x KL{fb}{hybrid}; target: "
         f"{'one expert path per step' if t.target == 'single' else 'the union of the expert paths'}"
-        f"{f' (the conventional planner own path, trajectory 0, with probability {t.first_path_prob})' if t.target == 'single' and t.first_path_prob > 0 else ''}"
+        f"{first}"
         f"{f', soft with sigma {t.target_sigma_m} m' if t.target_sigma_m > 0 else ', binary trace'}.",
         f"* Training: seed {t.seed}, batch {t.batch_size}, Adam lr {t.learning_rate}, mirror "
         f"augmentation {t.flip_augment}; {len(hist)} epochs up to the exported checkpoint (the "

@@ -8,10 +8,11 @@ above it, and the inference latency for each K; then it
 runs conventional and neural Hybrid A* on a subset for each (K, tau, boost, p) and picks the setting with
 the fewest median open-list nodes (within 0.02 of the best, the fastest, inference included)
 whose success rate matches the baseline, whose median path-cost ratio is at most 1.05 and,
-where any setting manages it, whose fallback rate is at most 5 % (--rule nodes). With --baseline-weights W ... the conventional planner also runs at those
-heuristic weights, and --rule matched picks the setting fastest against the fastest of them
-whose mean path cost is no higher than the setting's: weighted A* buys speed with path cost
-too, and a guide must beat it at the same cost.
+where any setting manages it, whose fallback rate is at most 5 % (--rule nodes). With
+--baseline-weights W ... the conventional planner also runs at those heuristic weights, and
+--rule matched picks the setting fastest against the fastest of them whose mean path cost
+is no higher than the setting's: weighted A* buys speed with path cost too, and a guide must
+beat it at the same cost.
 With --level or --config the planner (and the knobs not swept) are that experiment's, the
 planner the knobs will serve; else the checkpoint's training experiment's.
 The chosen knobs are stored with the checkpoint (its meta.json); the sweep goes to

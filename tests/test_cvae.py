@@ -232,7 +232,7 @@ def test_batch_targets_first_path_prob_weights_trajectory_zero():
     np.testing.assert_allclose(freq, [0.5, 0.25, 0.25, 0.0], atol=0.03)   # never past its count
     only = training.batch_targets(traces, counts, np.arange(3), rng, 1.0)
     assert (only[:, 0, 0] == 0).all()
-    with pytest.raises(Exception, match="first_path_prob"):
+    with pytest.raises(config.ConfigError, match="first_path_prob"):
         config.from_dict({"train": {"first_path_prob": 1.5}})
 
 
