@@ -45,8 +45,33 @@ def _sha256(path: str) -> str:
     return h.hexdigest()
 
 
+def is_checkpoint(path: str) -> bool:
+    """Whether `path` is a folder this module wrote (meta.json and state/, nothing else)."""
+    return (os.path.isdir(path) and os.path.isfile(os.path.join(path, "meta.json"))
+            and os.path.isdir(os.path.join(path, "state"))
+            and set(os.listdir(path)) <= {"meta.json", "state", "CARD.md"})
+
+
+def check_replaceable(path: str, what: str = "checkpoint") -> None:
+    """Refuse to write a checkpoint over anything but nothing, an empty folder or an earlier
+    checkpoint: a folder of the user's is never moved aside or deleted.
+
+    Raises:
+      CheckpointError: `path` is a file, or a non-empty folder that is not a checkpoint.
+    """
+    if not os.path.exists(path) or is_checkpoint(path):
+        return
+    if not os.path.isdir(path):
+        raise CheckpointError(f"{path}: {what} path is a file, not a checkpoint folder; refusing to replace it")
+    if os.listdir(path):
+        raise CheckpointError(f"{path}: {what} path is a non-empty folder that is not a checkpoint; "
+                              f"refusing to replace it (give a new or empty folder)")
+
+
 def save_checkpoint(path: str, state: dict, meta: dict) -> None:
-    """Write an Orbax checkpoint of `state` plus meta.json (with checksums), atomically."""
+    """Write an Orbax checkpoint of `state` plus meta.json (with checksums), atomically;
+    `path` may hold nothing, an empty folder or an earlier checkpoint (`check_replaceable`)."""
+    check_replaceable(path)
     path = os.path.abspath(path)
     tmp = path + f".tmp{os.getpid()}"
     try:
@@ -210,5 +235,5 @@ def write_meta(path: str, meta: dict) -> None:
                      {**meta, "format_version": FORMAT_VERSION, "checksums": old["checksums"]})
 
 
-__all__ = ["CheckpointError", "save_checkpoint", "read_meta", "restore_state", "LoadedModel",
+__all__ = ["CheckpointError", "check_replaceable", "is_checkpoint", "save_checkpoint", "read_meta", "restore_state", "LoadedModel",
            "save_inference_model", "load_model", "split_model", "write_meta"]

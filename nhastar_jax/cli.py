@@ -132,8 +132,6 @@ def user_errors() -> tuple:
     errors = [schema.ConfigError, problem.PlanningError]     # search.PlanningError is the same class
     if "nhastar_jax.training" in sys.modules:
         errors.append(sys.modules["nhastar_jax.training"].TrainingError)
-    if "nhastar_jax.inference_process" in sys.modules:      # guidance.inference = "process"
-        errors.append(sys.modules["nhastar_jax.inference_process"].InferenceProcessError)
     return tuple(errors)
 
 
@@ -151,6 +149,7 @@ def run_main(main, argv=None, pin_search: bool = False) -> None:
     if pin_search:
         from nhastar_jax import runtime
         runtime.pin_search()
+        runtime.use_sync_dispatch()
     try:
         code = main(argv)
     except KeyboardInterrupt:

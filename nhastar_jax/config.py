@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from typing import ClassVar
 
 from nhastar_jax import schema
 from nhastar_jax.escape import EscapeConfig
@@ -36,7 +37,8 @@ class SearchConfig:
     Attributes:
       xy_cell_m, yaw_cell_deg: closed-list cell size.
       heuristic_weight: f = g + w * h.
-      use_rs, use_holonomic: switch the two heuristic terms (h is their maximum).
+      use_holonomic: h is the maximum of the Reeds-Shepp length and, with this, the
+        holonomic (obstacle-aware) cost to go.
       holo_cell_m: cell size of the holonomic cost map.
       analytic_every_m: a Reeds-Shepp shot is tried when at least max(1, floor(h_rs / this))
         expansions have passed since the last one (so every expansion once h_rs < this).
@@ -65,7 +67,6 @@ class SearchConfig:
     xy_cell_m: float = 2.0
     yaw_cell_deg: float = 15.0
     heuristic_weight: float = 1.5
-    use_rs: bool = True
     use_holonomic: bool = True
     holo_cell_m: float = 0.5
     analytic_every_m: float = 2.0
@@ -78,6 +79,8 @@ class SearchConfig:
     max_expansions: int = 20000
     time_limit_s: float = 20.0
     shortcut_m: float = 0.0
+    #: deleted options (`schema.build` accepts them only at these values; docs/tried.md)
+    RETIRED: ClassVar[dict] = {"use_rs": True}
 
     def problems(self):
         out = [(k, "must be positive") for k in ("xy_cell_m", "holo_cell_m", "analytic_every_m",
@@ -125,11 +128,9 @@ class DatasetConfig:
         deterministic search, shuffling the action order alone gave identical paths).
       val_fraction, test_fraction: split by scenario, decided by a hash of (seed, index).
       max_attempts: resamples of an index whose scenario the planner cannot solve.
-      random_heading_fraction: on the paper's lot, the fraction of scenarios whose start gets a
-        uniformly random heading (the held-out stream's mix is 0.5) instead of the paper's 0 or
-        180 degrees; drawn from a stream of its own ([seed, i, attempt, SCENARIO_TAG,
-        HEADING_TAG]), so the lot, goal and start position are the same draws either way. The
-        hard levels draw any heading that fits the aisle already (it does not apply to them).
+      escape_after_exhausted: whether the expert planner escapes an end without room after an
+        exhausted search (`escape.after_exhausted`), or resamples that scenario as the planner
+        did before the escape existed (the paper lot's and `complex`'s shipped datasets).
     """
     num_scenarios: int = 1000
     trajectories: int = 5
@@ -140,7 +141,8 @@ class DatasetConfig:
     val_fraction: float = 0.1
     test_fraction: float = 0.1
     max_attempts: int = 20
-    random_heading_fraction: float = 0.0
+    escape_after_exhausted: bool = True
+    RETIRED: ClassVar[dict] = {"random_heading_fraction": 0.0}
 
     def problems(self):
         out = [(k, "must be at least 1") for k in ("num_scenarios", "trajectories", "chunk_size",
@@ -154,8 +156,6 @@ class DatasetConfig:
         if not (0 <= self.val_fraction and 0 <= self.test_fraction
                 and self.val_fraction + self.test_fraction < 1):
             out.append(("val_fraction", "val_fraction + test_fraction must lie in [0, 1)"))
-        if not 0 <= self.random_heading_fraction <= 1:
-            out.append(("random_heading_fraction", "must lie in [0, 1]"))
         return out
 
 
@@ -177,17 +177,9 @@ class ModelConfig:
     # ~37,500 pixel errors: z carries the trajectory and maps decoded from z ~ N(0, I) ignore
     # the condition (our first run); with "mean" the KL term keeps z nearly uninformative.
     rec_reduction: str = "mean"
-    # Weight of target mass in the BCE term (> 1 pays for the thin paths' few pixels).
-    pos_weight: float = 1.0
     # The decoder's output pixel is output_stride x the map's: 1 is the paper's full-resolution
     # decoder; 2 drops its last transposed convolution (a 0.2 m map, upsampled by repetition).
     output_stride: int = 1
-    # The encoders' input pixel is input_stride x the map's: 2 averages the condition image
-    # (and the recognition encoder's target) over 2 x 2 blocks first, so every layer runs at
-    # half the resolution (a quarter of the multiply-adds, a bottleneck and fully connected
-    # layers a quarter the size), and the decoder gains the transposed convolution that
-    # brings it back to output_stride. 1: the paper's full-resolution input.
-    input_stride: int = 1
     # log-variance of q(z | c, xi) = b - softplus(b - raw), b = logvar_max: linear below b (the
     # KL's gradient, 0.5 (exp(logvar) - 1), never vanishes there), and smoothly capped above,
     # so an eval-mode outlier cannot make exp(logvar) explode. Our first fixes clipped both
@@ -202,23 +194,8 @@ class ModelConfig:
     # epochs of our 25-step epochs: the eval-mode statistics then lag a network that is still
     # changing and the recognition encoder's outputs (mu, logvar) explode in eval mode.
     bn_momentum: float = 0.9
-    # The prior p(z | c). "standard" is the paper's N(0, I). "learned" is N(mu_p(c), I), its
-    # mean an MLP (one hidden layer of prior_hidden units) on the condition code, as in Sohn et
-    # al.'s CVAE (2015): the KL then pulls the prior's mean towards the posteriors' instead of
-    # the posteriors towards 0, so what z tells about the expert's path is what the condition
-    # predicts of it, and test-time samples carry it. The variance stays 1: with a learned
-    # log-variance as well the KL exploded in the first epoch (2.6e7 nats on `complex`: the
-    # prior's variance collapsed while the posteriors' means were still far apart).
-    prior: str = "standard"
-    prior_hidden: int = 64
-    # Weight of a second reconstruction term, of the map decoded from z ~ p(z | c) (Sohn et
-    # al.'s hybrid objective with the GSNN term): it trains the decoder on what inference
-    # decodes. 0: the ELBO alone (the paper's).
-    prior_rec_weight: float = 0.0
-    # U-Net skips: each transposed convolution also reads the condition encoder's features at
-    # its input's resolution (concatenated channels), so the map can follow the lot's geometry
-    # to the pixel instead of what the 32-d code keeps of it. False: the paper's decoder.
-    skips: bool = False
+    RETIRED: ClassVar[dict] = {"pos_weight": 1.0, "input_stride": 1, "prior": "standard", "prior_hidden": 64,
+                               "prior_rec_weight": 0.0, "skips": False}
 
     def problems(self):
         out = [(k, "must be at least 8") for k in ("height", "width") if getattr(self, k) < 8]
@@ -232,26 +209,14 @@ class ModelConfig:
             out.append(("loss", "must be 'l2' or 'bce'"))
         if self.rec_reduction not in ("mean", "sum"):
             out.append(("rec_reduction", "must be 'mean' or 'sum'"))
-        if not self.pos_weight > 0:
-            out.append(("pos_weight", "must be positive"))
         if self.output_stride not in (1, 2, 4) or 2 ** (len(self.channels) - 1) < self.output_stride:
             out.append(("output_stride", "must be 1, 2 or 4, at most 2 ** (len(channels) - 1)"))
-        if self.input_stride not in (1, 2) or self.input_stride > self.output_stride:
-            out.append(("input_stride", "must be 1 or 2, at most output_stride"))
-        elif self.height % self.input_stride or self.width % self.input_stride:
-            out.append(("input_stride", "must divide height and width"))
         if not 0 < self.bn_momentum < 1:
             out.append(("bn_momentum", "must lie in (0, 1)"))
         if not self.free_bits >= 0:
             out.append(("free_bits", "must be >= 0"))
         if not self.logvar_max > 0:
             out.append(("logvar_max", "must be positive"))
-        if self.prior not in ("standard", "learned"):
-            out.append(("prior", "must be 'standard' or 'learned'"))
-        if self.prior_hidden < 1:
-            out.append(("prior_hidden", "must be at least 1"))
-        if not self.prior_rec_weight >= 0:
-            out.append(("prior_rec_weight", "must be >= 0"))
         return out
 
     @property
@@ -261,7 +226,7 @@ class ModelConfig:
 
     @property
     def bottleneck_hw(self) -> tuple[int, int]:
-        h, w = self.height // self.input_stride, self.width // self.input_stride
+        h, w = self.height, self.width
         for _ in self.channels:
             h, w = math.ceil(h / 2), math.ceil(w / 2)
         return h, w
@@ -281,17 +246,12 @@ class TrainConfig:
     # Soft target exp(-d^2 / (2 sigma^2)) of the distance d to the path [m]; 0 keeps the
     # dataset's binary trace.
     target_sigma_m: float = 0.0
-    # For "single": the probability of drawing trajectory 0, the conventional planner's own
-    # path (planned without cost jitter); the other paths share the rest evenly. 0 draws every
-    # path alike (what every model before it was trained with).
-    first_path_prob: float = 0.0
+    RETIRED: ClassVar[dict] = {"first_path_prob": 0.0}
 
     def problems(self):
         out = []
         if self.target not in ("single", "union"):
             out.append(("target", "must be 'single' or 'union'"))
-        if not 0 <= self.first_path_prob <= 1:
-            out.append(("first_path_prob", "must lie in [0, 1]"))
         if not self.target_sigma_m >= 0:
             out.append(("target_sigma_m", "must be >= 0"))
         if not self.learning_rate > 0:
@@ -304,106 +264,50 @@ class TrainConfig:
 
 @dataclasses.dataclass(frozen=True)
 class GuidanceConfig:
-    """Algorithm 2's knobs, chosen on the validation split (scripts/tune_guidance.py).
+    """How the model guides the search (Algorithm 2 and its fallbacks), chosen on the validation
+    split (scripts/tune_guidance.py) and stored with each shipped model.
 
     threshold: tau; a successor whose map value is below it may be skipped.
     prob: p, the chance that a below-threshold successor is skipped (the paper's 0.8).
     num_samples: K decoder samples averaged into the map.
     temperature: z ~ N(0, temperature^2 I) (1: the prior, the paper's sampling; below 1 keeps
-      the samples nearer the prior's mode, the usual trade of diversity for sample quality).
-    wait_for_map: with the inference overlapping the search (the default way of planning),
-      True waits for the map at the first expansion that prunes (Algorithm 2 exactly);
-      False never waits: expansions made before the map is ready prune nothing. Faster where
-      a plan takes about as long as the inference, but its result then depends on timing.
+      the samples nearer the prior's mode).
     refine_guided: when the guided search exhausts its open list and `search.refine_cells` is
-      on, search the refined cells still guided and fall back to the unguided search there
-      (guided coarse -> guided fine -> unguided fine), instead of falling back at once
-      (guided coarse -> unguided coarse -> unguided fine, the default). For levels where the
-      coarse cells rarely suffice: on `extreme` 112 of the conventional planner's 177
-      solutions needed the refined cells, so falling back first ran both unguided searches.
-    resume_fallback: when the guided search exhausts its open list (where it would fall back),
-      it restores the successors it pruned and goes on unguided from the same tree, instead of
-      starting the unguided search from scratch (the default, which repeats the guided work).
-    heuristic_boost: a successor below tau that pruning keeps (the 1 - p that survive) gets its
-      heuristic term w * h multiplied by 1 + this: kept, but searched later (0: Algorithm 2 as
-      written). It makes the heuristic inadmissible off the map; the cost ratio measures it.
+      on, search the refined cells still guided before falling back (guided coarse -> guided
+      fine -> unguided fine) instead of falling back at once (guided coarse -> unguided coarse
+      -> unguided fine): for levels where the coarse cells rarely suffice.
+    resume_fallback: when the guided search exhausts its open list, restore the successors it
+      pruned and go on unguided in the same tree, instead of searching again from the start.
+    escape_first: where the last guided stage exhausts its open list at an end without room,
+      escape (`escape.after_exhausted`) and plan guided between the poses with room before the
+      unguided search runs.
+    heuristic_boost: a successor below tau that pruning keeps gets its heuristic term w * h
+      multiplied by 1 + this: kept, but searched later (0: Algorithm 2 as written).
     ridge_boost: a successor at or above tau gets its heuristic term multiplied by
-      1 + this * (1 - v), v its map value: among the successors Algorithm 2 keeps, the search
-      prefers those on the map's ridge, where the map is surest (0: all of them alike, as
-      written). Inadmissible like the boost; the cost ratio measures it.
-    inference: where a query's inference runs. "inline" (the default): on the search's own
-      thread, when the first expansion that prunes needs the map (after the heuristic map and
-      the start's analytic shot; a query that shot solves never runs it); `wait_for_map` does
-      not apply. "thread": on a worker thread started with the query, beside the heuristic map
-      and the start's shot. Measured on validation-stream lots (docs/experiments.md, the paper's lot), inline was
-      faster: the worker's inference took longer than the same call on the search's thread
-      (paper lot, K 4: 10.7 against 8.2 ms) and overlapped little: XLA:CPU runs one process's
-      computations one after another, so the worker's network and the search's jitted calls
-      take turns (`nhastar_jax.inference_process` has the measurements). "process": in a
-      spawned process of its own on the spare cores, fed through shared memory, so the
-      network really runs beside the heuristic map and the start's shot (it uses a second
-      core; `wait_for_map` applies).
-    area: with a > 0, tau is set per query from the map itself: the value above which a
-      fraction a of its pixels lie (`guidance.area_threshold`, in the query's time), so every
-      map keeps the same area and `threshold` is not used. 0: the fixed tau (Algorithm 2 as
-      written). On `complex` validation lots the open-list nodes follow the map's area above
-      tau more than its recall (docs/experiments.md, hard levels), which a fixed tau leaves to vary by lot.
-    escape_first: where the guided search's last guided stage exhausts its open list (the
-      refined cells with `refine_guided`) and `escape.after_exhausted` would leave an end
-      without room once the unguided search exhausted too, leave it now, before the unguided
-      search: escape, then plan guided between the poses with room (that plan falls back as
-      any does); only if that fails does the unguided search run, with what is left of the
-      budget (and no second escape). The conventional planner escapes only after its own
-      refined search ran dry; a guided search that ran dry at such an end was, on `extreme`,
-      mostly one whose conventional twin ran dry too (16 of its 33 held-out fallbacks) and then
-      repeated that whole unguided search first. False (the default): fall back first.
-    resume_threshold: with `resume_fallback`, the tau of a first resumed stage: a guided search
-      that runs dry restores only the pruned successors at or above this lower tau and goes on
-      pruning below it; only if that runs dry too does it go on unguided (restoring the rest).
-      The map's wider area guides the fallback. 0 (the default), or a value not below the
-      query's tau: straight to unguided. Complete either way: the last stage prunes nothing.
-      On 60 `extreme` validation-stream lots it made no difference beyond noise (docs/experiments.md).
-    unguided_expansions: the first this many expansions of a query prune nothing, and the map
-      is asked for only at the next one (with "inline" inference a query solved within them
-      never runs the network). Where most plans take about as long as the inference (the
-      paper's open lot), easy queries then cost what the conventional planner's do, and the
-      map is made only for the long ones. 0 (the default): Algorithm 2 from the first
-      expansion. Applies to the query's first search; a search after it prunes from the start.
-    keep_best: where Algorithm 2 would prune every successor a node has left (all below tau,
-      all drawn), keep the one the map rates highest (searched later, as any low successor
-      pruning keeps). A guided search then goes on from every node it expands while some
-      motion is free, instead of running dry where the map is low around a node: on the
-      paper's lot, 11 % of guided searches exhausted their open list at the start's very
-      first expansion and searched again unguided. False (the default): Algorithm 2 as
-      written.
-    keep_all: at such a node, keep all of them instead: prune nothing where pruning would
-      end the search there (the map is low all around the node), and go on pruning after it.
-      Not with keep_best. False (the default): Algorithm 2 as written.
+      1 + this * (1 - v), v its map value: the search prefers the map's ridge (0: as written).
+    area: with a > 0, tau is set per query from the map itself, the value above which a
+      fraction a of its pixels lie (`threshold` is then not used). 0: the fixed tau.
+    keep_best: where Algorithm 2 would prune every successor a node has left, keep the one the
+      map rates highest, so a guided search goes on wherever some motion is free.
+
+    The boosts make the heuristic inadmissible; the evaluation's cost ratios measure it.
     """
     threshold: float = 0.4
     prob: float = 0.8
     num_samples: int = 4
     temperature: float = 1.0
-    wait_for_map: bool = True
     refine_guided: bool = False
     resume_fallback: bool = False
     escape_first: bool = False
     heuristic_boost: float = 0.0
     ridge_boost: float = 0.0
-    inference: str = "inline"
     area: float = 0.0
-    resume_threshold: float = 0.0
-    unguided_expansions: int = 0
     keep_best: bool = False
-    keep_all: bool = False
-    # The map as the mean of the lot's and its mirror image's (mirrored back): the lot is
-    # mirror-symmetric across x = W/2 and training mirrors it (`train.flip_augment`), so the
-    # two views are two guesses of one map. Twice the network's work per query.
-    mirror: bool = False
+    RETIRED: ClassVar[dict] = {"wait_for_map": True, "inference": "inline", "resume_threshold": 0.0,
+                               "unguided_expansions": 0, "keep_all": False, "mirror": False}
 
     def problems(self):
-        out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob", "resume_threshold")
-               if not 0 <= getattr(self, k) <= 1]
+        out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]
         if not 0 <= self.area < 1:
             out.append(("area", "must lie in [0, 1)"))
         for k in ("heuristic_boost", "ridge_boost"):
@@ -411,14 +315,8 @@ class GuidanceConfig:
                 out.append((k, "must be >= 0"))
         if self.num_samples < 1:
             out.append(("num_samples", "must be at least 1"))
-        if not (isinstance(self.unguided_expansions, int) and self.unguided_expansions >= 0):
-            out.append(("unguided_expansions", "must be a whole number >= 0"))
         if not self.temperature >= 0:
             out.append(("temperature", "must be >= 0"))
-        if self.keep_best and self.keep_all:
-            out.append(("keep_all", "cannot be set with keep_best"))
-        if self.inference not in ("thread", "inline", "process"):
-            out.append(("inference", "must be 'thread', 'inline' or 'process'"))
         return out
 
 
@@ -444,6 +342,16 @@ class Experiment:
     def planner(self) -> PlannerConfig:
         return PlannerConfig(self.motion, self.search, self.costs, self.escape)
 
+    @property
+    def expert_planner(self) -> PlannerConfig:
+        """The planner that makes the expert dataset: `planner` without the shortcut pass (a
+        guided search must find lattice paths) and with the dataset's escape setting."""
+        p = self.planner
+        return dataclasses.replace(p, search=dataclasses.replace(p.search, shortcut_m=0.0),
+                                   escape=dataclasses.replace(p.escape,
+                                                              after_exhausted=self.dataset.escape_after_exhausted
+                                                              and p.escape.after_exhausted))
+
     def problems(self):
         why = substep_problem(self.vehicle, self.motion)
         return [("motion.substep_m", why)] if why else []
@@ -467,9 +375,10 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
     """Hash of everything that determines a dataset's bytes but its size: a chunk, a merged
     file and a checkpoint trained on it all carry it, and a mismatch is refused."""
     ds = schema.to_dict(dataclasses.replace(exp.dataset, num_scenarios=0))
-    if ds["random_heading_fraction"] == 0.0:     # added later: 0 is the data made before it
-        del ds["random_heading_fraction"]
-    planner = schema.to_dict(exp.planner)
+    del ds["escape_after_exhausted"]            # it acts through the planner's escape section below
+    planner = schema.to_dict(exp.expert_planner)
+    # a deleted search option hashes as the value it always had, so keys stay as they were
+    planner["search"].update(SearchConfig.RETIRED)
     # the generator plans its expert paths without the shortcut pass (dataset.expert_paths)
     del planner["search"]["shortcut_m"]
     # The escape (escape.py) acts on two kinds of query the planner without it cannot solve.

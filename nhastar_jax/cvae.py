@@ -2,13 +2,9 @@
 
 Condition encoder  c -> conv16/32/64 (k4, s2, BN, ReLU) -> FC -> c~ (32)
 Recognition encoder (c, xi) -> same conv stack -> FC -> mu (32), FC -> log-variance (32)
-Prior p(z | c): N(0, I) (the paper's), or with `prior = "learned"` N(mu_p, I), mu_p an MLP on c~
+Prior p(z | c): N(0, I) (the paper's)
 Decoder (c~, z) -> FC -> deconv 32/16/1 (k4, s2; BN, ReLU between) -> logits -> crop to H x W
-        (with skips: each deconv also reads the condition encoder's features at its input's
-        resolution, U-Net style)
-        (with output_stride 2: deconv 32/1, a map of H/2 x W/2 pixels; with input_stride 2 as
-        well the encoders read the image averaged over 2 x 2 blocks, and the decoder is
-        deconv 32/16/1 again, from a bottleneck of half the size each way)
+        (with output_stride 2: deconv 32/1, a map of H/2 x W/2 pixels)
 
 The modules are plain NNX modules; training and inference use them functionally through
 `nnx.split` / `nnx.merge`, so a single-example forward pass can be `jax.vmap`-ed with
@@ -46,20 +42,10 @@ def encode_condition_image(condition) -> jax.Array:
     return (jnp.asarray(condition, jnp.float32) / 3.0)[..., None]
 
 
-def pool_input(x: jax.Array, stride: int) -> jax.Array:
-    """(H, W, C) encoder input -> (H/s, W/s, C), the mean over each s x s block
-    (ModelConfig.input_stride; 1 leaves it as it is)."""
-    if stride == 1:
-        return x
-    h, w, c = x.shape
-    return x.reshape(h // stride, stride, w // stride, stride, c).mean(axis=(1, 3))
-
-
 class ConvStack(nnx.Module):
-    """(input pooled by cfg.input_stride) conv (k4, s2, SAME) -> BatchNorm -> ReLU, three times."""
+    """conv (k4, s2, SAME) -> BatchNorm -> ReLU, once per entry of cfg.channels."""
 
     def __init__(self, in_ch: int, cfg: ModelConfig, rngs: nnx.Rngs):
-        self.stride = cfg.input_stride
         chans = (in_ch,) + tuple(cfg.channels)
         k = (cfg.kernel, cfg.kernel)
         self.convs = nnx.List([nnx.Conv(a, b, k, strides=(2, 2), padding="SAME", kernel_init=lecun_normal,
@@ -73,7 +59,6 @@ class ConvStack(nnx.Module):
     def levels(self, x) -> list:
         """Every layer's output (after ReLU), finest first: (H/2, W/2, c1), ..., the bottleneck."""
         out = []
-        x = pool_input(x, self.stride)
         for conv, norm in zip(self.convs, self.norms):
             x = nnx.relu(norm(conv(x)))
             out.append(x)
@@ -88,38 +73,25 @@ class Decoder(nnx.Module):
         bh, bw = cfg.bottleneck_hw
         top = cfg.channels[-1]
         self.fc = nnx.Linear(cfg.code_dim + cfg.latent_dim, bh * bw * top, kernel_init=lecun_normal, rngs=rngs)
-        # Mirror of the encoder (32, 16, 1); output_stride 2 drops the last upsampling, and
-        # input_stride 2 adds one back.
-        n_up = len(cfg.channels) - int(math.log2(cfg.output_stride)) + int(math.log2(cfg.input_stride))
+        # Mirror of the encoder (32, 16, 1); output_stride 2 drops the last upsampling.
+        n_up = len(cfg.channels) - int(math.log2(cfg.output_stride))
         outs = tuple(reversed(cfg.channels[:-1]))[:n_up - 1] + (1,)
         ins = (top,) + outs[:-1]
-        if cfg.skips:
-            # each layer also reads the condition encoder's features at its input's resolution
-            ins = tuple(a + b for a, b in zip(ins, reversed(cfg.channels)))
         k = (cfg.kernel, cfg.kernel)
         self.deconvs = nnx.List([nnx.ConvTranspose(a, b, k, strides=(2, 2), padding="SAME", kernel_init=lecun_normal,
                                                     rngs=rngs)
                                  for a, b in zip(ins, outs)])
         self.norms = nnx.List([nnx.BatchNorm(b, momentum=cfg.bn_momentum, axis_name=BATCH_AXIS, rngs=rngs) for b in outs[:-1]])
 
-    def __call__(self, code, z, feats=()):
-        """`feats`: the condition encoder's `levels` (used with cfg.skips)."""
+    def __call__(self, code, z):
         cfg = self.cfg
         bh, bw = cfg.bottleneck_hw
         x = nnx.relu(self.fc(jnp.concatenate([code, z]))).reshape(bh, bw, cfg.channels[-1])
         for i, deconv in enumerate(self.deconvs):
-            if cfg.skips:
-                x = with_skip(x, feats[len(feats) - 1 - i])
             x = deconv(x)
             if i < len(self.norms):
                 x = nnx.relu(self.norms[i](x))
         return crop(x[..., 0], *cfg.output_hw)
-
-
-def with_skip(x: jax.Array, f: jax.Array) -> jax.Array:
-    """A decoder activation (cropped to the encoder level's size: stride-2 layers round up on
-    the way down, so the way up is up to a pixel larger) with that level's features appended."""
-    return jnp.concatenate([x[..., :f.shape[-3], :f.shape[-2], :], f], axis=-1)
 
 
 def crop(x: jax.Array, height: int, width: int) -> jax.Array:
@@ -183,28 +155,10 @@ class CVAE(nnx.Module):
         self.mu_fc = nnx.Linear(feat, cfg.latent_dim, kernel_init=lecun_normal, rngs=rngs)
         self.logvar_fc = nnx.Linear(feat, cfg.latent_dim, kernel_init=lecun_normal, rngs=rngs)
         self.decoder = Decoder(cfg, rngs)
-        if cfg.prior == "learned":
-            self.prior_fc = nnx.Linear(cfg.code_dim, cfg.prior_hidden, kernel_init=lecun_normal, rngs=rngs)
-            self.prior_mu_fc = nnx.Linear(cfg.prior_hidden, cfg.latent_dim, kernel_init=lecun_normal, rngs=rngs)
-
-    def prior(self, code):
-        """code (code_dim,) -> mu, logvar (latent_dim,) of p(z | c): N(0, I), or the learned
-        N(mu_p(c), I) (unit variance: see ModelConfig.prior)."""
-        zero = jnp.zeros(self.cfg.latent_dim, code.dtype)
-        if self.cfg.prior == "standard":
-            return zero, zero
-        return self.prior_mu_fc(nnx.relu(self.prior_fc(code))), zero
 
     def condition_code(self, c):
         """c: (H, W, 1) -> (code_dim,)"""
-        return self.condition(c)[0]
-
-    def condition(self, c):
-        """c: (H, W, 1) -> (code (code_dim,), the features the decoder's skips read: the
-        encoder's levels with cfg.skips, else ())."""
-        levels = self.cond_enc.levels(c)
-        code = self.cond_fc(levels[-1].reshape(-1))
-        return code, (tuple(levels) if self.cfg.skips else ())
+        return self.cond_fc(self.cond_enc(c))
 
     def posterior(self, c, xi):
         """c: (H, W, 1), xi: (H, W) -> mu, logvar (latent_dim,)"""
@@ -212,39 +166,14 @@ class CVAE(nnx.Module):
         return self.mu_fc(h), cap_logvar(self.logvar_fc(h), self.cfg.logvar_max)
 
     def __call__(self, c, xi, eps):
-        """Training pass for one example: decoder output (logits), mu, logvar."""
-        code, feats = self.condition(c)
+        """Training pass for one example: decoder output (logits) from z ~ q(z | c, xi), mu, logvar."""
         mu, logvar = self.posterior(c, xi)
-        return self.decoder(code, mu + jnp.exp(0.5 * logvar) * eps, feats), mu, logvar
-
-    def encode(self, c, xi):
-        """One example's encodings, each computed once: the condition code and the features
-        the skips read (`condition`), q's (mean, log-variance) and p's."""
-        code, feats = self.condition(c)
-        return code, feats, self.posterior(c, xi), self.prior(code)
-
-    def terms(self, c, xi, eps, eps_prior=None):
-        """Everything the loss needs for one example: the logits decoded from z ~ q(z | c, xi)
-        (noise eps), q's and p's mean and log-variance, and with `eps_prior` the logits
-        decoded from z ~ p(z | c) (else None: in training mode a second decoding would also
-        move the decoder's BatchNorm statistics)."""
-        code, feats, (mu, logvar), (pmu, plogvar) = self.encode(c, xi)
-        logits = self.decoder(code, mu + jnp.exp(0.5 * logvar) * eps, feats)
-        prior_logits = (None if eps_prior is None
-                        else self.decoder(code, pmu + jnp.exp(0.5 * plogvar) * eps_prior, feats))
-        return logits, prior_logits, (mu, logvar), (pmu, plogvar)
-
-    def sample_z(self, code, eps, temperature: float = 1.0):
-        """(K, latent_dim) standard-normal noise -> z ~ p(z | c) with its spread scaled by
-        the temperature (0: the prior's mean)."""
-        pmu, plogvar = self.prior(code)
-        return pmu + temperature * jnp.exp(0.5 * plogvar) * eps
+        return self.decoder(self.condition_code(c), mu + jnp.exp(0.5 * logvar) * eps), mu, logvar
 
     def generate(self, c, z):
         """Test-time pass: only the condition encoder and the decoder; probabilities on the
-        output grid."""
-        code, feats = self.condition(c)
-        return jax.nn.sigmoid(self.decoder(code, z, feats))
+        output grid (z ~ N(0, I), the paper's prior)."""
+        return jax.nn.sigmoid(self.decoder(self.condition_code(c), z))
 
 
 def cap_logvar(raw, b: float):
@@ -252,19 +181,15 @@ def cap_logvar(raw, b: float):
     return b - jax.nn.softplus(b - raw)
 
 
-def example_loss(logits, target, mu, logvar, cfg: ModelConfig, prior=None):
-    """Per-example reconstruction + beta * KL(q(z|c, xi) || p(z|c)); returns (loss, rec, kl).
-
-    `prior` is p's (mean, log-variance); None is N(0, I).
+def example_loss(logits, target, mu, logvar, cfg: ModelConfig):
+    """Per-example reconstruction + beta * KL(q(z|c, xi) || N(0, I)); returns (loss, rec, kl).
 
     `target` is on the decoder's output grid, in [0, 1]. "l2" is the squared error of the
-    probabilities (the paper's), "bce" the binary cross-entropy of the logits, with target
-    mass weighted by cfg.pos_weight. `kl` is the true KL; the loss counts each latent
-    dimension's KL only above cfg.free_bits nats.
+    probabilities (the paper's), "bce" the binary cross-entropy of the logits. `kl` is the true
+    KL; the loss counts each latent dimension's KL only above cfg.free_bits nats.
     """
     rec = reconstruction(logits, target, cfg)
-    pmu, plogvar = (jnp.zeros_like(mu), jnp.zeros_like(logvar)) if prior is None else prior
-    kl_dims = 0.5 * (plogvar - logvar + (jnp.exp(logvar) + (mu - pmu) ** 2) * jnp.exp(-plogvar) - 1.0)
+    kl_dims = 0.5 * (jnp.exp(logvar) + mu ** 2 - 1.0 - logvar)
     kl = jnp.sum(kl_dims)
     kl_term = jnp.sum(jnp.maximum(kl_dims, cfg.free_bits)) if cfg.free_bits > 0 else kl
     return rec + cfg.beta * kl_term, rec, kl
@@ -276,7 +201,7 @@ def reconstruction(logits, target, cfg: ModelConfig):
         err = (jax.nn.sigmoid(logits) - target) ** 2
     else:
         log_p, log_not_p = jax.nn.log_sigmoid(logits), jax.nn.log_sigmoid(-logits)
-        err = -(cfg.pos_weight * target * log_p + (1.0 - target) * log_not_p)
+        err = -(target * log_p + (1.0 - target) * log_not_p)
     return jnp.mean(err) if cfg.rec_reduction == "mean" else jnp.sum(err)
 
 

@@ -29,7 +29,7 @@ SPLITS = ("train", "val", "test")
 SCENARIO_TAG = 0x44415441             # "DATA"
 SPLIT_TAG = 0x53504C54                # "SPLT"
 #: [seed, i, a, SCENARIO_TAG, HEADING_TAG]: whether (and at what heading) scenario i, attempt a
-#: starts at a random heading (DatasetConfig.random_heading_fraction; evaluate.validation_stream)
+#: of the validation stream starts at a random heading (evaluate.validation_stream)
 HEADING_TAG = 0x48454144              # "HEAD"
 
 
@@ -127,16 +127,14 @@ def random_heading(rng: np.random.Generator, fraction: float) -> float | None:
     return float(rng.uniform(-math.pi, math.pi)) if rng.random() < fraction else None
 
 
-def start_heading(seed: int, index: int, attempt: int, exp: Experiment,
-                  fraction: float | None = None) -> float | None:
-    """Scenario (index, attempt)'s start heading on the paper's lot: random with probability
-    `fraction` (default: the dataset config's `random_heading_fraction`), from a stream of its
-    own so that the lot's draws do not depend on it; None (the lot's 0 or 180 degrees) otherwise,
-    and always None on the hard levels, which draw any heading that fits."""
-    frac = exp.dataset.random_heading_fraction if fraction is None else fraction
-    if exp.level.name != "paper" or frac <= 0:
+def start_heading(seed: int, index: int, attempt: int, exp: Experiment, fraction: float) -> float | None:
+    """Scenario (index, attempt)'s start heading on the paper's lot for the validation stream
+    (`evaluate.validation_stream`): random with probability `fraction`, from a stream of its own
+    so that the lot's draws do not depend on it; None (the lot's 0 or 180 degrees) otherwise, and
+    always None on the hard levels, which draw any heading that fits. Datasets use None."""
+    if exp.level.name != "paper" or fraction <= 0:
         return None
-    return random_heading(np.random.default_rng([seed, index, attempt, SCENARIO_TAG, HEADING_TAG]), frac)
+    return random_heading(np.random.default_rng([seed, index, attempt, SCENARIO_TAG, HEADING_TAG]), fraction)
 
 
 def make_example(seed: int, index: int, exp: Experiment) -> dict:
@@ -146,13 +144,12 @@ def make_example(seed: int, index: int, exp: Experiment) -> dict:
     order (the paper's diversification) and draw jittered cost weights. A scenario any of whose
     trajectories fails or is rejected by the independent checker is resampled (counted).
     """
-    cfg, planner = exp.dataset, exp.planner
+    cfg, planner = exp.dataset, exp.expert_planner
     pose_ok = problem.make_pose_check(planner)
     failures = 0
     for attempt in range(cfg.max_attempts):
         rng = np.random.default_rng([seed, index, attempt, SCENARIO_TAG])
-        sc = levels.sample(rng, exp, pose_ok=pose_ok, start_heading=start_heading(seed, index, attempt, exp),
-                           name=f"s{seed}-{index}")
+        sc = levels.sample(rng, exp, pose_ok=pose_ok, name=f"s{seed}-{index}")
         paths = expert_paths(problem.prepare(sc, planner), planner, rng, cfg.trajectories,
                              cfg.cost_jitter)
         if len(paths) == cfg.trajectories:

@@ -1,5 +1,6 @@
-"""Evaluation: one planner run as a metrics row, the paper's Table I, a held-out comparison with
-ablations, the benchmark groups, the guidance-selection rule, and the figures.
+"""Evaluation: one planner run as a metrics row, the paper's Table I, and the held-out
+comparison with ablations and the cost-matched conventional baseline (`tuning` chooses the
+knobs on validation lots, `figures` draws the paper's figures, `benchmarking` runs groups).
 
 Neural times always include inference (the condition image, the decoder and the transfer);
 JIT compilation happens before any clock starts.
@@ -8,14 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import re
 
 import numpy as np
 
-from nhastar_jax import checker, dataset, files, levels, problem, search, tpcap, world
+from nhastar_jax import checker, dataset, levels, problem, search, world
 from nhastar_jax.config import Experiment, PlannerConfig
-from nhastar_jax.guidance import Guidance, Guide, pose_recall, ready_map, search_knobs, threshold_for
+from nhastar_jax.guidance import Guide, pose_recall, search_knobs
+from nhastar_jax.search.pruning import Guidance, ready_map, threshold_for
 from nhastar_jax.schema import ConfigError
 
 #: Held-out scenarios use the entropy words [EVAL_STREAM, i, EVAL_TAG]; every dataset stream
@@ -57,9 +58,8 @@ def neural_run(pr: problem.Problem, cfg: PlannerConfig, guide: Guide, seed: int 
     does not know the map, flagged `unsupported`); `kw` overrides threshold / prob."""
     if guide.supports(pr.scenario):
         search.prewarm(pr, cfg, guided=True)       # compile before the query's clock starts
-    # the query: its inference is left for the search's first pruning expansion (inline) or
-    # dispatched to a worker thread (guidance.inference); the time is the wall time from
-    # here to the path (search.plan)
+    # the query: its inference is left for the search's first pruning expansion; the time is
+    # the wall time from here to the path (search.plan)
     g = guide.guidance_for(pr.scenario, seed=seed, problem=pr, overlap=True, **kw)
     row = run(pr, cfg, g, seed)
     row["unsupported"] = g is None
@@ -156,8 +156,7 @@ def heldout_scenarios(n: int, exp: Experiment, random_heading_fraction: float = 
     """Held-out scenarios from a seed stream disjoint from every dataset run.
 
     A fraction gets a uniformly random start heading, outside the training distribution of
-    the shipped paper-lot models (0 and 180 degrees only; a dataset can draw the same mix,
-    `DatasetConfig.random_heading_fraction`).
+    the shipped paper-lot models (0 and 180 degrees only).
     """
     check = problem.make_pose_check(exp.planner)
     return [heldout_scenario(i, exp, check, random_heading_fraction) for i in range(n)]
@@ -184,10 +183,8 @@ def validation_stream(n: int, exp: Experiment, check=None,
     On the paper's lot, as in the held-out stream (`heldout_scenario`), a fraction of the lots
     gets a uniformly random start heading (drawn from a stream of its own,
     [seed, i, 0, SCENARIO_TAG, HEADING_TAG], so the goal slot and the parked cars are the same
-    draw either way; `dataset.start_heading`, whose draws a dataset made with the same
-    `random_heading_fraction` shares): knobs are then chosen on the held-out stream's mix of
-    headings, whatever mix the dataset has. The hard levels draw any heading that fits the
-    aisle already (`random_heading_fraction` does not apply to them).
+    draw either way; `dataset.start_heading`): knobs are then chosen on the held-out stream's
+    mix of headings. The hard levels draw any heading that fits the aisle already.
 
     Raises:
       ConfigError: the dataset config assigns no scenarios to validation.
@@ -390,348 +387,3 @@ def unshortcut_paired(rows: list[dict], a: str) -> dict:
             "median_cost_ratio": med(lambda x, h: x["cost"] / h["search_cost"]),
             "median_hybrid_shortcut_ms": 1e3 * med(lambda x, h: h["shortcut_time_s"]),
             "median_hybrid_cost_saved": med(lambda x, h: 1.0 - h["cost"] / h["search_cost"])}
-
-
-# ----------------------------------------------------------------------------- benchmark
-
-def benchmark_groups(exp: Experiment, tpcap_exp: Experiment, n_random: int, seed: int,
-                     tpcap_dir: str | None) -> dict:
-    """The benchmark's scenario groups: the fixed four, the TPCAP cases present, random lots."""
-    groups = {"fixed": [(world.load_fixed_scenario(n), exp.planner) for n in (1, 2, 3, 4)]}
-    found = tpcap.case_files(tpcap_dir) if tpcap_dir else []
-    groups["tpcap"] = [(tpcap.load_tpcap(f), tpcap_exp.planner) for f in found]
-    check = problem.make_pose_check(exp.planner)
-    groups["random"] = [(levels.sample(np.random.default_rng([seed, 1000 + i]), exp, pose_ok=check,
-                                       name=f"random-{i}"), exp.planner) for i in range(n_random)]
-    return groups
-
-
-def run_benchmark(groups: dict, guide: Guide | None = None, seed: int = 0, progress: bool = True,
-                  repeats: int = 1) -> dict:
-    """Every case of every group, conventional (or neural with `guide`): rows and aggregates.
-
-    With `repeats` > 1 each case is planned that many times (the same seed, so the same search)
-    and its row is the run of median time, with every run's time in `times_s`.
-    """
-    from tqdm.auto import tqdm
-    out = {}
-    with tqdm(total=sum(len(v) for v in groups.values()), desc="benchmark", disable=not progress) as bar:
-        for name, cases in groups.items():
-            rows = []
-            for sc, cfg in cases:
-                pr = problem.prepare(sc, cfg)
-                runs = sorted((neural_run(pr, cfg, guide, seed) if guide is not None else run(pr, cfg, None, seed)
-                               for _ in range(repeats)), key=lambda r: r["time_s"])
-                row = strip(runs[(len(runs) - 1) // 2])
-                row["times_s"] = [r["time_s"] for r in runs]
-                rows.append(row)
-                bar.update(1)
-            out[name] = {"rows": rows, "aggregate": aggregate(rows)}
-    return out
-
-
-# ----------------------------------------------------------------------------- tuning rule
-
-RULES = ("nodes", "matched")
-MAX_FALLBACK = 0.05       # issue 11's bound on the guided searches that fall back
-
-
-def choose_guidance(sweep: list[dict], rule: str = "nodes") -> dict:
-    """The (K, tau) to ship from a validation sweep.
-
-    Both rules keep the settings that keep the baseline's success and a median path-cost ratio
-    <= 1.05, and of those the ones whose fallback rate is at most MAX_FALLBACK where any is
-    (the issue's bounds: a fallback is a guided search that failed and was run again).
-    "nodes" (the paper's measure): Algorithm 2 saves nodes and the decoder costs the same
-    whatever tau, so those within 0.02 of the fewest median open-list nodes, and of those
-    the fastest (inference included); minimising time against the configured planner alone
-    would pick a tau that prunes nothing. "matched": the fastest against the conventional
-    planner allowed the setting's mean path cost (`matched_time_ratio`, from a sweep with
-    baseline weights): speed bought with path cost, which a heuristic weight buys too, does
-    not count, and a tau that prunes nothing is no faster than the conventional planner.
-    """
-    if not sweep:
-        raise ValueError("empty sweep")
-    if rule not in RULES:
-        raise ValueError(f"unknown rule {rule!r}; known: {', '.join(RULES)}")
-    ok = [s for s in sweep if s["success_rate"] >= s["baseline_success_rate"] and s["median_cost_ratio"] <= 1.05]
-    pool = [s for s in ok if s.get("fallback_rate", 0.0) <= MAX_FALLBACK] or ok or sweep
-    if rule == "matched":
-        if any(s.get("matched_time_ratio") is None for s in pool):
-            raise ValueError("the matched rule needs a sweep with baseline weights (matched_time_ratio)")
-        return min(pool, key=lambda s: s["matched_time_ratio"])
-    best_ol = min(s["median_open_list_ratio"] for s in pool)
-    return min((s for s in pool if s["median_open_list_ratio"] <= best_ol + 0.02),
-               key=lambda s: s["median_time_ratio"])
-
-
-# ----------------------------------------------------------------------------- figures
-
-def nodes_figure(pr: problem.Problem, cfg, g, title: str, path: str) -> str:
-    """Neural (with the guidance `g`) beside conventional on one problem: the distribution map,
-    the expanded nodes and the paths (Figs. 5-8's top rows)."""
-    import matplotlib.pyplot as plt
-
-    from nhastar_jax import plot
-    sc = pr.scenario
-    neural = search.plan(pr, cfg, guidance=g, seed=0)
-    conv = search.plan(pr, cfg, seed=0)
-    fig, axes = plt.subplots(1, 2, figsize=(15, 4.9) if sc.width_m > 1.2 * sc.height_m else (12, 6.5))
-    for ax, r, name in ((axes[0], neural, "Neural Hybrid A*"), (axes[1], conv, "Hybrid A*")):
-        plot.draw_dmap(ax, sc, g.dmap, g.threshold)
-        plot.draw_scenario(ax, sc)
-        plot.draw_result(ax, sc, r, outlines=False)
-        ax.set_title(f"{name}: {r.expanded_nodes} expanded, {r.open_list_nodes} open-list nodes, "
-                     f"{1e3 * r.time_s:.1f} ms" + ("" if r.success else " (failed)"), fontsize=9)
-    fig.suptitle(f"{title}: distribution map (blue), expanded nodes (yellow), path")
-    return files.save_figure(fig, path)
-
-
-def level_figure(guide: Guide, exp: Experiment, outdir: str, index: int = 0) -> str:
-    """`nodes_figure` for held-out sample `index` of the experiment's level (chosen before any
-    run: the first one by default)."""
-    cfg = exp.planner
-    sc = heldout_scenario(index, exp, problem.make_pose_check(cfg))
-    pr = problem.prepare(sc, cfg)
-    g = guide.guidance_for(sc, seed=0, problem=pr)
-    if g is None:
-        raise ValueError(f"the model cannot guide the {exp.level.name} level: {guide.why_unsupported(sc)}")
-    return nodes_figure(pr, cfg, g, f"{exp.level.name} level, held-out sample {index}",
-                        os.path.join(outdir, f"level_{exp.level.name}_nodes.png"))
-
-
-def figures(guide: Guide, exp: Experiment, outdir: str, runs: int = 5) -> list[str]:
-    """Figs. 4-8 of the paper for our scenarios; returns the written paths."""
-    import matplotlib.pyplot as plt
-
-    from nhastar_jax import plot
-    cfg = exp.planner
-    os.makedirs(outdir, exist_ok=True)
-    written = []
-    for n in (1, 2, 3, 4):
-        sc = world.load_fixed_scenario(n)
-        pr = problem.prepare(sc, cfg)
-        g = guide.guidance_for(sc, seed=0)
-        written.append(nodes_figure(pr, cfg, g, f"Scenario {n}", os.path.join(outdir, f"scenario{n}_nodes.png")))
-        fig, axes = plt.subplots(1, 2, figsize=(15, 4.9))
-        colors = plt.get_cmap("tab10").colors
-        for ax, neural_flag, name in ((axes[0], True, "Neural Hybrid A*"), (axes[1], False, "Hybrid A*")):
-            plot.draw_dmap(ax, sc, g.dmap)
-            plot.draw_scenario(ax, sc)
-            for seed in range(runs):
-                gg = guide.guidance_for(sc, seed=seed) if neural_flag else None
-                # the conventional planner is deterministic; shuffled action orders are the
-                # paper's way of drawing its five trajectories
-                order = None if neural_flag or seed == 0 else \
-                    np.random.default_rng(seed).permutation(2 * cfg.motion.n_steer)
-                r = search.plan(pr, cfg, guidance=gg, seed=seed, action_order=order)
-                if r.success:
-                    ax.plot(r.path[:, 0], r.path[:, 1], c=colors[seed % 10], lw=1.3)
-            ax.set_title(f"{name}: {runs} runs")
-        written.append(files.save_figure(fig, os.path.join(outdir, f"scenario{n}_trajectories.png")))
-    # Fig. 4: same start and slot, goal heading +90 vs -90 degrees
-    base = world.load_fixed_scenario(1)
-    fig, axes = plt.subplots(1, 2, figsize=(15, 4.9))
-    lot = exp.lot
-    slot = int((base.goal[0] - lot.slot_x0) // lot.slot_width_m)
-    for ax, head in zip(axes, (math.pi / 2, -math.pi / 2)):
-        sc = dataclasses.replace(base, goal=world.goal_pose(lot, slot, head, base.vehicle_or_default))
-        dmap, _ = guide.distribution_map(sc, 0)
-        plot.draw_dmap(ax, sc, dmap)
-        plot.draw_scenario(ax, sc)
-        ax.set_title(f"goal heading {math.degrees(head):+.0f} deg")
-    written.append(files.save_figure(fig, os.path.join(outdir, "goal_heading_pm90.png")))
-    return written
-
-
-def samples_figure(guide: Guide, data: dict, path: str, n: int = 2, k: int = 4) -> str:
-    """Does the decoder use z? For the first `n` validation scenarios whose expert paths differ
-    most (lowest mean pairwise IoU of their traces: a property of the data, fixed before any
-    run), the expert paths beside `k` maps decoded from single draws of z ~ p(z | c)."""
-    import matplotlib.pyplot as plt
-
-    from nhastar_jax.config import GuidanceConfig
-    val = np.flatnonzero(data["split"] == 1)[:40]
-    res = dataset.experiment_of(data).lot.resolution_m
-    iou = [dataset.pairwise_overlap(dataset.scenario_paths(data, int(i)), data["condition"].shape[1:],
-                                    (0.0, 0.0), res) for i in val]
-    pick = [int(val[j]) for j in np.argsort(iou, kind="stable")[:n]]
-    single = Guide(guide.model, GuidanceConfig(num_samples=1))
-    fig, axes = plt.subplots(len(pick), k + 1, figsize=(3.2 * (k + 1), 2.3 * len(pick)), squeeze=False)
-    for row, i in zip(axes, pick):
-        sc = dataset.scenario_at(data, i)
-        row[0].imshow(data["condition"][i] == 1, origin="lower", cmap="Greys", alpha=0.5)
-        for pth in dataset.scenario_paths(data, i):
-            row[0].plot(pth[:, 0] / res, pth[:, 1] / res, lw=1)
-        row[0].set_title(f"val {int(data['index'][i])}: expert paths")
-        for j, ax in enumerate(row[1:]):
-            dmap, _ = single.distribution_map(sc, seed=j)
-            ax.imshow(dmap, origin="lower", cmap="Blues", vmin=0, vmax=1)
-            ax.imshow(np.ma.masked_where(data["condition"][i] != 1, data["condition"][i]), origin="lower",
-                      cmap="Greys", alpha=0.4)
-            ax.set_title(f"z sample {j + 1}")
-        for ax in row:
-            ax.set_xticks([])
-            ax.set_yticks([])
-    fig.suptitle("Maps decoded from single draws of z: they differ where the expert paths differ")
-    return files.save_figure(fig, path, dpi=90)
-
-
-# ----------------------------------------------------------------------------- guidance sweep
-
-def split_map_quality(guide: Guide, data: dict, idx, thresholds, progress: bool = False,
-                      desc: str = "maps") -> tuple[dict, dict]:
-    """Mean map quality over dataset scenarios `idx`: per threshold, the recall of the
-    conventional planner's path (the dataset's trajectory 0) and the free-space fraction
-    above it. Returns (quality, {index: map})."""
-    from tqdm.auto import tqdm
-
-    from nhastar_jax.guidance import map_quality
-    res = dataset.experiment_of(data).lot.resolution_m
-    acc = {t: {"recall": [], "free_above": []} for t in thresholds}
-    maps = {}
-    for i in tqdm(idx, desc=desc, disable=not progress):
-        dmap, _ = guide.distribution_map(dataset.scenario_at(data, int(i)), seed=int(i))
-        maps[int(i)] = dmap
-        q = map_quality(dmap, dataset.scenario_paths(data, int(i))[0], data["condition"][i],
-                        thresholds, res)
-        for t in thresholds:
-            for m in ("recall", "free_above"):
-                acc[t][m].append(q[t][m])
-    return {float(t): {m: float(np.mean(v)) for m, v in acc[t].items()} for t in thresholds}, maps
-
-
-def area_bounded_recall(quality: dict, max_free_above: float = 0.15) -> dict:
-    """The threshold of highest recall whose free-space fraction above it is at most
-    `max_free_above` (the issue's map-quality target: recall >= 0.9 there)."""
-    ok = [(q["recall"], -t, t) for t, q in quality.items() if q["free_above"] <= max_free_above]
-    if not ok:
-        return {"tau": math.nan, "recall": math.nan, "free_above": math.nan}
-    _, _, t = max(ok)
-    return {"tau": t, **quality[t]}
-
-
-THRESHOLDS = (0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)
-
-
-def matched_time(rows: list[dict], ladder: list[dict], w0: float) -> dict:
-    """A sweep setting against the conventional planner allowed its path cost. `rows`: the
-    setting's {"hybrid", "neural"} runs per lot (paired in time); `ladder`: per lot the
-    conventional runs {weight: run} made together (`w0` the configured weight). The baseline
-    is `fastest_as_cheap` over the ladder (median time and mean cost ratios to `w0`); the
-    setting's time ratio against it is the median over lots of (neural / hybrid) x (w0 / w),
-    each factor measured in one go."""
-    ok = [i for i, r in enumerate(rows) if r["neural"]["success"] and r["hybrid"]["success"]
-          and all(x["success"] for x in ladder[i].values())]
-    if not ok:
-        return {"matched_weight": None, "matched_time_ratio": math.nan}
-    mean_cost = float(np.mean([rows[i]["neural"]["cost"] / rows[i]["hybrid"]["cost"] for i in ok]))
-
-    def vs(w, k):
-        return [ladder[i][w][k] / ladder[i][w0][k] for i in ok]
-    w = fastest_as_cheap(w0, [(w, np.median(vs(w, "time_s")), np.mean(vs(w, "cost")))
-                              for w in ladder[ok[0]] if w != w0], mean_cost)
-    ratio = np.median([rows[i]["neural"]["time_s"] / rows[i]["hybrid"]["time_s"]
-                       * ladder[i][w0]["time_s"] / ladder[i][w]["time_s"] for i in ok])
-    return {"matched_weight": float(w), "matched_time_ratio": float(ratio)}
-
-
-def guidance_sweep(model, data: dict, exp: Experiment, samples=(1, 2, 4), thresholds=THRESHOLDS,
-                   n_plan: int = 60, prob: float = 0.8, progress: bool = True,
-                   temperatures=(1.0,), guidance_base=None, boosts=None, probs=None, areas=(),
-                   resume_thresholds=None, plan_problems=None, unguided=None, ridges=None,
-                   weights=(), rule: str = "nodes", keep_best=None) -> dict:
-    """Map quality, inference latency and a planner sweep over (K, temperature, tau, the
-    heuristic boost: `boosts`, default the base config's alone, and the pruning probability:
-    `probs`, default `prob` alone, the paper's 0.8) on the validation split. `areas` adds
-    settings whose tau each map sets itself (GuidanceConfig.area) beside the fixed thresholds;
-    their rows have tau None and no map-quality columns. `resume_thresholds` sweeps
-    GuidanceConfig.resume_threshold (default the base config's alone), `unguided`
-    GuidanceConfig.unguided_expansions (likewise), `ridges` GuidanceConfig.ridge_boost
-    (likewise), `keep_best` GuidanceConfig.keep_best (bools, likewise). `weights` also runs the conventional planner at those heuristic weights on
-    every planned lot (once, before the sweep) and gives each row `matched_time_ratio`
-    (`matched_time`), which `rule` "matched" minimises. `plan_problems`, if given,
-    are planned instead of the first `n_plan` validation scenarios of `data` (for example the
-    `validation_stream` lots, which keep the hard ones the dataset resampled).
-
-    Only validation scenarios are used. Each neural run is paired with a conventional run of
-    the same scenario made just before it (the machine's speed drifts). Returns the quality
-    table, the latencies, the sweep rows, the chosen GuidanceConfig (`choose_guidance`) and
-    the decoded maps.
-    """
-    from tqdm.auto import tqdm
-
-    from nhastar_jax.benchmarking import median_of
-    val = np.flatnonzero(data["split"] == 1)
-    if len(val) == 0:
-        raise ValueError("the dataset has no validation scenarios")
-    cfg = exp.planner
-    base = guidance_base or exp.guidance      # the knobs not swept (wait_for_map, refine_guided)
-    # at temperature 0 every sample is the prior's mode: K = 1 says it all
-    settings = [(k, temp) for temp in temperatures for k in samples if temp > 0 or k == min(samples)]
-    quality, maps = {}, {}
-    for k, temp in settings:
-        quality[(k, temp)], m = split_map_quality(Guide(model, dataclasses.replace(base, num_samples=k, temperature=temp)),
-                                                  data, val, thresholds, progress, f"maps K={k} T={temp}")
-        maps.update({(k, temp, i): v for i, v in m.items()})
-    sc0 = dataset.scenario_at(data, int(val[0]))
-    pr0 = problem.prepare(sc0, cfg)
-    latency = {}
-    for k in sorted(set(samples) | {1}):
-        g = Guide(model, dataclasses.replace(base, num_samples=k))
-        latency[k] = {"median_ms": 1e3 * median_of(lambda: g.distribution_map(sc0, 0, problem=pr0), 20)}
-    problems = plan_problems if plan_problems is not None else \
-        [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
-    boosts = tuple(boosts) if boosts else (base.heuristic_boost,)
-    probs = tuple(probs) if probs else (prob,)
-    resumes = tuple(resume_thresholds) if resume_thresholds else (base.resume_threshold,)
-    gates = tuple(unguided) if unguided else (base.unguided_expansions,)
-    ridges = tuple(ridges) if ridges else (base.ridge_boost,)
-    keeps = tuple(bool(k) for k in keep_best) if keep_best else (base.keep_best,)
-    if any(keeps) and base.keep_all:
-        raise ValueError("keep_best cannot be swept on with the base config's keep_all")
-    w0, weights = cfg.search.heuristic_weight, _weights(weights, cfg)
-    if rule == "matched" and not weights:
-        raise ValueError("the matched rule needs baseline weights")
-    ladder = [{w: run(pr, with_weight(cfg, w)) for w in (w0, *weights)}
-              for pr in tqdm(problems if weights else [], desc="weight ladder", disable=not progress)]
-    sweep = []
-    levels = [(t, 0.0) for t in thresholds] + [(None, float(a)) for a in areas]
-    with tqdm(total=len(settings) * len(levels) * len(boosts) * len(probs) * len(resumes) * len(gates)
-              * len(ridges) * len(keeps) * len(problems), desc="tau sweep", disable=not progress) as bar:
-        for (k, temp), boost, rb, kb, pp, rt, ug, (t, area) in (
-                (st, b, rb, kb, pp, rt, ug, lv) for st in settings for b in boosts for rb in ridges
-                for kb in keeps for pp in probs for rt in resumes for ug in gates for lv in levels):
-            guide = Guide(model, dataclasses.replace(base, threshold=0.5, prob=pp, num_samples=k,
-                                                     temperature=temp, heuristic_boost=boost, area=area,
-                                                     resume_threshold=rt, unguided_expansions=ug,
-                                                     ridge_boost=rb, keep_best=kb))
-            rows = []
-            for pr in problems:
-                b = run(pr, cfg)
-                rows.append({"hybrid": b, "neural": neural_run(pr, cfg, guide, 0, threshold=t)})
-                bar.update(1)
-            pair = paired(rows, "neural")
-            sweep.append({"K": k, "temperature": temp, "tau": t, "area": area, "boost": boost, "ridge": rb,
-                          "keep_best": kb,
-                          "prob": pp, "resume_threshold": rt, "unguided_expansions": ug,
-                          "success_rate": float(np.mean([r["neural"]["success"] for r in rows])),
-                          "baseline_success_rate": float(np.mean([r["hybrid"]["success"] for r in rows])),
-                          "median_open_list_ratio": pair["median_open_list_ratio"],
-                          "median_time_ratio": pair["median_time_ratio"],
-                          "median_cost_ratio": pair["median_cost_ratio"],
-                          "mean_cost_ratio": pair["mean_cost_ratio"],
-                          "fallback_rate": float(np.mean([r["neural"]["fallback"] for r in rows])),
-                          **(quality[(k, temp)][t] if t is not None
-                             else {"recall": math.nan, "free_above": math.nan})})
-            if ladder:
-                sweep[-1].update(matched_time(rows, ladder, w0))
-    best = choose_guidance(sweep, rule)
-    chosen = dataclasses.replace(base, threshold=base.threshold if best["tau"] is None else best["tau"],
-                                 area=best["area"], prob=best["prob"], num_samples=best["K"],
-                                 temperature=best["temperature"], heuristic_boost=best["boost"],
-                                 ridge_boost=best["ridge"], keep_best=best["keep_best"],
-                                 resume_threshold=best["resume_threshold"],
-                                 unguided_expansions=best["unguided_expansions"])
-    return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
-            "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}

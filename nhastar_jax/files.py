@@ -22,6 +22,17 @@ class OutputError(ConfigError):
     """An output path that cannot be written (a directory, under a file, unknown format...)."""
 
 
+def check_output_dir(path: str, what: str = "output folder") -> str:
+    """Refuse an output folder up front, naming it: it must be (or be creatable as) a writable
+    directory, not a file."""
+    if not path:
+        raise OutputError(f"{what}: empty path")
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise OutputError(f"{path}: {what} is a file, not a directory")
+    check_output(os.path.join(path, "probe"), what)
+    return path
+
+
 def check_output(path: str, what: str = "output", formats: tuple | None = None,
                  allow_dir: bool = False) -> str:
     """Refuse an output path up front, naming it; returns the path.

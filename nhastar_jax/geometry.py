@@ -240,3 +240,11 @@ def pixel_index_xy(x, y, origin_xy, resolution_m: float, shape_hw, xp=np):
     col, row = xp.where(finite, col, -1.0), xp.where(finite, row, -1.0)
     inside = finite & (col >= 0) & (col < w) & (row >= 0) & (row < h)
     return (xp.clip(row, 0, h - 1).astype(xp.int32), xp.clip(col, 0, w - 1).astype(xp.int32), inside)
+
+
+def gear_switches(path: np.ndarray) -> int:
+    """Direction changes between the motions of an (N, 4) path (x, y, heading, direction).
+
+    Row i > 0 carries the direction of the motion that reached it; row 0 is the start pose,
+    which no motion reached (its direction is only a label), so the count starts at row 1."""
+    return int(np.count_nonzero(np.diff(np.asarray(path)[1:, 3]) != 0))

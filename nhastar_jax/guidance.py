@@ -1,13 +1,12 @@
-"""Neural guidance: the jitted CVAE decoder -> distribution map -> Algorithm 2's pruning rule.
+"""Neural guidance: a trained CVAE -> a query's distribution map -> the planner's `Guidance`.
 
-This module owns the test-time sampler, the pruning rule and `Guide`, which turns a scenario
-into a `Guidance` for the search. Importing it pulls in neither optax nor orbax: a checkpoint
+This module owns the test-time sampler and `Guide`, which turns a scenario into a `Guidance`
+for the search (the rule itself is the planner's, `search.pruning`). Importing it pulls in neither optax nor orbax: a checkpoint
 is only read (through `nhastar_jax.checkpoint`) when `load_guide` is called.
 """
 from __future__ import annotations
 
-import concurrent.futures
-import dataclasses
+import copy
 import os
 import time
 
@@ -16,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nhastar_jax import geometry, inference, world
+from nhastar_jax.search.pruning import Guidance, PendingMap
 from nhastar_jax.config import REPO, Experiment, GuidanceConfig, ModelConfig
 
 DEFAULT_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae")
@@ -23,158 +23,22 @@ DEFAULT_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae")
 PAPER_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae_paper")
 
 
-@dataclasses.dataclass(frozen=True)
-class Guidance:
-    """Algorithm 2's pruning inputs: a distribution map on the scenario grid, tau and p.
-
-    A query's pending inference carries `t_query` (the `time.perf_counter()` of the query) and
-    a map not made yet: a `concurrent.futures.Future` of it, either an `InlineMap` (made on the
-    search's thread when first asked for) or a worker thread's (GuidanceConfig.inference
-    "thread": it runs beside the search's heuristic map), or a jax.Array still in flight. The
-    search awaits it (`ready_map`) only at its first expansion that prunes (or, with `wait_for_map` False, not at all: it prunes
-    once the map is there) and reports the wall time from `t_query`. Otherwise the map is
-    ready and `inference_time_s` is what making it took.
-    """
-    dmap: object                   # (H, W) float32 in [0, 1] on the scenario grid (or its Future)
-    threshold: float = 0.5
-    prob: float = 0.8
-    inference_time_s: float | None = 0.0
-    t_query: float | None = None
-    # overlapped only: False lets the search expand, unpruned, until the map is there
-    wait_for_map: bool = True
-    # GuidanceConfig.refine_guided: on an exhausted open list, refine the cells still guided
-    refine_guided: bool = False
-    # GuidanceConfig.resume_fallback: on an exhausted open list, restore the pruned successors
-    # and go on unguided in the same tree instead of searching again from the start
-    resume_fallback: bool = False
-    # GuidanceConfig.escape_first: where the last guided stage runs dry at an end without
-    # room, escape (escape.after_exhausted) before the unguided search
-    escape_first: bool = False
-    # GuidanceConfig.heuristic_boost: a below-threshold successor that survives pruning gets
-    # its heuristic term multiplied by 1 + this
-    heuristic_boost: float = 0.0
-    # GuidanceConfig.ridge_boost: a successor at or above the threshold gets its heuristic
-    # term multiplied by 1 + this * (1 - its map value)
-    ridge_boost: float = 0.0
-    # GuidanceConfig.area: tau from the map's own quantile (0: `threshold`)
-    area: float = 0.0
-    # GuidanceConfig.resume_threshold: a resumed search first goes on at this tau (0: unguided)
-    resume_threshold: float = 0.0
-    # GuidanceConfig.unguided_expansions: the first this many expansions prune nothing (and
-    # ask for no map)
-    unguided_expansions: int = 0
-    # GuidanceConfig.keep_best: a node whose every successor left would be pruned keeps the
-    # one the map rates highest
-    keep_best: bool = False
-    # GuidanceConfig.keep_all: such a node keeps all of them (prunes nothing there)
-    keep_all: bool = False
-
-
 def search_knobs(cfg: GuidanceConfig) -> dict:
     """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
     guided search falls back and orders what pruning keeps."""
     return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
-                escape_first=cfg.escape_first,
-                heuristic_boost=cfg.heuristic_boost, ridge_boost=cfg.ridge_boost, area=cfg.area,
-                resume_threshold=cfg.resume_threshold,
-                unguided_expansions=cfg.unguided_expansions, keep_best=cfg.keep_best,
-                keep_all=cfg.keep_all)
+                escape_first=cfg.escape_first, heuristic_boost=cfg.heuristic_boost,
+                ridge_boost=cfg.ridge_boost, area=cfg.area, keep_best=cfg.keep_best)
 
 
-def threshold_for(dmap, threshold: float, area: float) -> float:
-    """The tau a query prunes with: `threshold`, or with `area` > 0 the map's own
-    (`area_threshold`)."""
-    return area_threshold(dmap, area) if area > 0 else threshold
-
-
-def area_threshold(dmap, area: float) -> float:
-    """The map value above which a fraction `area` of the map's pixels lie (GuidanceConfig.area):
-    its (1 - area) quantile, the k-th smallest value for k = floor((1 - area) (n - 1))."""
-    v = np.asarray(dmap, np.float32).ravel()
-    k = int((1.0 - area) * (v.size - 1))
-    return float(np.partition(v, k)[k])
-
-
-class InlineMap(concurrent.futures.Future):
-    """A map made on the thread that first asks for it (`result`): GuidanceConfig.inference
-    "inline". Until then it is not `done`, like a running inference."""
-
-    def __init__(self, make):
-        super().__init__()
-        self._make = make
-
-    def result(self, timeout=None):
-        if not self.done():
-            try:
-                self.set_result(self._make())
-            except BaseException as e:           # re-raised below, as a worker's would be
-                self.set_exception(e)
-        return super().result(timeout)
-
-
-def map_ready(dmap) -> bool:
-    """True if an overlapped inference's map is available without waiting."""
-    return dmap.done() if isinstance(dmap, concurrent.futures.Future) else True
-
-
-def ready_map(dmap) -> np.ndarray | jax.Array:
-    """The map of a Guidance, waiting for an overlapped inference to finish."""
-    if isinstance(dmap, concurrent.futures.Future):
-        dmap = dmap.result()
-    return jax.block_until_ready(dmap)
-
-
-def prune_mask(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array,
-               threshold, prob, uniform: jax.Array) -> jax.Array:
-    """Algorithm 2, lines 15-17, for all successors at once.
-
-    Args:
-      dmap: (H, W) distribution map; xy: (A, 2) successor positions [m];
-      uniform: (A,) samples of U(0, 1).
-
-    Returns:
-      (A,) bool, True for successors skipped: map value below `threshold` and uniform < prob.
-    """
-    return prune_low(map_low(dmap, origin_xy, resolution_m, xy, threshold), prob, uniform)
-
-
-def prune_low(low: jax.Array, prob, uniform: jax.Array) -> jax.Array:
-    """`prune_mask` from the successors already known to be below tau (`low`): those whose
-    draw falls below p (Algorithm 2's Rand() > 1 - p)."""
-    return low & (uniform < prob)
-
-
-def map_low(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array,
-            threshold) -> jax.Array:
-    """(A,) bool: the map value at each successor position is below the threshold."""
-    return map_values(dmap, origin_xy, resolution_m, xy) < threshold
-
-
-def map_values(dmap: jax.Array, origin_xy: jax.Array, resolution_m: float, xy: jax.Array) -> jax.Array:
-    """(A,) the map value at each successor position (off the map: the nearest edge pixel)."""
-    row, col, _ = geometry.pixel_index(xy, origin_xy, resolution_m, dmap.shape, jnp)
-    return dmap[row, col]
-
-
-def keep_best(keep: jax.Array, pruned: jax.Array, values: jax.Array, on, every=False) -> tuple[jax.Array, jax.Array]:
-    """GuidanceConfig.keep_best (and keep_all) for all successors at once: where `on` and
-    pruning removed every successor `keep` had left, the pruned one of highest map value is
-    kept instead (with `every`: all the pruned ones). Returns (keep, pruned)."""
-    best = jnp.argmax(jnp.where(pruned, values, -jnp.inf))
-    rescue = on & ~jnp.any(keep) & pruned & ((jnp.arange(pruned.shape[0]) == best) | every)
-    return keep | rescue, pruned & ~rescue
-
-
-def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0,
-                 mirror: bool = False):
+def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     """Jitted test-time decoder over the Flax module: (params, stats, condition (H, W) uint8,
     key) -> (H, W) map. The reference for `inference.make_sampler`, the faster pass `Guide` uses.
 
-    The distribution map is the mean of `num_samples` decodings with z ~ p(z | c), its spread
-    scaled by the temperature t (N(0, t^2 I) for the paper's prior; 1: the prior itself). The
-    condition encoder runs once per query; only the decoder runs per sample (one batched
-    call); a decoder of output stride s has each of its pixels repeated s x s. With `mirror`
-    the map is averaged with the mirror image's (`inference.jit_sampler`).
+    The distribution map is the mean of `num_samples` decodings with z ~ N(0, t^2 I), t the
+    temperature (1: the paper's prior itself). The condition encoder runs once per query; only
+    the decoder runs per sample (one batched call); a decoder of output stride s has each of
+    its pixels repeated s x s.
     """
     from flax import nnx
 
@@ -183,12 +47,12 @@ def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: floa
     def sample_one(params, stats, condition, key):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
-        code, feats = model.condition(cvae.encode_condition_image(condition))
-        z = model.sample_z(code, jax.random.normal(key, (num_samples, cfg.latent_dim)), temperature)
-        logits = jax.vmap(lambda zi: model.decoder(code, zi, feats))(z)
+        code = model.condition_code(cvae.encode_condition_image(condition))
+        z = temperature * jax.random.normal(key, (num_samples, cfg.latent_dim))
+        logits = jax.vmap(lambda zi: model.decoder(code, zi))(z)
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
-    return inference.jit_sampler(sample_one, mirror)
+    return jax.jit(sample_one)
 
 
 class Guide:
@@ -200,11 +64,18 @@ class Guide:
         self.level = level          # the level the caller plans on (a LevelConfig), if known
         # the fast test-time pass (`inference`), the same function as `make_sampler`'s
         self._weights = inference.device_weights(model)
-        self._fast = inference.make_sampler(model.config, cfg.num_samples, cfg.temperature, cfg.mirror)
+        self._fast = inference.make_sampler(model.config, cfg.num_samples, cfg.temperature)
         self._arrows = {}           # pixel size -> the query's arrows on the device (inference.make_arrows)
         self._warm = False
-        self._executor: concurrent.futures.ThreadPoolExecutor | None = None
-        self._process = None        # GuidanceConfig.inference "process": an InferenceProcess
+
+    def with_knobs(self, cfg: GuidanceConfig) -> "Guide":
+        """The same model and sampler with other pruning knobs (K and the temperature, which
+        the sampler is compiled for, must be the same)."""
+        if (cfg.num_samples, cfg.temperature) != (self.cfg.num_samples, self.cfg.temperature):
+            raise ValueError("with_knobs: K and the temperature are the sampler's; make a new Guide")
+        other = copy.copy(self)
+        other.cfg = cfg
+        return other
 
     def _sample(self, condition, key) -> jax.Array:
         """(H, W) uint8 condition image, key -> the (H, W) map on the device (not waited for)."""
@@ -231,32 +102,6 @@ class Guide:
     def supports(self, sc: world.Scenario) -> bool:
         return self.why_unsupported(sc) is None
 
-    def _pool(self) -> concurrent.futures.ThreadPoolExecutor:
-        if self._executor is None:
-            from nhastar_jax import runtime      # the worker moves to the cores the search left free
-            self._executor = concurrent.futures.ThreadPoolExecutor(
-                1, thread_name_prefix="nhastar-inference", initializer=runtime.pin_inference_thread)
-        return self._executor
-
-    def inference_process(self):
-        """The worker process of GuidanceConfig.inference "process" (started on first use,
-        on the cores `runtime.pin_search` left free; ended with the Guide or `close`)."""
-        if self._process is None:
-            from nhastar_jax import inference_process, runtime
-            self._process = inference_process.InferenceProcess(
-                self.model.config, jax.tree.map(np.asarray, self._weights), self.cfg.num_samples,
-                self.cfg.temperature, runtime.spare_cores(), self.cfg.mirror)
-        return self._process
-
-    def close(self) -> None:
-        """End the Guide's worker thread and process, if it started them."""
-        if self._process is not None:
-            self._process.close()
-            self._process = None
-        if self._executor is not None:
-            self._executor.shutdown()
-            self._executor = None
-
     def _draw_arrows(self, resolution_m: float):
         if resolution_m not in self._arrows:
             self._arrows[resolution_m] = inference.make_arrows(resolution_m)
@@ -264,8 +109,6 @@ class Guide:
 
     def warmup(self, resolution_m: float | None = None) -> None:
         m = self.model.config
-        if self.cfg.inference == "process":
-            self.inference_process()
         if not self._warm:
             np.asarray(self._sample(np.zeros((m.height, m.width), np.uint8), inference.query_key(0)))
             self._warm = True
@@ -297,9 +140,8 @@ class Guide:
                      prob: float | None = None, problem=None, overlap: bool = False) -> Guidance | None:
         """Guidance for `sc`, or None where the map geometry is not the model's (run unguided).
 
-        With `overlap` the map is only dispatched (see `Guidance`), or with
-        `GuidanceConfig.inference` "inline" left for the search to make when it first needs
-        it: call this as the query starts and plan at once.
+        With `overlap` the map is left pending (`PendingMap`), for the search to make when its
+        first pruning expansion needs it: call this as the query starts and plan at once.
         """
         if not self.supports(sc):
             return None
@@ -312,18 +154,8 @@ class Guide:
             # back by the step's constants, ~40 us); the block keeps the network's time in the
             # inference, not the first step
             make = lambda: jax.block_until_ready(self._dispatch(sc, problem, seed))      # noqa: E731
-            if self.cfg.inference == "inline":
-                return Guidance(dmap=InlineMap(make), threshold=tau, prob=p, inference_time_s=None,
-                                t_query=t0, wait_for_map=True, **search_knobs(self.cfg))
-            if self.cfg.inference == "process":
-                poses = (sc.start, sc.goal, np.asarray(sc.origin, np.float64))
-                proc = self.inference_process()
-                fut = (proc.submit(problem.occupancy, poses, sc.resolution_m, seed) if problem is not None
-                       else proc.submit(world.condition_image(sc), poses, sc.resolution_m, seed, is_image=True))
-                return Guidance(dmap=fut, threshold=tau, prob=p, inference_time_s=None, t_query=t0,
-                                wait_for_map=self.cfg.wait_for_map, **search_knobs(self.cfg))
-            return Guidance(dmap=self._pool().submit(make), threshold=tau, prob=p, inference_time_s=None,
-                            t_query=t0, wait_for_map=self.cfg.wait_for_map, **search_knobs(self.cfg))
+            return Guidance(dmap=PendingMap(make), threshold=tau, prob=p, inference_time_s=None,
+                            t_query=t0, **search_knobs(self.cfg))
         dmap, t = self.distribution_map(sc, seed, problem)
         return Guidance(dmap=dmap, threshold=tau, prob=p, inference_time_s=t, **search_knobs(self.cfg))
 

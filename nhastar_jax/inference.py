@@ -62,9 +62,6 @@ def prepare(params: dict, stats: dict, cfg: ModelConfig) -> dict:
                     np.asarray(params["cond_fc"]["bias"], np.float32)),
         "dec_fc": (np.asarray(dec["fc"]["kernel"], np.float32), np.asarray(dec["fc"]["bias"], np.float32)),
         "deconvs": deconvs,
-        "prior": None if cfg.prior == "standard" else tuple(
-            (np.asarray(params[n]["kernel"], np.float32), np.asarray(params[n]["bias"], np.float32))
-            for n in ("prior_fc", "prior_mu_fc")),
     }
 
 
@@ -128,43 +125,23 @@ def _deconv(x, kernel, bias):
     return out.reshape(n, 2 * h, 2 * w, 1) + bias
 
 
-def condition_code(weights: dict, condition, input_stride: int = 1) -> jax.Array:
+def condition_code(weights: dict, condition) -> jax.Array:
     """uint8 (H, W) condition image -> (code_dim,); `cvae.CVAE.condition_code` in eval mode."""
-    return condition_levels(weights, condition, input_stride)[0]
-
-
-def condition_levels(weights: dict, condition, input_stride: int = 1):
-    """uint8 (H, W) condition image -> (code, every encoder layer's output, finest first);
-    `cvae.CVAE.condition` (which keeps the levels only for a decoder with skips).
-    `input_stride`: the model's ModelConfig.input_stride."""
     # imported here, not at the top: `guidance` imports this module and must not pull in
     # cvae's training imports (optax; tests/test_motion.py checks it)
     from nhastar_jax import cvae
-    x = cvae.pool_input(cvae.encode_condition_image(condition), input_stride)[..., 0]
+    x = cvae.encode_condition_image(condition)[..., 0]
     (k0, b0), *rest = weights["convs"]
     x = jax.nn.relu(_conv_one_channel(x, k0, b0))
-    levels = [x]
     for k, b in rest:
         x = jax.nn.relu(_conv(x, k, b))
-        levels.append(x)
     kt, b = weights["cond_fc"]
-    return kt @ x.reshape(-1) + b, tuple(levels)
+    return kt @ x.reshape(-1) + b
 
 
-def sample_z(weights: dict, code, eps, cfg: ModelConfig, temperature: float = 1.0) -> jax.Array:
-    """(K, latent_dim) noise -> z ~ p(z | c), spread scaled by the temperature;
-    `cvae.CVAE.sample_z`."""
-    if weights["prior"] is None:
-        return temperature * eps
-    (k1, b1), (km, bm) = weights["prior"]
-    return jax.nn.relu(code @ k1 + b1) @ km + bm + temperature * eps
-
-
-def decode(weights: dict, code, z, cfg: ModelConfig, levels=()) -> jax.Array:
+def decode(weights: dict, code, z, cfg: ModelConfig) -> jax.Array:
     """(code_dim,), (K, latent_dim) -> (K, oh, ow) logits on the decoder's output grid:
-    `cvae.Decoder` for each row of z, the K samples in one batch; `levels` are the encoder's
-    (`condition_levels`), read by a decoder with skips."""
-    from nhastar_jax import cvae
+    `cvae.Decoder` for each row of z, the K samples in one batch."""
     bh, bw = cfg.bottleneck_hw
     k, b = weights["dec_fc"]
     n_z = z.shape[0]
@@ -172,9 +149,6 @@ def decode(weights: dict, code, z, cfg: ModelConfig, levels=()) -> jax.Array:
     x = x.reshape(n_z, bh, bw, cfg.channels[-1])
     n = len(weights["deconvs"])
     for i, (kernel, bias) in enumerate(weights["deconvs"]):
-        if cfg.skips:
-            f = levels[len(levels) - 1 - i]
-            x = cvae.with_skip(x, jnp.broadcast_to(f, (n_z,) + f.shape))
         x = _deconv(x, kernel, bias)
         if i < n - 1:
             x = jax.nn.relu(x)
@@ -239,43 +213,22 @@ def query_key(seed: int) -> jax.Array:
     return jax.random.key(seed)
 
 
-def jit_sampler(sample_one, mirror: bool = False):
-    """`sample_one(*weights, condition, key) -> (H, W) map` jitted; with `mirror`
-    (GuidanceConfig.mirror) the map is the mean of the lot's and its mirror image's maps, the
-    latter mirrored back (the lot is mirror-symmetric across x = W/2, and training mirrors
-    scenarios the same way, `train.flip_augment`). The mirror view draws its z from
-    `fold_in(key, 1)`, so the lot's own view has the unmirrored sampler's draws. The two views
-    run one after the other in one executable: batching them (vmap) was slower, 1.30 against
-    1.25 ms on the paper lot's default model (K 1 a view; 0.8 ms unmirrored at K 2), measured."""
-    if not mirror:
-        return jax.jit(sample_one)
-
-    def both(*args):
-        *weights, condition, key = args
-        a = sample_one(*weights, condition, key)
-        b = sample_one(*weights, condition[:, ::-1], jax.random.fold_in(key, 1))[:, ::-1]
-        return 0.5 * (a + b)
-    return jax.jit(both)
-
-
-def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0, mirror: bool = False):
+def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     """Jitted test-time sampler: (weights from `prepare`, condition (H, W) uint8, key) -> (H, W)
-    map, the mean of `num_samples` decodings with z ~ p(z | c) (spread scaled by the
-    temperature t; N(0, t^2 I) for the paper's prior), each
-    output pixel repeated stride x stride; with `mirror`, averaged with the mirror image's
-    (`jit_sampler`: twice the work). The same function as `guidance.make_sampler` (the
+    map, the mean of `num_samples` decodings with z ~ N(0, t^2 I) (t the temperature), each
+    output pixel repeated stride x stride. The same function as `guidance.make_sampler` (the
     Flax reference), faster."""
     from nhastar_jax import cvae     # at call time, as in `condition_code`
 
     def sample_one(weights, condition, key):
-        code, levels = condition_levels(weights, condition, cfg.input_stride)
-        z = sample_z(weights, code, jax.random.normal(key, (num_samples, cfg.latent_dim)), cfg, temperature)
+        code = condition_code(weights, condition)
+        z = temperature * jax.random.normal(key, (num_samples, cfg.latent_dim))
         # the barrier keeps XLA from fusing the mean into the last layer's phase sums, which
         # recomputes them (K = 4, 0.1 m decoder: 12.6 -> 9.9 ms, measured)
-        logits = jax.lax.optimization_barrier(decode(weights, code, z, cfg, levels))
+        logits = jax.lax.optimization_barrier(decode(weights, code, z, cfg))
         return cvae.to_map(jax.nn.sigmoid(logits).mean(axis=0), cfg)
 
-    return jit_sampler(sample_one, mirror)
+    return jax.jit(sample_one)
 
 
 def device_weights(model) -> dict:

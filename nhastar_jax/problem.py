@@ -14,7 +14,7 @@ import time
 import jax
 import numpy as np
 
-from nhastar_jax import exact, geometry, heuristics
+from nhastar_jax import exact, geometry, heuristics, runtime
 from nhastar_jax.config import PlannerConfig
 from nhastar_jax.motion import (
     Grid,
@@ -98,6 +98,7 @@ class Problem:
 
 def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Problem:
     """Derive the grids of a scenario (map building; not part of plan time)."""
+    runtime.use_sync_dispatch()        # before JAX starts: the search's tiny calls (runtime.py)
     t0 = time.perf_counter()
     vehicle = scenario.vehicle_or_default
     prims = primitives(vehicle, config.motion)

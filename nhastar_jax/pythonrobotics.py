@@ -185,7 +185,7 @@ def gear_switches(path) -> float:
 def compare(root: str, groups: dict, results: dict, names=("fixed", "tpcap"), timeout_s: float = 60.0,
             progress: bool = True, spacing_m: float = 0.1) -> dict:
     """PythonRobotics on the cases of `groups[name]` beside our rows in `results[name]` (from
-    `evaluate.run_benchmark` in the same process): per case its time, success, validity under
+    `benchmarking.run_benchmark` in the same process): per case its time, success, validity under
     our checker and the speed-up (its time / ours). Summary: the median speed-up over the cases
     both planners solved, and over all cases with its stopped runs counted at `timeout_s` (a
     lower bound of those cases' speed-ups)."""

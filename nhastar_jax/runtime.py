@@ -1,4 +1,4 @@
-"""Where the search and the inference run: one core for the search loop, the others for the network.
+"""Where the search runs, and the device constants its small calls reuse.
 
 The search makes one tiny jitted call per expanded node and waits for it. On a multi-core CPU,
 XLA sizes its intra-op thread pool from the cores the process may use when its CPU backend
@@ -7,13 +7,12 @@ cores then cost more than the work (measured on this 2-core machine, 40 validati
 paper's lot: median conventional plan 11.6 ms, 4.1k expansions/s unpinned; 7.3 ms, 7.0k
 expansions/s with the process on one core when JAX started). Setting the affinity after the
 backend started changes nothing (the pool is already sized), so `pin_search` must run first.
+Scripts that plan call it first; training does not (its large convolutions do use the pool).
+Set NHASTAR_PIN=0 to leave the affinity alone; the library never pins on import.
 
-`pin_search` keeps the calling thread (and every thread started after it, XLA's pool included)
-on one core and remembers the others; the inference worker of `guidance.Guide` moves itself
-to them (`pin_inference_thread`), so the overlapped network runs beside the search instead of
-taking turns with it. Scripts that plan call `pin_search` first; training does not (its large
-convolutions do use the pool). Set NHASTAR_PIN=0 to leave the affinity alone; the library
-never pins on import.
+`use_sync_dispatch` turns off JAX's asynchronous CPU dispatch, which halves a tiny call's
+latency (measured: ~90 us -> ~45 us per expansion call); map building (`problem.prepare`) and
+the scripts call it before JAX starts.
 
 `device_f32` is the other half of a small call's cost: a device constant made once per value
 instead of once per plan (making one costs ~30-45 us of dispatch).
@@ -23,7 +22,7 @@ from __future__ import annotations
 import functools
 import os
 
-_state = {"search": None, "spare": None}
+_state = {"search": None}
 
 
 def _backend_started() -> bool:
@@ -58,7 +57,7 @@ def pin_search(core: int | None = None) -> str:
     if not hasattr(os, "sched_setaffinity"):
         return "not pinned (no CPU affinity on this platform)"
     if _state["search"] is not None:
-        return f"already pinned: search on core {_state['search']}, inference on {_state['spare']}"
+        return f"already pinned: search on core {_state['search']}"
     allowed = _allowed()
     why = _why_not(allowed)
     if why:
@@ -67,21 +66,8 @@ def pin_search(core: int | None = None) -> str:
     if core not in allowed:
         raise ValueError(f"core {core} is not one of the process's cores {allowed}")
     os.sched_setaffinity(0, {core})
-    _state["search"], _state["spare"] = core, [c for c in allowed if c != core]
-    return f"search on core {core}, inference on {_state['spare']}"
-
-
-def spare_cores() -> list[int] | None:
-    """The cores `pin_search` left for other work (None if it did not pin)."""
-    return None if _state["spare"] is None else list(_state["spare"])
-
-
-def pin_inference_thread() -> None:
-    """Move the calling thread to the cores `pin_search` left free (a no-op if it did not pin).
-    A `ThreadPoolExecutor` initializer: the overlapped inference then has a core of its own."""
-    spare = spare_cores()
-    if spare:
-        os.sched_setaffinity(0, set(spare))
+    _state["search"] = core
+    return f"search on core {core}"
 
 
 def pin_worker(index: int) -> None:
@@ -90,6 +76,20 @@ def pin_worker(index: int) -> None:
     allowed = _allowed()
     if allowed and _why_not(allowed) is None:
         os.sched_setaffinity(0, {allowed[index % len(allowed)]})
+
+
+def use_sync_dispatch() -> bool:
+    """Synchronous CPU dispatch for the search's tiny calls (see the module docstring). JAX
+    reads the setting when its CPU backend starts, so this acts only before that: `problem.prepare`
+    and the scripts call it first. NHASTAR_KEEP_ASYNC_DISPATCH=1 leaves JAX's setting alone.
+    Returns whether dispatch is synchronous from here on."""
+    import jax
+    if os.environ.get("NHASTAR_KEEP_ASYNC_DISPATCH"):
+        return False
+    if not _backend_started():
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
+        _state["sync"] = True
+    return _state.get("sync", False)
 
 
 @functools.lru_cache(maxsize=4096)

@@ -85,6 +85,7 @@ def build(cls, d: Any, where: str, error=ConfigError):
     """
     if not isinstance(d, dict):
         raise error(f"{where}: must be an object, got {type(d).__name__}")
+    d = _without_retired(cls, d, where, error)
     fields = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - fields)
     if unknown:
@@ -94,6 +95,18 @@ def build(cls, d: Any, where: str, error=ConfigError):
     obj = cls(**kwargs)
     check(obj, where, error)
     return obj
+
+
+def _without_retired(cls, d: dict, where: str, error) -> dict:
+    """`d` without the fields `cls.RETIRED` names (options that lost and were deleted) where
+    they hold the value that means what the code still does; any other value is refused, so an
+    old artefact loads only where it behaves as it did (docs/tried.md says how to revive one)."""
+    retired = getattr(cls, "RETIRED", {})
+    for k in set(d) & set(retired):
+        if d[k] != retired[k] or isinstance(d[k], bool) != isinstance(retired[k], bool):
+            raise error(f"{where}: field '{k}' was removed (only its old default {retired[k]!r} is "
+                        f"accepted, got {d[k]!r}; docs/tried.md names the commit to revive it from)")
+    return {k: v for k, v in d.items() if k not in retired}
 
 
 def check(obj, where: str, error=ConfigError) -> None:

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import analytic
+from nhastar_jax import analytic, geometry
 from nhastar_jax.motion import segment_cost
 
 #: pairs per jitted call: the smallest of these that holds them, else chunks of the largest
@@ -213,7 +213,7 @@ def apply(problem, config, result, spacing_m: float | None = None):
     length = float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T)))
     cost = result.cost - (info["cost_before"] - info["cost_after"])
     return dataclasses.replace(result, path=path, cost=float(cost), path_length_m=length,
-                               gear_switches=int(np.count_nonzero(np.diff(path[:, 3]) != 0)),
+                               gear_switches=geometry.gear_switches(path),
                                time_s=result.time_s + info["seconds"], shortcut_time_s=info["seconds"],
                                search_path=result.path, search_cost=result.cost)
 

@@ -75,12 +75,8 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation,
     def one(params, stats, c, xi, eps):
         model = nnx.merge(graphdef, params, stats)
         model.train()
-        hybrid = m.prior_rec_weight > 0
-        logits, prior_logits, (mu, logvar), prior = model.terms(c, xi, eps[0], eps[1] if hybrid else None)
-        target = cvae.target_on_output(xi, m)
-        loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m, prior)
-        if hybrid:
-            loss = loss + m.prior_rec_weight * cvae.reconstruction(prior_logits, target, m)
+        logits, mu, logvar = model(c, xi, eps)
+        loss, rec, kl = cvae.example_loss(logits, cvae.target_on_output(xi, m), mu, logvar, m)
         return (loss, rec, kl), nnx.state(model, nnx.BatchStat)
 
     batched = jax.vmap(one, in_axes=(None, None, 0, 0, 0), out_axes=(0, None),
@@ -93,9 +89,6 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation,
     def train_step(state, cond, target, key):
         k_eps, k_flip = jax.random.split(key)
         eps = jax.random.normal(k_eps, (cond.shape[0], m.latent_dim))
-        # the prior decoding's noise comes from its own key, so that the posterior's noise
-        # (and a model without the hybrid term) is what it always was
-        eps = jnp.stack([eps, jax.random.normal(jax.random.fold_in(k_eps, 1), eps.shape)], 1)
         c = jax.vmap(cvae.encode_condition_image)(cond)
         xi = jax.vmap(lambda t: _prepare_target(t, exp))(target)
         if exp.train.flip_augment:
@@ -120,10 +113,10 @@ def make_train_step(graphdef, exp: Experiment, tx: optax.GradientTransformation,
 def make_eval_step(graphdef, exp: Experiment):
     """Validation metrics with running batch statistics (eval mode), per example, vmapped.
 
-    Returns sums over the batch of: the training loss (the objective, with the hybrid term
-    if the model has one; it selects the checkpoint) and its ELBO terms (z from the posterior), the reconstruction term of the map decoded
-    from z ~ p(z | c) (the test-time use), and the spread of that map over two prior samples
-    (mean absolute difference: 0 when the decoder ignores z).
+    Returns sums over the batch of: the training loss (it selects the checkpoint) and its ELBO
+    terms (z from the posterior), the reconstruction term of the map decoded from z ~ p(z)
+    (the test-time use), and the spread of that map over two prior samples (mean absolute
+    difference: 0 when the decoder ignores z).
     """
     m = exp.model
 
@@ -131,16 +124,15 @@ def make_eval_step(graphdef, exp: Experiment):
         model = nnx.merge(graphdef, params, stats)
         model.eval()
         c = cvae.encode_condition_image(cond)
-        # one encoding for both decodings (terms would encode the condition a second time)
-        code, feats, (mu, logvar), prior = model.encode(c, xi)
-        logits = model.decoder(code, mu + jnp.exp(0.5 * logvar) * eps[0], feats)
+        # one encoding for both decodings
+        code = model.condition_code(c)
+        mu, logvar = model.posterior(c, xi)
+        logits = model.decoder(code, mu + jnp.exp(0.5 * logvar) * eps[0])
         target = cvae.target_on_output(xi, m)
-        loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m, prior)
-        prior_logits = jax.vmap(lambda z: model.decoder(code, z, feats))(model.sample_z(code, eps))
-        prior_rec = cvae.example_loss(prior_logits[0], target, jnp.zeros_like(mu),
-                                      jnp.zeros_like(logvar), m)[1]
+        loss, rec, kl = cvae.example_loss(logits, target, mu, logvar, m)
+        prior_logits = jax.vmap(lambda z: model.decoder(code, z))(eps)
+        prior_rec = cvae.reconstruction(prior_logits[0], target, m)
         probs = jax.nn.sigmoid(prior_logits)
-        loss = loss + m.prior_rec_weight * prior_rec          # the training objective
         return loss, rec, kl, prior_rec, jnp.mean(jnp.abs(probs[0] - probs[1]))
 
     @jax.jit
@@ -179,17 +171,9 @@ def training_targets(data: dict, exp: Experiment) -> tuple[np.ndarray, np.ndarra
     return dataset_lib.trajectory_images(data)
 
 
-def batch_targets(traces, counts, idx, rng: np.random.Generator, first_prob: float = 0.0) -> np.ndarray:
-    """One trajectory per example: drawn uniformly among the scenario's paths, or, with
-    `first_prob` > 0, trajectory 0 with that probability and the others evenly otherwise."""
-    u = rng.random(len(idx))
-    n = counts[idx]
-    if first_prob <= 0:
-        j = np.floor(u * n).astype(np.int64)
-    else:
-        rest = (u - first_prob) / max(1.0 - first_prob, 1e-12)       # uniform on [0, 1) past q
-        j = np.where((u < first_prob) | (n == 1), 0,
-                     1 + np.minimum(np.floor(rest * (n - 1)), n - 2)).astype(np.int64)
+def batch_targets(traces, counts, idx, rng: np.random.Generator) -> np.ndarray:
+    """One trajectory per example, drawn uniformly among the scenario's paths."""
+    j = np.floor(rng.random(len(idx)) * counts[idx]).astype(np.int64)
     return traces[idx, j]
 
 
@@ -270,6 +254,18 @@ def _epoch_order(seed: int, epoch: int, n: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(n)
 
 
+def check_splits(data: dict, where: str = "dataset") -> None:
+    """Refuse a dataset without training or validation examples (the checkpoint is chosen on
+    the validation loss, and a card reports it): one line naming the file."""
+    split = np.asarray(data["split"])
+    counts = {name: int(np.sum(split == k)) for k, name in enumerate(("train", "val", "test"))}
+    for name in ("train", "val"):
+        if counts[name] == 0:
+            raise TrainingError(f"{where}: split: no {name} scenarios ({counts['train']} train, {counts['val']} val, "
+                                f"{counts['test']} test of {len(split)}); make a larger dataset or raise "
+                                f"dataset.val_fraction")
+
+
 def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool = False,
                        progress: bool = True, log=print, devices=None) -> dict:
     """Train `exp.model` on the dataset's train split, validate on its val split.
@@ -284,10 +280,9 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
       CheckpointError: a resume that would change what was trained.
     """
     from tqdm.auto import tqdm
+    check_splits(data)
     split = data["split"]
     tr, va = np.flatnonzero(split == 0), np.flatnonzero(split == 1)
-    if len(tr) == 0:
-        raise TrainingError("the dataset has no training examples (split == 0)")
     cond = data["condition"]
     m, t = exp.model, exp.train
     if cond.shape[1:] != (m.height, m.width):
@@ -331,8 +326,7 @@ def train_and_evaluate(exp: Experiment, data: dict, workdir: str, resume: bool =
             key = jax.random.fold_in(jax.random.fold_in(base_key, epoch), i)
             rng = np.random.default_rng([t.seed, epoch, i])
             new_state, mt = train_step(jstate, shard_batch(mesh, cond[idx]),
-                                       shard_batch(mesh, batch_targets(traces, counts, idx, rng,
-                                                                            t.first_path_prob)), key)
+                                       shard_batch(mesh, batch_targets(traces, counts, idx, rng)), key)
             mt = {k: float(v) for k, v in mt.items()}
             if not all(math.isfinite(v) for v in mt.values()):
                 raise TrainingError(f"non-finite loss at epoch {epoch + 1}, step {i + 1} ({mt}); "
@@ -432,14 +426,8 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
             if epoch == best_epoch else "the last epoch trained (not the one of lowest validation loss)")
     gen = {k: dmeta["experiment"][k] for k in ("vehicle", "lot", "motion", "search", "costs", "dataset")
            if k in dmeta.get("experiment", {})}
-    rec = {"l2": "squared error", "bce": f"binary cross-entropy (target weight {m.pos_weight})"}[m.loss]
+    rec = {"l2": "squared error", "bce": "binary cross-entropy"}[m.loss]
     fb = f" (free bits {m.free_bits} nats per latent dimension)" if m.free_bits > 0 else ""
-    prior = ("N(0, I)" if m.prior == "standard" else
-             f"learned, N(mu_p(c), I) with mu_p an MLP ({m.prior_hidden} hidden units) on the condition code")
-    hybrid = (f" + {m.prior_rec_weight} x the reconstruction of the map decoded from z ~ p(z | c)"
-              if m.prior_rec_weight > 0 else "")
-    first = (f" (the conventional planner's own path, trajectory 0, with probability {t.first_path_prob})"
-             if t.target == "single" and t.first_path_prob > 0 else "")
     lines = [
         "# CVAE checkpoint card", "",
         f"* Dataset: `{os.path.basename(data_path)}`, {dmeta['num_scenarios']} scenarios (train "
@@ -450,10 +438,9 @@ def write_card(path: str, data_path: str, dmeta: dict, exp: Experiment, hist: li
         f"* Model: channels {list(m.channels)}, kernel {m.kernel}, code {m.code_dim}, latent "
         f"{m.latent_dim}, decoder output stride {m.output_stride} "
         f"({m.output_hw[1]} x {m.output_hw[0]} px), log-variance capped smoothly at {m.logvar_max}.",
-        f"* Prior p(z | c): {prior}.",
-        f"* Loss: {rec}, {m.rec_reduction} over pixels, + {m.beta} x KL{fb}{hybrid}; target: "
+        "* Prior p(z | c): N(0, I).",
+        f"* Loss: {rec}, {m.rec_reduction} over pixels, + {m.beta} x KL{fb}; target: "
         f"{'one expert path per step' if t.target == 'single' else 'the union of the expert paths'}"
-        f"{first}"
         f"{f', soft with sigma {t.target_sigma_m} m' if t.target_sigma_m > 0 else ', binary trace'}.",
         f"* Training: seed {t.seed}, batch {t.batch_size}, Adam lr {t.learning_rate}, mirror "
         f"augmentation {t.flip_augment}; {len(hist)} epochs up to the exported checkpoint (the "

@@ -13,51 +13,11 @@ Ray backend, and training steps on 1 vs N forced host devices.
 Figures, not tests. Example: python scripts/bench_scaling.py --json out/bench_scaling.json
 """
 import dataclasses
-import json
 import os
-import subprocess
-import sys
 import tempfile
-import textwrap
 import time
 
-from nhastar_jax import cli, dataset, files
-
-STEP_CHILD = textwrap.dedent("""
-    import json, sys, time
-    import jax, jax.numpy as jnp, numpy as np, optax
-    from nhastar_jax import checkpoint, config, cvae, training
-    exp = config.from_dict(json.loads(sys.argv[1]), "bench_scaling experiment")
-    steps = int(sys.argv[2])
-    mesh = training.data_mesh()
-    gd, params, stats = checkpoint.split_model(cvae.make_model(exp.model))
-    tx = optax.adam(exp.train.learning_rate)
-    state = training.replicate(mesh, {"params": params, "stats": stats, "opt": tx.init(params),
-                                      "step": jnp.zeros((), jnp.int32)})
-    step = training.make_train_step(gd, exp, tx, mesh)
-    rng = np.random.default_rng(0)
-    b, h, w = exp.train.batch_size, exp.model.height, exp.model.width
-    cond = training.shard_batch(mesh, rng.integers(0, 4, (b, h, w)).astype(np.uint8))
-    targ = training.shard_batch(mesh, (rng.random((b, h, w)) < 0.02).astype(np.uint8))
-    state, m = step(state, cond, targ, jax.random.key(0))
-    jax.block_until_ready(m)
-    ts = []
-    for i in range(steps):
-        t = time.perf_counter()
-        state, m = step(state, cond, targ, jax.random.key(i + 1))
-        jax.block_until_ready(m)
-        ts.append(time.perf_counter() - t)
-    print(json.dumps({"devices": jax.device_count(), "step_s": sorted(ts)[len(ts) // 2]}))
-""")
-
-
-def train_step_time(exp, devices: int, steps: int) -> dict:
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
-           "JAX_PLATFORMS": "cpu"}
-    out = subprocess.run([sys.executable, "-c", STEP_CHILD, json.dumps(exp.to_dict()), str(steps)], env=env,
-                         capture_output=True, text=True, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
-
+from nhastar_jax import cli, dataset, files, scaling
 
 def main(argv=None):
     p = cli.parser(__doc__)
@@ -91,7 +51,7 @@ def main(argv=None):
             print(f"merged files byte-identical: {res['dataset_same_bytes']}")
     res["train"] = {}
     for n in a.devices:
-        r = train_step_time(exp, n, a.steps)
+        r = scaling.train_step_time(exp, n, a.steps)
         r["epoch_s_800"] = 25 * r["step_s"]
         res["train"][str(n)] = r
         print(f"training, {n} forced host device(s): {r['step_s']:.2f} s per step of "

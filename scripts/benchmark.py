@@ -18,7 +18,7 @@ child process on the same core, with its own resolutions and costs and the scena
 """
 import os
 
-from nhastar_jax import cli, config, evaluate, files, report
+from nhastar_jax import benchmarking, cli, config, evaluate, files, report
 
 COLS = ["case", "success", "valid", "time_s", "expanded", "open_list", "expansions_per_s",
         "length_m", "gear_switches"]
@@ -53,8 +53,8 @@ def main(argv=None):
     if a.planner == "neural":
         from nhastar_jax import guidance
         guide = guidance.load_guide(guidance.checkpoint_for(exp.level.name))
-    groups = evaluate.benchmark_groups(exp, config.load(config.TPCAP_CONFIG), a.random, a.seed, a.tpcap_dir)
-    res = evaluate.run_benchmark(groups, guide, a.seed, repeats=a.repeats)
+    groups = benchmarking.benchmark_groups(exp, config.load(config.TPCAP_CONFIG), a.random, a.seed, a.tpcap_dir)
+    res = benchmarking.run_benchmark(groups, guide, a.seed, repeats=a.repeats)
     for name in ("fixed", "tpcap"):
         if res[name]["rows"]:
             print(f"\n{name}:")

@@ -3,8 +3,7 @@
 quality on the dataset's test split, draw the figures; for each model given.
 
 Neural times always include the inference (the wall time from the query to the path; the
-inference runs where guidance.inference says: inline at the first pruning expansion, or on a
-worker thread beside the heuristic map); JIT compilation happens before timing. Held-out
+network runs at the first pruning expansion); JIT compilation happens before timing. Held-out
 scenarios come from a seed stream no dataset run can produce, half of them with uniformly
 random start headings (the training data has 0 and 180 deg only). Map quality needs the
 dataset (--data): the recall of the conventional planner's path by the map above tau, and the
@@ -19,7 +18,7 @@ Example: python scripts/evaluate.py --update-readme            # everything, bot
 """
 import os
 
-from nhastar_jax import cli, dataset, evaluate, files, guidance, report, schema
+from nhastar_jax import cli, dataset, evaluate, figures, files, guidance, report, schema, tuning
 from nhastar_jax.config import REPO
 
 #: name -> (checkpoint, what it is, its loss in words)
@@ -76,6 +75,8 @@ def main(argv=None):
     for path in (a.json, a.markdown):
         if path:
             files.check_output(path)
+    if not a.no_figures:
+        files.check_output_dir(a.figdir, "--figdir")
     exp = cli.experiment_from_args(a)
     if a.conventional_only:
         st = evaluate.conventional_study(exp, a.num)
@@ -118,8 +119,8 @@ def main(argv=None):
             res["heldout"] = {"summary": h["summary"], "rows": h["rows"]}
         if data is not None:
             test = [i for i in range(len(data["split"])) if data["split"][i] == 2]
-            q, _ = evaluate.split_map_quality(guide, data, test, evaluate.THRESHOLDS, True, "test maps")
-            m.update(quality=q, quality_n=len(test), bounded=evaluate.area_bounded_recall(q))
+            q, _ = tuning.split_map_quality(guide, data, test, tuning.THRESHOLDS, True, "test maps")
+            m.update(quality=q, quality_n=len(test), bounded=tuning.area_bounded_recall(q))
             keys = {"dataset_key": data["metadata"].get("config_key"),
                     "model_dataset_key": guide.model.meta.get("dataset")}
             res["map_quality_test"] = {"by_tau": q, "area_bounded": m["bounded"], "n": len(test), **keys}
@@ -140,12 +141,12 @@ def main(argv=None):
     if not a.no_figures and not paper:
         for name, guide in guides.items():
             if guide.experiment is not None and guide.experiment.level == exp.level:
-                print("wrote " + evaluate.level_figure(guide, exp, a.figdir))
+                print("wrote " + figures.level_figure(guide, exp, a.figdir))
     if not a.no_figures and paper:
         name = "default" if "default" in guides else next(iter(guides))
-        print("wrote " + ", ".join(evaluate.figures(guides[name], exp, a.figdir, a.runs)))
+        print("wrote " + ", ".join(figures.figures(guides[name], exp, a.figdir, a.runs)))
         if data is not None:
-            print("wrote " + evaluate.samples_figure(guides[name], data, os.path.join(a.figdir, "samples.png")))
+            print("wrote " + figures.samples_figure(guides[name], data, os.path.join(a.figdir, "samples.png")))
     _write(a, out, text)
     if a.update_readme and report.replace_results_block(os.path.join(REPO, "README.md"), text):
         print("updated README.md")

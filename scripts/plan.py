@@ -52,8 +52,8 @@ def main(argv=None):
         else:
             guide.warmup()
             search.prewarm(prob, cfg, guided=True)       # compile before the query's clock
-            # the query: the map is made inline at the first pruning expansion (or on a
-            # worker thread, guidance.inference); the reported time is from here to the path
+            # the query: the map is made at the first pruning expansion; the reported time
+            # is from here to the path
             guidance = guide.guidance_for(sc, seed=a.seed, problem=prob, overlap=True)
     r = search.plan(prob, cfg, guidance=guidance, seed=a.seed)
     report_ = checker.check_path(sc, r.path) if r.success else None
@@ -76,7 +76,7 @@ def main(argv=None):
         from nhastar_jax import plot
         title = f"{label}: {a.planner}, {r.expanded_nodes} expanded, {1e3 * r.time_s:.1f} ms"
         plot.result_figure(sc, r, a.plot, title=title,
-                           dmap=None if guidance is None else np.asarray(guidance_lib.ready_map(guidance.dmap)),
+                           dmap=None if guidance is None else np.asarray(search.ready_map(guidance.dmap)),
                            threshold=None if guidance is None else guidance.threshold)
         print(f"wrote {a.plot}")
     return 0 if report_ is not None and report_.ok else 1

@@ -25,7 +25,7 @@ import time
 
 import jax
 
-from nhastar_jax import cli, dataset, files, training
+from nhastar_jax import checkpoint, cli, dataset, files, training
 
 
 def main(argv=None):
@@ -45,11 +45,13 @@ def main(argv=None):
     exp = dataclasses.replace(exp, train=dataclasses.replace(exp.train, **over))
     if a.export:
         files.check_output(a.export, "--export", allow_dir=True)
+        checkpoint.check_replaceable(a.export, "--export")
     if a.export_from and not a.export:
         cli.fail("--export-from needs --export PATH")
     if os.path.isfile(a.workdir):
         cli.fail(f"{a.workdir}: --workdir is a file")
     data = dataset.load(a.data)
+    training.check_splits(data, a.data)
     if a.export_from:
         out = training.export_model(a.export_from, a.export, data, a.data)
         print(json.dumps({"exported": a.export_from, "epoch": out["selected_epoch"], **out["export_val"]}, indent=1))

@@ -1,4 +1,5 @@
 """CVAE: shapes, the crop, the vmapped loss, training, checkpoints and their errors."""
+import dataclasses
 import json
 import shutil
 
@@ -36,11 +37,11 @@ def test_kernel_initializer_is_flax_s_default_bit_for_bit(monkeypatch):
     ours = cvae.lecun_normal
     monkeypatch.setattr(cvae, "lecun_normal", lambda key, shape, dtype: made.append(tuple(shape)) or
                         ours(key, shape, dtype))
-    cfg = ModelConfig(height=16, width=16, channels=(8, 8, 8), prior="learned", prior_hidden=8)
+    cfg = ModelConfig(height=16, width=16, channels=(8, 8, 8))
     params = nnx.to_pure_dict(nnx.state(cvae.make_model(cfg, seed=3), nnx.Param))
     kernels = [tuple(a.shape) for path, a in jax.tree_util.tree_flatten_with_path(params)[0]
                if "kernel" in jax.tree_util.keystr(path)]
-    assert len(kernels) == 15 and sorted(made) == sorted(kernels)
+    assert len(kernels) == 13 and sorted(made) == sorted(kernels)
 
 
 def test_full_size_shapes_single_and_batch():
@@ -104,92 +105,29 @@ def test_soft_target_matches_brute_force_distance_decay(sigma):
 
 
 @pytest.mark.parametrize("loss,reduction", [("l2", "mean"), ("bce", "sum")])
-def test_example_loss_terms(loss, reduction):
-    cfg = ModelConfig(loss=loss, rec_reduction=reduction, beta=0.5, pos_weight=2.0)
-    logits = jnp.asarray([[0.0, 2.0], [-1.0, 3.0]])
-    target = jnp.asarray([[0.0, 1.0], [0.5, 1.0]])
-    mu, logvar = jnp.asarray([1.0, 0.0]), jnp.asarray([0.0, np.log(2.0)])
-    total, rec, kl = cvae.example_loss(logits, target, mu, logvar, cfg)
-    p = 1 / (1 + np.exp(-np.asarray(logits)))
-    t = np.asarray(target)
-    err = (p - t) ** 2 if loss == "l2" else -(2.0 * t * np.log(p) + (1 - t) * np.log(1 - p))
-    ref_rec = err.mean() if reduction == "mean" else err.sum()
-    ref_kl = 0.5 * (1.0 + (2.0 - np.log(2.0) - 1.0))
-    np.testing.assert_allclose([float(rec), float(kl), float(total)],
-                               [ref_rec, ref_kl, ref_rec + 0.5 * ref_kl], rtol=1e-5)
-
-
-def test_kl_against_a_learned_prior_matches_monte_carlo_and_reduces_to_the_standard_one():
-    cfg = ModelConfig(loss="bce", rec_reduction="sum", beta=1.0)
+def test_example_loss_against_independent_references(loss, reduction):
+    """The reconstruction term against optax's BCE and a plain mean squared error, the KL
+    against a Monte-Carlo estimate of E_q[log q(z) - log N(z; 0, I)], and free bits counting
+    each latent dimension's KL only above the floor."""
+    cfg = ModelConfig(loss=loss, rec_reduction=reduction, beta=0.5)
     rng = np.random.default_rng(0)
-    mu, logvar, pmu, plogvar = (jnp.asarray(rng.normal(0, 0.7, 3), jnp.float32) for _ in range(4))
-    logits = target = jnp.zeros((2, 2))
-    _, _, kl = cvae.example_loss(logits, target, mu, logvar, cfg, (pmu, plogvar))
-    # E_q[log q(z) - log p(z)] by sampling
+    logits = jnp.asarray(rng.normal(0, 2, (4, 5)), jnp.float32)
+    target = jnp.asarray(rng.random((4, 5)), jnp.float32)
+    mu, logvar = (jnp.asarray(rng.normal(0, 0.7, 3), jnp.float32) for _ in range(2))
+    total, rec, kl = cvae.example_loss(logits, target, mu, logvar, cfg)
+    if loss == "bce":
+        want = float(optax.sigmoid_binary_cross_entropy(logits, target).sum())
+    else:
+        want = float(np.mean((1 / (1 + np.exp(-np.asarray(logits, np.float64))) - np.asarray(target)) ** 2))
+    np.testing.assert_allclose(float(rec), want, rtol=1e-5)
     z = np.asarray(mu) + np.exp(0.5 * np.asarray(logvar)) * rng.normal(size=(400_000, 3))
-
-    def log_n(x, m, lv):
-        return (-0.5 * (lv + np.log(2 * np.pi) + (x - m) ** 2 / np.exp(lv))).sum(-1)
-    mc = np.mean(log_n(z, np.asarray(mu), np.asarray(logvar)) - log_n(z, np.asarray(pmu), np.asarray(plogvar)))
-    np.testing.assert_allclose(float(kl), mc, rtol=0.02, atol=0.01)
-    zero = jnp.zeros(3)
-    np.testing.assert_allclose(float(cvae.example_loss(logits, target, mu, logvar, cfg, (zero, zero))[2]),
-                               float(cvae.example_loss(logits, target, mu, logvar, cfg)[2]), rtol=1e-6)
-
-
-@pytest.mark.slow      # no shipped model has a learned prior
-def test_learned_prior_and_hybrid_term_train_and_the_prior_moves():
-    cfg = ModelConfig(height=30, width=50, prior="learned", prior_hidden=8, prior_rec_weight=0.5)
-    exp = Experiment(model=cfg, train=TrainConfig(batch_size=8, target="union"))
-    gd, params, stats = checkpoint.split_model(cvae.make_model(cfg))
-    tx = optax.adam(1e-3)
-    state = {"params": params, "stats": stats, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
-    step = training.make_train_step(gd, exp, tx)
-    before = nnx.to_pure_dict(params)["prior_mu_fc"]["bias"].copy()
-    cond, targ = _tiny_data()
-    losses = []
-    for i in range(30):
-        state, m = step(state, cond, targ, jax.random.key(i))
-        losses.append(float(m["loss"]))
-    assert all(np.isfinite(losses)) and np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
-    after = nnx.to_pure_dict(state["params"])["prior_mu_fc"]["bias"]
-    assert np.abs(np.asarray(after) - np.asarray(before)).max() > 1e-4      # the KL trains p(z | c)
-    metrics = training.evaluate_split(gd, state["params"], state["stats"], exp, cond, targ, np.arange(8),
-                                      jax.random.key(0))
-    assert all(np.isfinite(v) for v in metrics.values())
-
-
-@pytest.mark.slow      # no shipped model has skips
-def test_skips_feed_the_encoders_features_to_the_decoder_and_train():
-    cfg = ModelConfig(height=30, width=50, output_stride=2, skips=True, loss="bce", rec_reduction="sum")
-    model = random_module(cfg, seed=1)
-    model.eval()
-    c = cvae.encode_condition_image(np.zeros((30, 50), np.uint8))
-    code, feats = model.condition(c)
-    chex.assert_shape(list(feats), [(15, 25, 16), (8, 13, 32), (4, 7, 64)])
-    out = model.decoder(code, jnp.zeros(32), feats)
-    chex.assert_shape(out, (15, 25))
-    # the same code with other features decodes another map: the skips are read
-    other = model.decoder(code, jnp.zeros(32), tuple(f + 1.0 for f in feats))
-    assert float(jnp.abs(out - other).max()) > 1e-3
-    exp = Experiment(model=cfg, train=TrainConfig(batch_size=8, target="union"))
-    gd, params, stats = checkpoint.split_model(cvae.make_model(cfg))
-    tx = optax.adam(1e-3)
-    state = {"params": params, "stats": stats, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
-    step = training.make_train_step(gd, exp, tx)
-    cond, targ = _tiny_data()
-    losses = [float(step(state, cond, targ, jax.random.key(0))[1]["loss"])]
-    for i in range(30):
-        state, m = step(state, cond, targ, jax.random.key(i))
-        losses.append(float(m["loss"]))
-    assert all(np.isfinite(losses)) and np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
-
-
-@pytest.mark.parametrize("bad", [{"prior": "vamp"}, {"prior_hidden": 0}, {"prior_rec_weight": -1.0}])
-def test_prior_options_are_checked(bad):
-    from nhastar_jax import config, schema
-    with pytest.raises(schema.ConfigError, match=f"model: field '{next(iter(bad))}'"):
-        config.from_dict({"model": bad}, "x.json")
+    log_q = (-0.5 * (np.asarray(logvar) + np.log(2 * np.pi) + (z - np.asarray(mu)) ** 2 / np.exp(np.asarray(logvar)))).sum(-1)
+    log_p = (-0.5 * (np.log(2 * np.pi) + z ** 2)).sum(-1)
+    np.testing.assert_allclose(float(kl), np.mean(log_q - log_p), rtol=0.02, atol=0.01)
+    np.testing.assert_allclose(float(total), float(rec) + 0.5 * float(kl), rtol=1e-5)
+    floor = dataclasses.replace(cfg, free_bits=10.0)            # every dimension below the floor
+    np.testing.assert_allclose(float(cvae.example_loss(logits, target, mu, logvar, floor)[0]),
+                               float(rec) + 0.5 * 3 * 10.0, rtol=1e-5)
 
 
 def test_logvar_is_capped_above_and_linear_below():
@@ -199,8 +137,9 @@ def test_logvar_is_capped_above_and_linear_below():
     _, hi = nnx.jit(lambda m, c, x: m.posterior(c, x))(model, jnp.full((30, 50, 1), 1e4), jnp.full((30, 50), 1e4))
     assert float(jnp.max(hi)) <= 3.0
     # below the cap the KL's gradient does not vanish: d logvar / d raw -> 1
-    g = jax.grad(lambda r: 3.0 - jax.nn.softplus(3.0 - r))(-20.0)
+    g = jax.grad(lambda r: cvae.cap_logvar(r, 3.0))(-20.0)
     assert float(g) > 0.999
+    assert float(cvae.cap_logvar(jnp.float32(1e4), 3.0)) <= 3.0
 
 
 def test_batch_targets_draw_each_scenarios_own_paths():
@@ -216,24 +155,6 @@ def test_batch_targets_draw_each_scenarios_own_paths():
         for i in range(3):
             seen[i].add(int(got[i, 0, 0]) - 10 * i)
     assert seen == {0: {0}, 1: {0, 1, 2, 3}, 2: {0, 1}}
-
-
-def test_batch_targets_first_path_prob_weights_trajectory_zero():
-    traces = np.zeros((3, 4, 1, 1), np.int64)
-    traces[:, :, 0, 0] = np.arange(4)
-    counts = np.array([1, 4, 3])
-    rng = np.random.default_rng(1)
-    got = np.stack([training.batch_targets(traces, counts, np.arange(3), rng, 0.5)[:, 0, 0]
-                    for _ in range(4000)])
-    assert set(got[:, 0]) == {0}                                   # one path: always it
-    freq = np.bincount(got[:, 1], minlength=4) / len(got)
-    np.testing.assert_allclose(freq, [0.5, 1 / 6, 1 / 6, 1 / 6], atol=0.03)
-    freq = np.bincount(got[:, 2], minlength=4) / len(got)
-    np.testing.assert_allclose(freq, [0.5, 0.25, 0.25, 0.0], atol=0.03)   # never past its count
-    only = training.batch_targets(traces, counts, np.arange(3), rng, 1.0)
-    assert (only[:, 0, 0] == 0).all()
-    with pytest.raises(config.ConfigError, match="first_path_prob"):
-        config.from_dict({"train": {"first_path_prob": 1.5}})
 
 
 def test_crop_keeps_top_left_corner():
@@ -408,6 +329,7 @@ def test_non_finite_loss_stops_with_clear_message(tmp_path):
     data["target"] = data["target"].astype(np.float32)
     data["target"][0, 0, 0] = np.nan
     data["split"][:] = 0
+    data["split"][-1] = 1              # one validation scenario (a dataset without any is refused)
     with pytest.raises(training.TrainingError, match="non-finite loss"):
         training.train_and_evaluate(small_exp(batch_size=24, epochs=1), data, str(tmp_path / "nan"), **QUIET)
 

@@ -223,29 +223,3 @@ def test_the_paper_lot_s_validation_stream_mixes_headings_as_the_held_out_stream
     for (i, a), (j, b) in zip(plain, mixed):
         assert i == j and np.array_equal(a.goal, b.goal) and len(a.obstacles) == len(b.obstacles)
         assert all(np.array_equal(p, q) for p, q in zip(a.obstacles, b.obstacles))
-
-
-def test_a_dataset_draws_the_configured_heading_mix_and_the_validation_stream_shares_it():
-    """DatasetConfig.random_heading_fraction: about that fraction of a paper-lot dataset's
-    scenarios start at a random heading, from a stream of their own (the lot and goal are the
-    same draws as at 0); the validation stream at the same fraction starts its lots exactly
-    where the dataset's first attempt does; at 0 the key is the data made before the field."""
-    axis = lambda h: min(abs(h), abs(abs(h) - math.pi)) < 1e-9             # noqa: E731
-    plain, mixed = with_dataset(random_heading_fraction=0.0), with_dataset(random_heading_fraction=0.5)
-    heads = [dataset.start_heading(3, i, 0, mixed) for i in range(400)]
-    assert 160 <= sum(h is not None for h in heads) <= 240
-    assert all(dataset.start_heading(3, i, 0, plain) is None for i in range(50))
-    assert dataset.dataset_key(plain) == dataset.dataset_key(EXP)
-    assert dataset.dataset_key(mixed) != dataset.dataset_key(EXP)
-    i = next(i for i, h in enumerate(heads) if h is not None)
-    a, b = dataset.make_example(3, i, plain), dataset.make_example(3, i, mixed)
-    assert axis(a["scenario"].start[2]) and not axis(b["scenario"].start[2])
-    assert np.isclose(b["scenario"].start[2], heads[i]) and np.array_equal(a["scenario"].goal, b["scenario"].goal)
-    for p in b["paths"]:                  # expert paths from the random heading, valid (ends included)
-        assert checker.check_path(b["scenario"], p.astype(np.float64)).ok
-    stream = dict(evaluate.validation_stream(5, mixed, random_heading_fraction=0.5))
-    for j, sc in stream.items():
-        h = dataset.start_heading(3, j, 0, mixed)
-        assert axis(sc.start[2]) if h is None else np.isclose(sc.start[2], h)
-    bad = dataclasses.replace(CFG, random_heading_fraction=1.5)
-    assert ("random_heading_fraction", "must lie in [0, 1]") in bad.problems()

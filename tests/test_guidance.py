@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from nhastar_jax import checker, checkpoint, guidance, levels, search, world
+from nhastar_jax.search import escaping, frontier, pruning
+from nhastar_jax.search import planner as stages_mod
 from nhastar_jax import config as config_lib
 
 SHIPPED = guidance.DEFAULT_CHECKPOINT
@@ -19,12 +21,12 @@ def test_prune_mask_in_isolation():
     dmap[:, 125:] = 0.9                                  # right half of the lot is "on the map"
     xy = jnp.array([[5.0, 5.0], [20.0, 5.0], [12.45, 7.0], [12.55, 7.0]])
     u = jnp.array([0.1, 0.1, 0.99, 0.5])
-    p1 = guidance.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 1.0, u)
+    p1 = pruning.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 1.0, u)
     np.testing.assert_array_equal(np.asarray(p1), [True, False, True, False])
-    p0 = guidance.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 0.0, u)
+    p0 = pruning.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 0.0, u)
     assert not np.asarray(p0).any()
     # p = 0.8: only draws below p prune, as in Algorithm 2's Rand() > 0.2
-    p8 = guidance.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 0.8, u)
+    p8 = pruning.prune_mask(jnp.asarray(dmap), jnp.zeros(2), 0.1, xy, 0.5, 0.8, u)
     np.testing.assert_array_equal(np.asarray(p8), [True, False, False, False])
 
 
@@ -36,12 +38,10 @@ def _half_map(x_m=12.5):
 
 def test_step_prunes_exactly_the_low_successors(fixed_problems, config):
     pr = fixed_problems[1]
-    hmap = search.holonomic_map(pr, config)
-    step = search._step_for(pr, config, guided=True)
     node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.full(18, 0.5, np.float32))
     for prob, expect_pruning in ((1.0, True), (0.4, False)):   # a draw of 0.5 prunes iff 0.5 < p
         g = guidance.Guidance(dmap=_half_map(), threshold=0.5, prob=prob)
-        e = search._unpack_expansion(np.asarray(step(search._consts(pr, config, hmap, g), search._pack_node(node))))
+        e = search.expand(pr, config, node, g)
         low = e.pose[:, 0] < 12.5
         valid = e.keep | e.pruned
         assert (valid & low).any() and (valid & ~low).any()        # free successors on both sides
@@ -51,12 +51,10 @@ def test_step_prunes_exactly_the_low_successors(fixed_problems, config):
 
 def test_the_heuristic_boost_defers_only_the_low_successors_pruning_kept(fixed_problems, config):
     pr = fixed_problems[1]
-    hmap = search.holonomic_map(pr, config)
-    step = search._step_for(pr, config, guided=True)
     node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.full(18, 0.5, np.float32))
     plain = guidance.Guidance(dmap=_half_map(), threshold=0.5, prob=0.4)       # a draw of 0.5 keeps all
     boosted = dataclasses.replace(plain, heuristic_boost=2.0)
-    e0, e2 = (search._unpack_expansion(np.asarray(step(search._consts(pr, config, hmap, g), search._pack_node(node))))
+    e0, e2 = (search.expand(pr, config, node, g)
               for g in (plain, boosted))
     low = e0.pose[:, 0] < 12.5
     assert (e0.keep & low).any() and (e0.keep & ~low).any()
@@ -73,24 +71,22 @@ def test_the_ridge_boost_defers_the_kept_high_successors_by_their_distance_below
     map value; the low ones keep the heuristic boost alone, and an unguided stage (tau 0)
     ignores the map."""
     pr = fixed_problems[1]
-    hmap = search.holonomic_map(pr, config)
-    step = search._step_for(pr, config, guided=True)
     node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.full(18, 0.5, np.float32))
     ramp = _half_map()
     ramp[:, 125:] = np.random.default_rng(0).uniform(0.5, 1.0, ramp[:, 125:].shape)   # above tau, varied
     plain = guidance.Guidance(dmap=ramp, threshold=0.5, prob=0.4, heuristic_boost=2.0)
     ridged = dataclasses.replace(plain, ridge_boost=3.0)
-    run = lambda k: search._unpack_expansion(np.asarray(step(k, search._pack_node(node))))   # noqa: E731
-    e0, e3 = (run(search._consts(pr, config, hmap, g)) for g in (plain, ridged))
-    v = np.asarray(search.map_values(jnp.asarray(ramp), pr.grid.origin_xy, pr.grid.resolution_m,
+    run = lambda g, **kw: search.expand(pr, config, node, g, **kw)   # noqa: E731
+    e0, e3 = (run(g) for g in (plain, ridged))
+    v = np.asarray(pruning.map_values(jnp.asarray(ramp), pr.grid.origin_xy, pr.grid.resolution_m,
                                      jnp.asarray(e0.pose[:, :2], jnp.float32)))
     low = v < 0.5
     high = e0.keep & ~low
     assert (e0.keep & low).any() and high.any() and np.ptp(v[high]) > 0.2   # values vary above tau
     np.testing.assert_array_equal(e3.keep, e0.keep)
     np.testing.assert_allclose(e3.f_h, np.where(low, 1.0, 1.0 + 3.0 * (1.0 - v)) * e0.f_h, rtol=1e-6)
-    unguided = run(search._consts(pr, config, hmap, dataclasses.replace(plain, threshold=0.0)))
-    resumed = run(search._consts(pr, config, hmap, ridged).with_tau(0.0))
+    unguided = run(dataclasses.replace(plain, threshold=0.0))
+    resumed = run(ridged, rule=pruning.unguided(pruning.rule_for(ridged, ridged.dmap)))
     np.testing.assert_array_equal(resumed.keep, unguided.keep)
     np.testing.assert_allclose(resumed.f_h, unguided.f_h, rtol=1e-6)
     assert not np.allclose(e3.f_h[high], unguided.f_h[high])
@@ -100,24 +96,20 @@ def test_the_ridge_boost_defers_the_kept_high_successors_by_their_distance_below
         config_lib.from_dict({"guidance": {"ridge_boost": -1.0}}, "x.json")
 
 
-@pytest.mark.slow      # the shipped default model plans with keep_best: the load_guide() tests below use it
 def test_keep_best_keeps_the_highest_rated_successor_only_where_pruning_would_take_them_all(fixed_problems, config):
     """GuidanceConfig.keep_best: with every successor below tau and p = 1, Algorithm 2 prunes
     all of a node's successors; keep_best keeps the one of highest map value (and only it),
     and changes nothing at a node that keeps some successor anyway."""
     pr = fixed_problems[1]
-    hmap = search.holonomic_map(pr, config)
-    step = search._step_for(pr, config, guided=True)
     node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.zeros(18, np.float32))
     ramp = np.tile(np.linspace(0.0, 0.4, 250, dtype=np.float32), (150, 1))     # all below 0.5, rising with x
-    run = lambda g: search._unpack_expansion(np.asarray(step(search._consts(pr, config, hmap, g),   # noqa: E731
-                                                            search._pack_node(node))))
+    run = lambda g: search.expand(pr, config, node, g)   # noqa: E731
     plain = guidance.Guidance(dmap=ramp, threshold=0.5, prob=1.0)
     e0, e1 = run(plain), run(dataclasses.replace(plain, keep_best=True))
     assert not e0.keep.any() and e0.pruned.sum() >= 2
     assert e1.keep.sum() == 1 and e1.pruned.sum() == e0.pruned.sum() - 1
     kept = int(np.flatnonzero(e1.keep)[0])
-    values = np.asarray(guidance.map_values(jnp.asarray(ramp), jnp.zeros(2), 0.1, jnp.asarray(e0.pose[:, :2])))
+    values = np.asarray(pruning.map_values(jnp.asarray(ramp), jnp.zeros(2), 0.1, jnp.asarray(e0.pose[:, :2])))
     assert e0.pruned[kept] and values[kept] == values[e0.pruned].max() > values[e0.pruned].min()
     half = guidance.Guidance(dmap=_half_map(), threshold=0.5, prob=1.0)        # some kept: no change
     h0, h1 = run(half), run(dataclasses.replace(half, keep_best=True))
@@ -133,25 +125,13 @@ def test_keep_best_keeps_the_highest_rated_successor_only_where_pruning_would_ta
     assert r1.expanded_nodes > 2 * r0.expanded_nodes
     r = search.plan(pr, config, guidance=dataclasses.replace(plain, keep_best=True))
     assert r.success and checker.check_path(pr.scenario, r.path).ok
-    # keep_all: such a node keeps every successor pruning would have taken (prunes nothing
-    # there); a node that keeps some is pruned as before
-    e2 = run(dataclasses.replace(plain, keep_all=True))
-    np.testing.assert_array_equal(e2.keep, e0.pruned)
-    assert not e2.pruned.any()
-    h2 = run(dataclasses.replace(half, keep_all=True))
-    np.testing.assert_array_equal(h2.keep, h0.keep)
-    np.testing.assert_array_equal(h2.pruned, h0.pruned)
-    r2 = search.plan(pr, config, guidance=dataclasses.replace(zero, keep_all=True), fallback=False)
-    assert r2.success and r2.pruned_successors == 0 and checker.check_path(pr.scenario, r2.path).ok
-    assert ("keep_all", "cannot be set with keep_best") in \
-        dataclasses.replace(guidance.GuidanceConfig(), keep_best=True, keep_all=True).problems()
 
 
 def test_area_sets_tau_per_map_from_its_own_quantile(fixed_problems, config):
     ramp = np.tile(np.linspace(0.0, 1.0, 250, dtype=np.float32), (150, 1))   # value = x / 24.9 m
-    tau = guidance.area_threshold(ramp, 0.3)
+    tau = pruning.area_threshold(ramp, 0.3)
     assert abs(np.mean(ramp > tau) - 0.3) < 0.01 and 0.69 < tau < 0.71
-    assert guidance.area_threshold(np.ones((150, 250), np.float32), 0.3) == 1.0     # prunes nothing
+    assert pruning.area_threshold(np.ones((150, 250), np.float32), 0.3) == 1.0     # prunes nothing
     pr = fixed_problems[2]
     by_area = search.plan(pr, config, guidance=guidance.Guidance(dmap=ramp, threshold=0.05, prob=1.0, area=0.3))
     by_tau = search.plan(pr, config, guidance=guidance.Guidance(dmap=ramp, threshold=tau, prob=1.0))
@@ -182,7 +162,7 @@ def test_fallback_when_guidance_blocks_everything(fixed_problems, config):
     assert not no_fb.success and no_fb.reason == "open list exhausted"
     assert no_fb.pruned_successors > 0
     r = search.plan(pr, config, guidance=block)
-    assert r.success and r.fallback and "guided search failed" in r.reason
+    assert r.success and r.fallback and "open list exhausted; then unguided: reached goal" in r.reason
     base = search.plan(pr, config)
     assert r.expanded_nodes == base.expanded_nodes + no_fb.expanded_nodes
     assert r.time_s >= r.inference_time_s == pytest.approx(0.01)
@@ -210,34 +190,6 @@ def test_a_resumed_fallback_goes_on_in_the_guided_tree(fixed_problems, config):
     assert not off.success and not off.fallback
 
 
-def test_a_resumed_fallback_first_goes_on_at_the_resume_threshold(fixed_problems, config):
-    """resume_threshold: a guided search that runs dry first restores only the pruned successors
-    at or above the lower tau and goes on pruning below it; the rest come back only if that runs
-    dry too. A map of 0.3 everywhere (below tau 0.5, above 0.2): the first stage restores every
-    pruned successor and then prunes nothing, so it is the plain resumed search, without its
-    unguided stage. An all-zero map: the first stage restores nothing and the unguided stage
-    everything, the plain resumed search again. A resume threshold not below tau is no stage."""
-    pr = fixed_problems[4]
-    block = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
-                              inference_time_s=0.01, resume_fallback=True)
-    plain = search.plan(pr, config, guidance=block)
-    assert plain.success and "unguided from its tree" in plain.reason and "at tau" not in plain.reason
-    mid = dataclasses.replace(block, dmap=np.full((150, 250), 0.3, np.float32), resume_threshold=0.2)
-    staged = search.plan(pr, config, guidance=mid)
-    assert staged.success and staged.fallback
-    assert "at tau 0.2 from its tree" in staged.reason and "unguided from its tree" not in staged.reason
-    np.testing.assert_array_equal(staged.path, plain.path)
-    assert staged.expanded_nodes == plain.expanded_nodes
-    assert checker.check_path(pr.scenario, staged.path).ok
-    zero = search.plan(pr, config, guidance=dataclasses.replace(block, resume_threshold=0.2))
-    assert "at tau 0.2 from its tree (0 pruned successors restored); unguided from its tree" in zero.reason
-    np.testing.assert_array_equal(zero.path, plain.path)
-    assert zero.expanded_nodes == plain.expanded_nodes
-    high = search.plan(pr, config, guidance=dataclasses.replace(block, resume_threshold=0.5))
-    assert "at tau" not in high.reason and high.expanded_nodes == plain.expanded_nodes
-    assert dict(config_lib.GuidanceConfig(resume_threshold=1.5).problems()).keys() == {"resume_threshold"}
-
-
 def test_a_resumed_search_that_exhausts_is_followed_by_a_fresh_unguided_one(fixed_problems, config, monkeypatch):
     """A resumed search keeps the cells its guided part closed, so it can run dry where a fresh
     unguided search would not (7 of 200 held-out extreme samples did): plan then runs that
@@ -246,7 +198,7 @@ def test_a_resumed_search_that_exhausts_is_followed_by_a_fresh_unguided_one(fixe
     g = guidance.Guidance(dmap=np.zeros((150, 250), np.float32), threshold=0.5, prob=1.0,
                           inference_time_s=0.0, resume_fallback=True)
     once = dataclasses.replace(config, search=dataclasses.replace(config.search, refine_cells=False))
-    real, calls = search._search, []
+    real, calls = stages_mod.search, []
 
     def fake_first(problem, cfg, guide, *args):
         calls.append(guide is not None)
@@ -254,7 +206,7 @@ def test_a_resumed_search_that_exhausts_is_followed_by_a_fresh_unguided_one(fixe
         if guide is not None:              # as if the resumed search had run dry (or out of budget)
             r.success, r.fallback, r.reason = False, True, why
         return r
-    monkeypatch.setattr(search, "_search", fake_first)
+    monkeypatch.setattr(stages_mod, "search", fake_first)
     for why, restarts in (("guided search failed (open list exhausted); unguided from its tree "
                            "(3 pruned successors restored): open list exhausted", True),
                           ("guided search failed (open list exhausted); unguided from its tree "
@@ -297,14 +249,14 @@ def test_escape_first_orders_the_stages_after_the_last_guided_search(fixed_probl
         calls.append(("guided" if guide is not None else "unguided", problem.cells.xy_cell_m))
         return result(guide is None, "reached goal" if guide is None else "open list exhausted")
 
-    def stand_in_escaping(problem, c, guide, seed, fallback, order, ends=None, first=None):
+    def stand_in_escaping(plan_fn, problem, c, guide, seed, fallback, order, ends=None, first=None):
         calls.append(("escape", ends))
         assert problem.cells.xy_cell_m == coarse
-        return search._joined(first, result(escaped, "reached goal" if escaped else "escaping it failed"))
-    monkeypatch.setattr(search, "warmup", lambda *a, **k: None)
-    monkeypatch.setattr(search, "_search", stand_in_search)
-    monkeypatch.setattr(search, "_plan_escaping", stand_in_escaping)
-    monkeypatch.setattr(search.escape, "has_room", lambda problem, pose: pose is not problem.scenario.goal)
+        return escaping._joined(first, result(escaped, "reached goal" if escaped else "escaping it failed"))
+    monkeypatch.setattr(stages_mod, "warmup", lambda *a, **k: None)
+    monkeypatch.setattr(stages_mod, "search", stand_in_search)
+    monkeypatch.setattr(escaping, "plan_escaping", stand_in_escaping)
+    monkeypatch.setattr(stages_mod.escape, "has_room", lambda problem, pose: pose is not problem.scenario.goal)
     coarse, fine = cfg.search.xy_cell_m, search.refined(pr, cfg).cells.xy_cell_m
     guided = [("guided", fine)] if start_refined else [("guided", coarse), ("guided", fine)]
     for first, escaped, stages in (
@@ -320,7 +272,8 @@ def test_escape_first_orders_the_stages_after_the_last_guided_search(fixed_probl
         # every stage's expansions and time are the plan's (5 and 0.01 s each)
         assert r.expanded_nodes == 5 * len(stages) and r.time_s == pytest.approx(0.01 * len(stages))
         if escaped is False:
-            assert r.reason.endswith("escaping it failed); unguided: reached goal"), r.reason
+            assert r.reason.endswith("escaping: escaping it failed; then unguided with 1 m cells and the exact "
+                                     "footprint test: reached goal"), r.reason
 
 
 def test_fallback_gets_no_budget_beyond_the_conventional_planners(fixed_problems, config):
@@ -339,11 +292,8 @@ def test_fallback_gets_no_budget_beyond_the_conventional_planners(fixed_problems
 
 
 def test_overlapped_inference_is_timed_from_the_query(fixed_problems, config):
-    """A map still computing on a worker thread when the search starts (t_query set): the plan
-    reports the wall time from the query, waits for the map at its first pruning expansion,
-    and prunes exactly as with a ready map."""
-    import concurrent.futures
-    import time
+    """A pending map when the search starts (t_query set): the plan reports the wall time from
+    the query, makes the map at its first pruning expansion, and prunes exactly as with a ready map."""
     pr = fixed_problems[2]
     search.prewarm(pr, config, guided=True)
     ready = guidance.Guidance(dmap=_half_map(18.5), threshold=0.5, prob=1.0)
@@ -353,12 +303,11 @@ def test_overlapped_inference_is_timed_from_the_query(fixed_problems, config):
     def slow_inference():
         time.sleep(0.08)
         return _half_map(18.5)
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        t_query = time.perf_counter()
-        pending = guidance.Guidance(dmap=pool.submit(slow_inference), threshold=0.5, prob=1.0,
-                                    inference_time_s=None, t_query=t_query)
-        r = search.plan(pr, config, guidance=pending, fallback=False)
-        wall = time.perf_counter() - t_query
+    t_query = time.perf_counter()
+    pending = guidance.Guidance(dmap=search.PendingMap(slow_inference), threshold=0.5, prob=1.0,
+                                inference_time_s=None, t_query=t_query)
+    r = search.plan(pr, config, guidance=pending, fallback=False)
+    wall = time.perf_counter() - t_query
     assert r.time_s == pytest.approx(wall, abs=0.01) and r.time_s >= 0.08
     assert r.inference_wait_s > 0 and r.inference_time_s >= 0.08 - 0.01
     assert r.open_list_nodes == ref.open_list_nodes and r.pruned_successors == ref.pruned_successors
@@ -366,19 +315,15 @@ def test_overlapped_inference_is_timed_from_the_query(fixed_problems, config):
 
 
 def test_a_query_the_start_shot_solves_never_waits_for_the_map(config):
-    import concurrent.futures
-    import time
     sc = world.load_fixed_scenario(1)
     near = dataclasses.replace(sc, start=sc.goal + np.array([0.0, -6.0, 0.0]))   # straight below the slot
     pr = search.prepare(near, config)
     search.prewarm(pr, config, guided=True)
     assert search.plan(pr, config).expanded_nodes == 1
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        fut = pool.submit(lambda: (time.sleep(0.3), _half_map())[1])
-        r = search.plan(pr, config, guidance=guidance.Guidance(dmap=fut, threshold=0.5, prob=1.0,
-                                                               inference_time_s=None,
-                                                               t_query=time.perf_counter()))
-        assert not fut.done()
+    fut = search.PendingMap(lambda: (time.sleep(0.3), _half_map())[1])
+    r = search.plan(pr, config, guidance=guidance.Guidance(dmap=fut, threshold=0.5, prob=1.0, inference_time_s=None,
+                                                           t_query=time.perf_counter()))
+    assert not fut.done()
     assert r.success and r.expanded_nodes == 1 and r.inference_wait_s == 0.0 and r.time_s < 0.3
 
 
@@ -391,7 +336,7 @@ def test_inline_map_searches_as_a_ready_map_with_every_knob(fixed_problems, conf
     knobs = dict(threshold=0.5, prob=0.8, heuristic_boost=1.0, ridge_boost=0.5)
     ref = search.plan(pr, config, guidance=guidance.Guidance(dmap=_half_map(18.5), **knobs), seed=3,
                       fallback=False)
-    r = search.plan(pr, config, guidance=guidance.Guidance(dmap=guidance.InlineMap(lambda: _half_map(18.5)),
+    r = search.plan(pr, config, guidance=guidance.Guidance(dmap=search.PendingMap(lambda: _half_map(18.5)),
                                                            inference_time_s=None, t_query=time.perf_counter(),
                                                            **knobs), seed=3, fallback=False)
     assert r.pruned_successors > 0 and r.success and checker.check_path(pr.scenario, r.path).ok
@@ -401,10 +346,8 @@ def test_inline_map_searches_as_a_ready_map_with_every_knob(fixed_problems, conf
 
 
 def test_inline_inference_runs_once_when_the_search_first_prunes(fixed_problems, config):
-    """GuidanceConfig.inference "inline": the map is made on the search's thread at its first
-    pruning expansion, once; the plan is timed from the query and prunes as with a ready map;
+    """A pending map is made on the search's thread at its first pruning expansion, once; the plan is timed from the query and prunes as with a ready map;
     a query the start's shot solves never makes it."""
-    import time
     pr = fixed_problems[2]
     search.prewarm(pr, config, guided=True)
     ref = search.plan(pr, config, guidance=guidance.Guidance(dmap=_half_map(18.5), threshold=0.5, prob=1.0),
@@ -416,7 +359,7 @@ def test_inline_inference_runs_once_when_the_search_first_prunes(fixed_problems,
         time.sleep(0.05)
         return _half_map(18.5)
     t_query = time.perf_counter()
-    r = search.plan(pr, config, guidance=guidance.Guidance(dmap=guidance.InlineMap(make), threshold=0.5,
+    r = search.plan(pr, config, guidance=guidance.Guidance(dmap=search.PendingMap(make), threshold=0.5,
                                                            prob=1.0, inference_time_s=None, t_query=t_query),
                     fallback=False)
     wall = time.perf_counter() - t_query
@@ -427,55 +370,17 @@ def test_inline_inference_runs_once_when_the_search_first_prunes(fixed_problems,
     near = search.prepare(dataclasses.replace(sc, start=sc.goal + np.array([0.0, -6.0, 0.0])), config)
     search.prewarm(near, config, guided=True)
     calls.clear()
-    r = search.plan(near, config, guidance=guidance.Guidance(dmap=guidance.InlineMap(make), threshold=0.5,
+    r = search.plan(near, config, guidance=guidance.Guidance(dmap=search.PendingMap(make), threshold=0.5,
                                                              prob=1.0, inference_time_s=None,
                                                              t_query=time.perf_counter()))
     assert r.success and r.expanded_nodes == 1 and calls == []
-    assert ("inference", "must be 'thread', 'inline' or 'process'") in \
-        dataclasses.replace(guidance.GuidanceConfig(), inference="gpu").problems()
-
-
-def test_unguided_expansions_prune_nothing_and_ask_for_no_map_until_they_are_made(fixed_problems, config):
-    """GuidanceConfig.unguided_expansions = n: the first n expansions prune nothing (and boost
-    nothing), and an inline map is made only at the next one. A query solved within them is the
-    conventional plan and never runs the network; no fallback repeats a search none of whose
-    expansions was guided, even one that fails."""
-    import time
-    pr = fixed_problems[4]
-    search.prewarm(pr, config, guided=True)
-    base = search.plan(pr, config)
-    calls = []
-
-    def make():
-        calls.append(1)
-        return np.zeros((150, 250), np.float32)      # prunes every successor at p = 1
-
-    def query(n, **kw):
-        return guidance.Guidance(dmap=guidance.InlineMap(make), threshold=0.5, prob=1.0, heuristic_boost=4.0,
-                                 inference_time_s=None, t_query=time.perf_counter(), unguided_expansions=n, **kw)
-    r = search.plan(pr, config, guidance=query(10 ** 6))
-    assert calls == [] and r.success and not r.fallback and r.pruned_successors == 0
-    # every expansion unpruned (the last one's shot ended the search before its step)
-    assert r.expanded_nodes == base.expanded_nodes == r.unpruned_before_map + 1
-    np.testing.assert_array_equal(r.path, base.path)
-    assert checker.check_path(pr.scenario, r.path).ok
-    # past the gate the map is made once and prunes
-    r = search.plan(pr, config, guidance=query(3, resume_fallback=True))
-    assert calls == [1] and r.unpruned_before_map == 3 and r.pruned_successors > 0
-    assert r.success and r.fallback and checker.check_path(pr.scenario, r.path).ok
-    # a budget spent within the gate: no guided expansion, so no unguided search repeats it
-    tight = dataclasses.replace(config, search=dataclasses.replace(config.search, max_expansions=5))
-    search.prewarm(pr, tight, guided=True)
-    r = search.plan(pr, tight, guidance=query(10 ** 6))
-    assert not r.success and not r.fallback and r.expanded_nodes == 5 and "budget" in r.reason
-    assert dict(config_lib.GuidanceConfig(unguided_expansions=-1).problems()).keys() == {"unguided_expansions"}
 
 
 def test_the_search_s_block_draws_are_the_per_node_draws():
-    """search._Draws hands out the rows of blocks it draws; they are the values one
+    """frontier.Draws hands out the rows of blocks it draws; they are the values one
     rng.random(n) per node gives, in order, across block boundaries (64, then 128 rows)."""
-    a, b = np.random.default_rng(11), np.random.default_rng(11)
-    draws = search._Draws(a, 18)
+    b = np.random.default_rng(11)
+    draws = frontier.Draws(11, 18)
     got = np.stack([draws().copy() for _ in range(300)])
     want = np.stack([b.random(18, dtype=np.float32) for _ in range(300)])
     np.testing.assert_array_equal(got, want)
@@ -489,6 +394,8 @@ def test_random_pruning_is_deterministic_per_seed(fixed_problems, config):
     b = search.plan(pr, config, guidance=g, seed=3)
     np.testing.assert_array_equal(a.path, b.path)
     assert a.pruned_successors == b.pruned_successors
+    others = [search.plan(pr, config, guidance=g, seed=s) for s in (4, 5)]     # the seed is used
+    assert any((o.pruned_successors, o.expanded_nodes) != (a.pruned_successors, a.expanded_nodes) for o in others)
 
 
 needs_model = pytest.mark.skipif(not os.path.isdir(SHIPPED), reason="no shipped checkpoint")
@@ -590,7 +497,7 @@ def test_missing_and_mismatched_checkpoint(tmp_path):
 
 @needs_model
 def test_table1_aggregates_real_runs_and_figures_run(tmp_path, config):
-    from nhastar_jax import evaluate
+    from nhastar_jax import evaluate, figures
     guide = guidance.load_guide()
     t1 = evaluate.table1(guide, config, runs=2)
     assert set(t1) == {1, 2, 3, 4}
@@ -601,7 +508,7 @@ def test_table1_aggregates_real_runs_and_figures_run(tmp_path, config):
         direct = search.plan(search.prepare(world.load_fixed_scenario(n), config), config)
         assert row["hybrid_open_list"] == direct.open_list_nodes
         assert row["hybrid_expanded"] == direct.expanded_nodes
-    paths = evaluate.figures(guide, config_lib.load(), str(tmp_path), runs=2)
+    paths = figures.figures(guide, config_lib.load(), str(tmp_path), runs=2)
     assert len(paths) == 9 and all(os.path.getsize(p) > 10_000 for p in paths)
 
 
@@ -617,7 +524,7 @@ def test_ablation_subsets_are_named_and_the_weak_pair_goes_together():
 
 
 def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
-    from nhastar_jax import evaluate, report
+    from nhastar_jax import evaluate, report, tuning
     guide = guidance.load_guide()
     h = evaluate.heldout(guide, config_lib.load(), n=2, ablations=True, progress=False, weights=(3.0, 1.5))
     s = h["summary"]
@@ -631,7 +538,7 @@ def test_heldout_study_with_ablations_runs_and_reports(tmp_path):
         assert row["neural"]["inference_time_s"] > 0 and row["oracle"]["inference_time_s"] == 0.0
     q = {0.1: {"recall": 0.95, "free_above": 0.3}, 0.2: {"recall": 0.9, "free_above": 0.12},
          0.4: {"recall": 0.5, "free_above": 0.05}}
-    bounded = evaluate.area_bounded_recall(q)
+    bounded = tuning.area_bounded_recall(q)
     assert bounded == {"tau": 0.2, "recall": 0.9, "free_above": 0.12}
     t1 = {n: {"runs": 1, "hybrid_time_s": 0.01, "neural_time_s": 0.008, "neural_inference_s": 0.002,
               "hybrid_open_list": 100.0, "neural_open_list": 40.0, "time_reduction_pct": 20.0,
@@ -681,7 +588,7 @@ def test_the_neural_planner_is_also_compared_with_the_fastest_conventional_plann
 
 
 def test_choose_guidance_keeps_success_and_cost_then_fewest_nodes_then_fastest():
-    from nhastar_jax import evaluate
+    from nhastar_jax import tuning
 
     def row(k, t, tau, ok=1.0, ol=0.5, time=1.0, cost=1.0):
         return {"K": k, "temperature": t, "tau": tau, "success_rate": ok, "baseline_success_rate": 1.0,
@@ -691,19 +598,19 @@ def test_choose_guidance_keeps_success_and_cost_then_fewest_nodes_then_fastest()
              row(4, 0.5, 0.3, ol=0.30, ok=0.95),           # fewer nodes but loses a success
              row(4, 1.0, 0.5, ol=0.20, cost=1.08),         # fewer nodes but a dearer path
              row(1, 0.5, 0.05, ol=0.45, time=0.5)]         # fastest, but prunes too little
-    best = evaluate.choose_guidance(sweep)
+    best = tuning.choose_guidance(sweep)
     assert (best["K"], best["temperature"], best["tau"]) == (2, 1.0, 0.2)
     # the fallback bound: the fewest-nodes rows fall back too often, so the next is chosen ...
     fb = [dict(sweep[0], fallback_rate=0.08), dict(sweep[1], fallback_rate=0.06),
           dict(sweep[4], fallback_rate=0.03), dict(sweep[2], fallback_rate=0.0)]
-    assert evaluate.choose_guidance(fb)["tau"] == 0.05
+    assert tuning.choose_guidance(fb)["tau"] == 0.05
     # ... and where none keeps it, the bound is dropped, not the sweep
     none_ok = [dict(r, fallback_rate=0.2) for r in sweep]
-    assert evaluate.choose_guidance(none_ok)["tau"] == 0.2
+    assert tuning.choose_guidance(none_ok)["tau"] == 0.2
 
 
 def test_the_matched_rule_takes_the_setting_fastest_against_the_conventional_planner_of_its_cost():
-    from nhastar_jax import evaluate
+    from nhastar_jax import tuning
 
     def run(t, c):
         return {"success": True, "time_s": t, "cost": c}
@@ -711,10 +618,10 @@ def test_the_matched_rule_takes_the_setting_fastest_against_the_conventional_pla
     ladder = [{1.5: run(1.0, 10.0), 3.0: run(0.5, 10.5)}, {1.5: run(2.0, 20.0), 3.0: run(1.0, 21.0)}]
     greedy = [{"hybrid": run(2.0, 10.0), "neural": run(1.2, 11.0)}, {"hybrid": run(4.0, 20.0), "neural": run(2.0, 22.0)}]
     cheap = [{"hybrid": run(1.0, 10.0), "neural": run(0.8, 10.0)}, {"hybrid": run(2.0, 20.0), "neural": run(1.8, 20.0)}]
-    g = evaluate.matched_time(greedy, ladder, 1.5)        # mean cost 1.1 >= weight 3's 1.05
+    g = tuning.matched_time(greedy, ladder, 1.5)        # mean cost 1.1 >= weight 3's 1.05
     assert g["matched_weight"] == 3.0
     np.testing.assert_allclose(g["matched_time_ratio"], np.median([0.6 * 2.0, 0.5 * 2.0]))
-    c = evaluate.matched_time(cheap, ladder, 1.5)         # as cheap as the configured planner
+    c = tuning.matched_time(cheap, ladder, 1.5)         # as cheap as the configured planner
     assert c["matched_weight"] == 1.5
     np.testing.assert_allclose(c["matched_time_ratio"], np.median([0.8, 0.9]))
 
@@ -722,39 +629,12 @@ def test_the_matched_rule_takes_the_setting_fastest_against_the_conventional_pla
         return {"success_rate": 1.0, "baseline_success_rate": 1.0, "median_open_list_ratio": ol,
                 "median_time_ratio": 0.7, "median_cost_ratio": cost, "matched_time_ratio": matched}
     sweep = [row(0.3, 1.1), row(0.6, 0.85), row(0.5, 0.7, cost=1.08)]
-    assert evaluate.choose_guidance(sweep)["median_open_list_ratio"] == 0.3             # nodes
-    assert evaluate.choose_guidance(sweep, "matched")["matched_time_ratio"] == 0.85     # cost kept
+    assert tuning.choose_guidance(sweep)["median_open_list_ratio"] == 0.3             # nodes
+    assert tuning.choose_guidance(sweep, "matched")["matched_time_ratio"] == 0.85     # cost kept
     with pytest.raises(ValueError, match="unknown rule"):
-        evaluate.choose_guidance(sweep, "fastest")
+        tuning.choose_guidance(sweep, "fastest")
     with pytest.raises(ValueError, match="baseline weights"):
-        evaluate.choose_guidance([{k: v for k, v in sweep[0].items() if k != "matched_time_ratio"}], "matched")
-
-
-def test_without_waiting_the_search_expands_unpruned_until_the_map_arrives(fixed_problems, config):
-    """guidance.wait_for_map False: the map is used from the first expansion after it is ready;
-    the expansions before it prune nothing, and the plan is still a checked path."""
-    import concurrent.futures
-    import time
-    pr = fixed_problems[2]
-    search.prewarm(pr, config, guided=True)
-    import threading
-    release = threading.Event()
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        slow = pool.submit(lambda: (release.wait(30.0), _half_map(18.5))[1])
-        g = guidance.Guidance(dmap=slow, threshold=0.5, prob=1.0, inference_time_s=None,
-                              t_query=time.perf_counter(), wait_for_map=False)
-        r = search.plan(pr, config, guidance=g, fallback=False)
-        assert not slow.done()                           # planned entirely before the map
-        release.set()
-    base = search.plan(pr, config)
-    assert r.success and r.pruned_successors == 0 and r.inference_wait_s == 0.0
-    assert r.unpruned_before_map == r.expanded_nodes - 1 == base.expanded_nodes - 1
-    assert checker.check_path(pr.scenario, r.path).ok
-    ready = concurrent.futures.Future()
-    ready.set_result(_half_map(18.5))
-    g2 = dataclasses.replace(g, dmap=ready, t_query=time.perf_counter())
-    r2 = search.plan(pr, config, guidance=g2, fallback=False)
-    assert r2.unpruned_before_map == 0 and r2.pruned_successors > 0
+        tuning.choose_guidance([{k: v for k, v in sweep[0].items() if k != "matched_time_ratio"}], "matched")
 
 
 def test_with_the_shortcut_pass_the_neural_planner_is_also_compared_with_the_unshortcut_baseline():
@@ -787,10 +667,11 @@ def test_with_the_shortcut_pass_the_neural_planner_is_also_compared_with_the_uns
     assert "neural_vs_unshortcut_hybrid" not in evaluate.summarise(rows, ablations=False)
 
 
-def test_guidance_sweep_sweeps_keep_best_and_ships_the_rule_s_choice(tmp_path, monkeypatch):
-    """tune_guidance's sweep over GuidanceConfig.keep_best: each value reaches the Guide that
-    plans its rows, the rows say which, and the chosen config is the rule's row's."""
-    from nhastar_jax import dataset, evaluate, problem
+def test_guidance_sweep_plans_each_setting_of_its_grid_and_ships_the_rule_s_choice(tmp_path, monkeypatch):
+    """tune_guidance's sweep over any GuidanceConfig fields (here keep_best and the ridge boost):
+    each setting reaches the Guide that plans its rows, the rows say which, settings that
+    cannot differ are made once, and the chosen config is the rule's row's."""
+    from nhastar_jax import dataset, evaluate, problem, tuning
     exp = config_lib.Experiment(dataset=config_lib.DatasetConfig(num_scenarios=10, trajectories=2, seed=5,
                                                                  chunk_size=5))
     out = tmp_path / "d.npz"
@@ -798,22 +679,26 @@ def test_guidance_sweep_sweeps_keep_best_and_ships_the_rule_s_choice(tmp_path, m
     data = dataset.load(str(out))
     assert (data["split"] == 1).any()
     model = checkpoint.load_model("checkpoints/cvae")
-    made = []
+    planned = []
+    real = tuning.neural_run
 
-    class Recording(guidance.Guide):
-        def __init__(self, m, cfg, level=None):
-            made.append(cfg.keep_best)
-            super().__init__(m, cfg, level)
-
-    monkeypatch.setattr(evaluate, "Guide", Recording)
+    def recording(pr, cfg, guide, seed=0, **kw):
+        planned.append((guide.cfg.keep_best, guide.cfg.ridge_boost))
+        return real(pr, cfg, guide, seed, **kw)
+    monkeypatch.setattr(tuning, "neural_run", recording)
     lots = [problem.prepare(sc, exp.planner) for _, sc in evaluate.validation_stream(2, exp)]
-    res = evaluate.guidance_sweep(model, data, exp, samples=(1,), thresholds=(0.5,), temperatures=(0.5,),
-                                  progress=False, plan_problems=lots, keep_best=(False, True))
-    assert [r["keep_best"] for r in res["sweep"]] == [False, True]
-    assert made[-2:] == [False, True]          # the planning Guides, after the map-quality one
+    grid = {"num_samples": (1,), "temperature": (0.5,), "threshold": (0.5,), "keep_best": (False, True),
+            "ridge_boost": (0.0, 1.0)}
+    res = tuning.guidance_sweep(model, data, exp, grid, progress=False, plan_problems=lots)
+    want = [(False, 0.0), (False, 1.0), (True, 0.0), (True, 1.0)]
+    assert [(r["keep_best"], r["ridge_boost"]) for r in res["sweep"]] == want
+    assert planned == [w for w in want for _ in lots]
     assert all(r["success_rate"] == 1.0 for r in res["sweep"])
-    assert res["chosen"].keep_best == evaluate.choose_guidance(res["sweep"])["keep_best"]
-    with pytest.raises(ValueError, match="keep_all"):
-        evaluate.guidance_sweep(model, data, exp, samples=(1,), thresholds=(0.5,), temperatures=(0.5,),
-                                progress=False, plan_problems=lots, keep_best=(True,),
-                                guidance_base=dataclasses.replace(exp.guidance, keep_all=True))
+    best = tuning.choose_guidance(res["sweep"])
+    assert (res["chosen"].keep_best, res["chosen"].ridge_boost) == (best["keep_best"], best["ridge_boost"])
+    # at temperature 0 every K decodes the same map; with a per-map tau the threshold is unused
+    base = config_lib.GuidanceConfig()
+    assert len(tuning.settings({"num_samples": (1, 2, 4), "temperature": (0.0,)}, base)) == 1
+    assert len(tuning.settings({"threshold": (0.2, 0.4), "area": (0.0, 0.1)}, base)) == 3
+    with pytest.raises(ValueError, match="unknown guidance fields"):
+        tuning.settings({"mirror": (True,)}, base)

@@ -1,6 +1,4 @@
 """The fast test-time pass (`inference`) against the Flax module it rewrites (`guidance.make_sampler`)."""
-import concurrent.futures
-
 import chex
 import jax
 import numpy as np
@@ -31,16 +29,7 @@ _SLOW = pytest.mark.slow
     pytest.param(ModelConfig(height=37, width=61, output_stride=2), id="odd-stride2"),  # odd sizes, SAME pads 1 / 2
     pytest.param(ModelConfig(height=29, width=45, kernel=3), id="kernel3"),             # kernel 3: the generic paths
     pytest.param(ModelConfig(height=37, width=61, channels=(4, 8, 16, 32), output_stride=4),
-                 id="four-levels-stride4", marks=_SLOW),                               # deeper, a 0.4 m map
-    pytest.param(ModelConfig(height=30, width=50, output_stride=2, prior="learned", prior_hidden=8),
-                 id="learned-prior", marks=_SLOW),
-    pytest.param(ModelConfig(height=37, width=61, output_stride=2, skips=True), id="skips-stride2",
-                 marks=_SLOW),                                                          # skips, odd sizes
-    pytest.param(ModelConfig(height=30, width=50, skips=True), id="skips-stride1", marks=_SLOW),
-    pytest.param(ModelConfig(height=30, width=50, output_stride=2, input_stride=2), id="input-stride2",
-                 marks=_SLOW),                                                          # 2 x 2 pooled input
-    pytest.param(ModelConfig(height=38, width=62, output_stride=2, input_stride=2, skips=True, prior="learned",
-                             prior_hidden=8), id="input-stride2-skips-learned-prior"),
+                 id="four-levels-stride4"),                                             # deeper, a 0.4 m map
 ])
 def test_fast_pass_equals_the_flax_module(cfg):
     gd, params, stats = random_model(cfg, seed=3)
@@ -59,49 +48,14 @@ def test_fast_pass_equals_the_flax_module(cfg):
     def reference(params, stats, cond, z):
         m = nnx.merge(gd, params, stats)
         m.eval()
-        code, feats = m.condition(cvae.encode_condition_image(cond))
-        return code, jax.vmap(lambda zi: m.decoder(code, zi, feats))(z)
+        code = m.condition_code(cvae.encode_condition_image(cond))
+        return code, jax.vmap(lambda zi: m.decoder(code, zi))(z)
 
     code_ref, ref_logits = (np.asarray(a) for a in reference(params, stats, cond, z))
-    code, levels = inference.condition_levels(w, cond, cfg.input_stride)
+    code = inference.condition_code(w, cond)
     np.testing.assert_allclose(np.asarray(code), code_ref, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(np.asarray(inference.decode(w, code, z, cfg, levels)), ref_logits,
-                               rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(inference.decode(w, code, z, cfg)), ref_logits, rtol=1e-4, atol=1e-4)
     assert np.abs(ref_logits[0] - ref_logits[1]).max() > 1e-3    # the two z decode differently
-    # z ~ p(z | c): the prior's own mean and spread (N(0, t^2 I) for the paper's prior)
-    m = nnx.merge(gd, params, stats)
-    m.eval()
-    for t in (0.0, 0.5):
-        want = np.asarray(m.sample_z(jax.numpy.asarray(code_ref), z, t))
-        np.testing.assert_allclose(np.asarray(inference.sample_z(w, code, z, cfg, t)), want, rtol=1e-4, atol=1e-4)
-    if cfg.prior == "standard":
-        np.testing.assert_allclose(want, 0.5 * z, rtol=1e-6)
-    else:
-        assert np.abs(np.asarray(m.sample_z(jax.numpy.asarray(code_ref), z, 0.0))).max() > 1e-3
-
-
-def test_mirror_views_average_the_mirrored_lot_and_are_mirror_equivariant():
-    """GuidanceConfig.mirror: the fast pass equals the Flax reference; at temperature 0 (one
-    z, no noise) the map of a mirrored lot is the mirrored map exactly; the mirror view is
-    really mirrored back (the mean of the lot's own map and the mirror view's, against both
-    computed by hand)."""
-    cfg = ModelConfig(height=30, width=50, channels=(4, 8), output_stride=2)
-    gd, params, stats = random_model(cfg, seed=4)
-    cond = _condition(cfg.height, cfg.width, 2)
-    key = jax.random.key(9)
-    w = inference.prepare(nnx.to_pure_dict(params), nnx.to_pure_dict(stats), cfg)
-    ref = np.asarray(guidance.make_sampler(gd, cfg, 2, 0.5, mirror=True)(params, stats, cond, key))
-    got = np.asarray(inference.make_sampler(cfg, 2, 0.5, mirror=True)(w, cond, key))
-    np.testing.assert_allclose(got, ref, atol=2e-5)
-    one = inference.make_sampler(cfg, 2, 0.5)
-    a = np.asarray(one(w, cond, key))
-    b = np.asarray(one(w, np.ascontiguousarray(cond[:, ::-1]), jax.random.fold_in(key, 1)))[:, ::-1]
-    np.testing.assert_allclose(got, 0.5 * (a + b), atol=1e-6)
-    assert np.abs(a - b).max() > 1e-3          # the views differ: an untrained net is not symmetric
-    det = inference.make_sampler(cfg, 1, 0.0, mirror=True)
-    m1 = np.asarray(det(w, cond, key))
-    m2 = np.asarray(det(w, np.ascontiguousarray(cond[:, ::-1]), key))
-    np.testing.assert_array_equal(m2, m1[:, ::-1])
 
 
 @pytest.mark.parametrize("name", ["cvae", "cvae_paper"])        # stride 2 and stride 1 decoders
@@ -146,65 +100,6 @@ def test_the_arrows_drawn_on_the_device_are_world_s_pixel_for_pixel():
     key = jax.random.key(0)
     np.testing.assert_allclose(np.asarray(guide._dispatch(sc, pr, 0)),
                                np.asarray(guide._sample(ref, key)), atol=1e-6)
-
-
-def test_inference_process_makes_the_guide_s_map_and_plans(tmp_path):
-    """GuidanceConfig.inference "process": the spawned worker's map is the Guide's own (same
-    weights, same jitted pass), from the raster or from a whole condition image; a guided plan
-    awaits it as a future and is valid; a second query reuses the process; close ends it."""
-    import dataclasses
-
-    from nhastar_jax import checker, config, evaluate, levels, problem, search, world
-    exp = config.load()
-    m = checkpoint.load_model("checkpoints/cvae")
-    inline = guidance.Guide(m, m.guidance)
-    g = guidance.Guide(m, dataclasses.replace(m.guidance, inference="process"))
-    try:
-        rng = np.random.default_rng(11)
-        for k in range(2):
-            sc = levels.sample(rng, exp, name=f"t{k}")
-            pr = problem.prepare(sc, exp.planner)
-            want = np.asarray(inline._dispatch(sc, pr, 3))
-            q = g.guidance_for(sc, seed=3, problem=pr, overlap=True)
-            assert isinstance(q.dmap, concurrent.futures.Future) and q.t_query is not None
-            np.testing.assert_allclose(guidance.ready_map(q.dmap), want, atol=1e-6)
-            img = g.inference_process().submit(world.condition_image(sc, pr.occupancy),
-                                               (sc.start, sc.goal, np.zeros(2)), 0.1, 3, is_image=True)
-            np.testing.assert_allclose(img.result(), want, atol=1e-6)
-        pid = g.inference_process().pid
-        row = evaluate.neural_run(pr, exp.planner, g, seed=0)
-        assert g.inference_process().pid == pid                  # the same worker answered
-        assert row["success"] and row["valid"] and row["inference_time_s"] > 0
-        want0 = np.asarray(inline._dispatch(sc, pr, 0))            # neural_run's seed
-        ref = search.plan(pr, exp.planner, guidance=guidance.Guidance(dmap=want0, threshold=g.cfg.threshold,
-                                                                      prob=g.cfg.prob,
-                                                                      **guidance.search_knobs(g.cfg)))
-        assert row["expanded"] == ref.expanded_nodes                # the same map, the same search
-        assert checker.check_path(sc, row["result"].path).ok
-        proc = g.inference_process()._proc
-    finally:
-        g.close()
-    assert not proc.is_alive()
-
-
-def test_inference_process_that_cannot_start_says_why():
-    from nhastar_jax import inference_process
-    with pytest.raises(inference_process.InferenceProcessError, match="failed to start: KeyError"):
-        inference_process.InferenceProcess(ModelConfig(height=30, width=50), {}, 1, 1.0)
-
-
-def test_inference_process_error_is_one_line_for_scripts(capsys):
-    from nhastar_jax import cli, inference_process
-
-    def main(argv):
-        raise inference_process.InferenceProcessError("the inference process ended (exit code -9)")
-
-    with pytest.raises(SystemExit) as e:
-        cli.run_main(main, [])
-    assert e.value.code == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("error: guidance: field 'inference' is 'process'")
-    assert "ended (exit code -9)" in err and "'inline'" in err
 
 
 def test_query_key_is_made_once_per_seed_and_is_the_seed_key():

@@ -16,12 +16,24 @@ def level(request):
     return config.load(config.level_config(request.param))
 
 
-def test_level_configs_load_and_name_themselves(level):
-    assert level.level.name in HARD
-    assert level.vehicle.wheelbase_m == 2.8 and level.vehicle.width_m == pytest.approx(1.942)
-    assert level.motion.short_when == "any_blocked"
-    if level.level.name == "extreme":
-        assert level.level.kinds == ("parallel",)
+#: each shipped model and the experiment file that makes it
+SHIPPED = {"cvae": "configs/default.json", "cvae_paper": "configs/train_paper.json",
+           "cvae_complex": "configs/level_complex.json", "cvae_extreme": "configs/level_extreme.json"}
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_each_shipped_model_is_what_its_config_builds(name):
+    """A shipped checkpoint's experiment (its generating config, model and training) is what
+    its configs file builds, the knobs it plans with are the file's guidance section, and its
+    dataset key is the one that file's dataset would have: `train.py --config FILE` makes that
+    model again."""
+    from nhastar_jax import checkpoint
+    meta = checkpoint.read_meta(os.path.join("checkpoints", name))
+    stored = config.from_dict(meta["experiment"], name)
+    exp = config.load(SHIPPED[name])
+    assert schema.diff(schema.to_dict(stored), schema.to_dict(exp)) in ([], ["description"])
+    assert schema.build(config.GuidanceConfig, meta["guidance"], name) == exp.guidance
+    assert meta["dataset"] == dataset.dataset_key(exp)
 
 
 def test_generator_is_a_pure_function_of_its_seed(level):
@@ -118,18 +130,16 @@ def test_a_start_parked_in_another_slot_leaves_it_first():
 
 def test_the_paper_level_is_the_old_lot_and_keeps_its_dataset_key():
     exp = config.load()
-    assert exp.level.name == "paper" and exp.dataset.random_heading_fraction == 0.0
-    # a heading mix (added later) is a change of data
-    assert dataset.dataset_key(exp) != dataset.dataset_key(dataclasses.replace(
-        exp, dataset=dataclasses.replace(exp.dataset, random_heading_fraction=0.5)))
+    assert exp.level.name == "paper"
     planner = schema.to_dict(exp.planner)
+    planner["search"]["use_rs"] = True                    # deleted later; always on
     del planner["motion"]["short_when"]                   # added with the levels
     del planner["search"]["refine_gears"]                 # added for the extreme level
     del planner["search"]["start_refined"]                # added for the extreme level, later
     del planner["search"]["shortcut_m"]                   # never in the key (expert paths are unshortcut)
     del planner["escape"]                                 # added for boxed-in ends (escape.py)
     ds = schema.to_dict(dataclasses.replace(exp.dataset, num_scenarios=0))
-    del ds["random_heading_fraction"]
+    del ds["escape_after_exhausted"]                      # added later; acts through the escape section
     old = schema.digest(dataset.GENERATOR_VERSION, ds,
                         exp.vehicle, exp.lot, planner)
     # escaping after an exhausted search changes what generation resamples: a new key; without

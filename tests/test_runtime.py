@@ -1,4 +1,4 @@
-"""The search's core and the inference's cores (nhastar_jax.runtime), each in a fresh process:
+"""The search's core (nhastar_jax.runtime), each in a fresh process:
 pinning only works before JAX's CPU backend starts, and the pytest process has started it.
 (The scripts' tests plan in pinned subprocesses: plan.py pins.)"""
 import json
@@ -27,39 +27,28 @@ PIN_THEN_PLAN = """
 import json, os
 from nhastar_jax import runtime
 msg = runtime.pin_search()
-from nhastar_jax import guidance
-g = guidance.load_guide()
-worker = g._pool().submit(lambda: sorted(os.sched_getaffinity(0))).result()
-print(json.dumps({"msg": msg, "main": sorted(os.sched_getaffinity(0)), "worker": worker,
-                  "spare": runtime.spare_cores(),
-                  "again": runtime.pin_search()}))
+import jax
+print(json.dumps({"msg": msg, "main": sorted(os.sched_getaffinity(0)), "again": runtime.pin_search(),
+                  "async": bool(jax.config.read("jax_cpu_enable_async_dispatch"))}))
 """
 
 
-def test_the_search_keeps_one_core_and_the_inference_worker_gets_the_others():
+def test_the_search_keeps_one_core_and_importing_the_package_changes_nothing():
     allowed = CORES
     d = _run(PIN_THEN_PLAN)
-    assert d["msg"] == f"search on core {allowed[0]}, inference on {allowed[1:]}"
-    assert d["main"] == [allowed[0]] and d["spare"] == allowed[1:]
-    assert d["worker"] == allowed[1:]           # Guide's inference thread moved off the search's core
-    assert d["again"] == "already pinned: " + d["msg"]
+    assert d["msg"] == f"search on core {allowed[0]}"
+    assert d["main"] == [allowed[0]]
+    assert d["again"] == "already pinned: search on core %d" % allowed[0]
+    assert d["async"]                   # importing nhastar_jax left JAX's dispatch setting alone
 
 
 def test_pinning_is_refused_once_jax_started_and_can_be_turned_off():
     allowed = CORES
     late = _run("import json, os, jax.numpy as jnp; jnp.zeros(1).block_until_ready()\n"
                 "from nhastar_jax import runtime\n"
-                "print(json.dumps({'msg': runtime.pin_search(), 'cores': sorted(os.sched_getaffinity(0)),"
-                " 'spare': runtime.spare_cores()}))")
-    assert late == {"msg": "not pinned (JAX's CPU backend had already started)", "cores": allowed, "spare": None}
+                "print(json.dumps({'msg': runtime.pin_search(), 'cores': sorted(os.sched_getaffinity(0))}))")
+    assert late == {"msg": "not pinned (JAX's CPU backend had already started)", "cores": allowed}
     off = _run("import json, os\nfrom nhastar_jax import runtime\n"
                "print(json.dumps({'msg': runtime.pin_search(), 'cores': sorted(os.sched_getaffinity(0))}))",
                NHASTAR_PIN="0")
     assert off == {"msg": "not pinned (NHASTAR_PIN=0)", "cores": allowed}
-
-
-def test_a_pool_worker_plans_on_the_core_of_its_index():
-    allowed = CORES
-    d = _run("import json, os\nfrom nhastar_jax import runtime\nruntime.pin_worker(%d)\n"
-             "print(json.dumps(sorted(os.sched_getaffinity(0))))" % (len(allowed) + 1))
-    assert d == [allowed[(len(allowed) + 1) % len(allowed)]]

@@ -18,7 +18,7 @@ from nhastar_jax import files, world
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = ["plan.py", "train.py", "make_dataset.py", "evaluate.py", "benchmark.py", "bench_expand.py",
            "render_scenario.py", "tune_guidance.py", "render_levels.py", "bench_inference.py",
-           "bench_scaling.py", "compare_inference.py", "ab_guidance.py"]
+           "bench_scaling.py", "ab_guidance.py", "regress.py"]
 KEYS = ["scenario", "planner", "seed", "success", "reason", "time_s", "inference_time_s", "expanded_nodes",
         "open_list_nodes", "path_length_m", "gear_switches", "map", "obstacles", "vehicle", "start", "goal", "path"]
 
@@ -175,16 +175,21 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
         ("train.py", ["--data", tmp_path / "none.npz"], "no dataset there"),
         ("evaluate.py", ["--json", tmp_path / "adir"], "path is a directory"),
         ("benchmark.py", ["--random", 0, "--pythonrobotics", tmp_path / "adir"], "not a PythonRobotics checkout"),
-        ("ab_guidance.py", ["--set", "nope=1"], "--set: unknown keys ['nope']"),
-        ("ab_guidance.py", ["--set", "ridge_boost=x"], "field 'ridge_boost' must be a finite number, got 'x'"),
-        ("ab_guidance.py", ["--set", "prob=3"], "field 'prob' must lie in [0, 1]"),
-        ("ab_guidance.py", ["--set", "escape_first"], "expected KEY=VALUE"),
-        ("ab_guidance.py", ["--set", "escape_first=true", "--json", tmp_path / "adir"], "path is a directory"),
-        ("ab_guidance.py", ["--checkpoint-b", tmp_path / "nockpt"], "nockpt: no checkpoint there"),
-        ("ab_guidance.py", ["--planner-set", "start_refined=true"], "expected SECTION.FIELD=VALUE"),
-        ("ab_guidance.py", ["--planner-set", "guidance.prob=1"], "unknown section 'guidance'"),
-        ("ab_guidance.py", ["--planner-set", "search.nope=1"], "--planner-set: search: unknown keys ['nope']"),
-        ("ab_guidance.py", ["--planner-set", "search.max_expansions=0.5"], "field 'max_expansions' must be a whole number"),
+        ("ab_guidance.py", ["--variant", "b: nope=1"], "--variant b: unknown keys ['nope']"),
+        ("ab_guidance.py", ["--variant", "b: ridge_boost=x"], "field 'ridge_boost' must be a finite number, got 'x'"),
+        ("ab_guidance.py", ["--variant", "b: prob=3"], "field 'prob' must lie in [0, 1]"),
+        ("ab_guidance.py", ["--variant", "b: escape_first"], "is not key=value"),
+        ("ab_guidance.py", ["--variant", "escape_first=true"], "expected 'NAME: key=value ...'"),
+        ("ab_guidance.py", ["--variant", "b: escape_first=true", "--json", tmp_path / "adir"], "path is a directory"),
+        ("ab_guidance.py", ["--variant", f"b: checkpoint={tmp_path / 'nockpt'}"], "nockpt: no checkpoint there"),
+        ("ab_guidance.py", ["--variant", "b: guidance.prob=1"], "unknown planner section 'guidance'"),
+        ("ab_guidance.py", ["--variant", "b: search.nope=1"], "--variant b: search: unknown keys ['nope']"),
+        ("ab_guidance.py", ["--variant", "b: search.max_expansions=0.5"], "field 'max_expansions' must be a whole number"),
+        ("tune_guidance.py", ["--sweep", "mirror=on,off"], "unknown guidance field 'mirror'"),
+        ("tune_guidance.py", ["--sweep", "threshold=0.2,2"], "field 'threshold' must lie in [0, 1]"),
+        ("tune_guidance.py", ["--sweep", "threshold"], "expected KEY=v1,v2"),
+        ("tune_guidance.py", ["--sweep", "keep_best=maybe"], "'maybe' is not a value of it"),
+        ("evaluate.py", ["--figdir", tmp_path / "bad.npz"], "--figdir"),
     ]
     for name, args, needle in cases:
         code, _, err = script(name, *args, capsys=capsys)

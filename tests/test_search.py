@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from nhastar_jax import analytic, checker, motion, problem, reeds_shepp, search, tpcap, world
+from nhastar_jax.search import step
 from nhastar_jax import config as config_lib
 
 
@@ -338,7 +339,7 @@ def test_refined_cells_split_by_gear_find_the_reverse_into_a_parallel_slot():
     for cfg, gears in ((shared, 1), (exp.planner, 2)):
         pr = dataclasses.replace(fine, cells=dataclasses.replace(fine.cells, gears=gears), warmed=set())
         search.warmup(pr, cfg, None, True)
-        r = search._search(pr, cfg, None, 0, None, 20000, 60.0, tight=True)
+        r = search.run(pr, cfg, None, 0, None, 20000, 60.0, tight=True)
         if gears == 1:
             assert not r.success and r.reason == "open list exhausted"
         else:
@@ -374,23 +375,24 @@ def test_fused_step_carries_the_shot_and_the_same_expansion(fixed_problems, conf
     verdict."""
     pr = fixed_problems[2]
     hmap = search.holonomic_map(pr, config)
-    k = search._consts(pr, config, hmap, None, tight)
-    plain = search._step_for(pr, config, False, tight)
-    fused = search._step_for(pr, config, False, tight, fused=True)
-    shoot = analytic.make_shot(pr.vehicle.min_turn_radius_m, *search._shot_spec(pr, config), tight)
+    k = search.consts(pr, config, hmap, tight=tight)
+    plain = search.step_for(pr, config, False, tight)
+    fused = search.step_for(pr, config, False, tight, fused=True)
+    shoot = analytic.make_shot(pr.vehicle.min_turn_radius_m, *step.shot_spec(pr, config), tight)
     sk = analytic.ShotConsts(pr.prims, pr.grid, k.goal, k.costs, k.footprint)
     path = search.plan(pr, config).path
     rows = [(path[0, :3], 0.0, 0.0)] + [(path[i, :3], path[i, 3], 0.2) for i in range(5, len(path), 25)]
     n_act = int(pr.prims.steer.shape[0])
     found = 0
     for pose, d, steer in rows:
-        node = search._pack_node(search.NodeInput(np.asarray(pose, np.float32), d, steer, np.zeros(n_act, np.float32)))
+        node = search.pack_nodes(np.empty(5 + n_act, np.float32), pose, d, steer, np.zeros(n_act, np.float32))
         want = np.asarray(plain(k, node))
         verdict = np.asarray(shoot(sk, node[:3], node[3], node[4]))
         out = np.asarray(fused(k, node))
-        chex.assert_shape(out, (n_act + search._SHOT_ROWS, want.shape[1]))
-        np.testing.assert_array_equal(out[:n_act], want)
-        np.testing.assert_array_equal(out[n_act:].ravel()[:analytic.PACKED_SHOT], verdict)
+        n_rows = len(step.FIELDS)
+        chex.assert_shape(out, (n_rows + step.shot_rows(n_act), n_act))
+        np.testing.assert_array_equal(out[:n_rows], want)
+        np.testing.assert_array_equal(out[n_rows:].ravel()[:analytic.PACKED_SHOT], verdict)
         found += bool(verdict[0] > 0.5)
     assert 0 < found < len(rows)            # both verdicts were compared
 
@@ -407,9 +409,36 @@ def test_start_refined_searches_the_refined_cells_first(fixed_problems, config):
     assert r.success and r.reason == f"with {fine.cells.xy_cell_m:g} m cells and the exact footprint test: reached goal"
     assert checker.check_path(pr.scenario, r.path).ok
     s = cfg.search
-    alone = search._search(fine, cfg, None, 0, None, s.max_expansions, s.time_limit_s, True)
+    alone = search.run(fine, cfg, None, 0, None, s.max_expansions, s.time_limit_s, True)
     assert alone.success and (r.expanded_nodes, r.open_list_nodes) == (alone.expanded_nodes, alone.open_list_nodes)
     staged = search.plan(pr, config)
     assert staged.reason == "reached goal" and staged.expanded_nodes != r.expanded_nodes
     with pytest.raises(config_lib.ConfigError, match="start_refined"):
         config_lib.from_dict({"search": {"start_refined": True, "refine_cells": False}})
+
+
+def test_the_stages_of_each_shipped_level():
+    """The fallback policy of every shipped level as the list of stages a plan runs (each after
+    the one before has failed with budget left: `on` "exhausted" when its search ran dry)."""
+    from nhastar_jax import guidance
+    from nhastar_jax.search.planner import Stage
+    S, E = Stage, lambda **kw: Stage("escape", **kw)                           # noqa: E731
+    want = {
+        "paper": ([S("search"), S("search", True, on="exhausted"), E(on="exhausted")],
+                  [S("search", False, True), S("search", False, on="exhausted", fallback=True),
+                   S("search", True, on="exhausted"), E(guided=True, on="exhausted")]),
+        "complex": ([S("search"), S("search", True, on="exhausted"), E(on="exhausted")],
+                    [S("search", False, True), S("search", True, True, True, on="exhausted"),
+                     S("search", True, on="exhausted", fallback=True), E(guided=True, on="exhausted")]),
+        "extreme": ([S("search", True), E(on="exhausted")],
+                    [S("search", True, True), E(guided=True, on="exhausted"),
+                     S("search", True, on="failed", fallback=True)]),
+    }
+    for level, (conventional, guided) in want.items():
+        exp = config_lib.load(config_lib.level_config(level))
+        knobs = guidance.load_guide(guidance.checkpoint_for(level), level=exp.level).cfg
+        g = search.Guidance(dmap=None, **guidance.search_knobs(knobs))
+        assert search.stages(exp.planner, None) == conventional, level
+        assert search.stages(exp.planner, g) == guided, level
+        # without the fallback: the guided stages only
+        assert all(st.guided for st in search.stages(exp.planner, g, fallback=False))

@@ -175,7 +175,7 @@ def test_jitted_shot_matches_the_numpy_word_code(fixed_problems, config):
     rng = np.random.default_rng(4)
     agree = found = total = 0
     for n, pr in fixed_problems.items():
-        shoot = search._shot_for(pr, config)
+        shoot = search.step.shot_for(pr, config)
         path = search.plan(pr, config).path
         for row in path[::4]:
             pose = tuple(row[:3] + rng.normal(0, [0.05, 0.05, 0.02]) * rng.integers(0, 2))

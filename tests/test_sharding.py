@@ -81,7 +81,7 @@ def test_two_device_steps_match_one_device_and_restore_on_one(tmp_path):
 def test_batch_that_does_not_split_is_refused(tmp_path):
     exp = Experiment(model=ModelConfig(height=30, width=50), train=TrainConfig(batch_size=3, target="union"))
     data = {"condition": np.zeros((6, 30, 50), np.uint8), "target": np.zeros((6, 30, 50), np.uint8),
-            "split": np.zeros(6, np.int8), "metadata": {"config_key": "k"}}
+            "split": np.array([0, 0, 0, 0, 0, 1], np.int8), "metadata": {"config_key": "k"}}
     fake = [jax.devices()[0]] * 2                       # a 2-device mesh shape is all that is checked
     try:
         training.train_and_evaluate(exp, data, str(tmp_path / "w"), progress=False, log=lambda *_: None,
