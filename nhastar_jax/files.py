@@ -108,7 +108,32 @@ def plain_json(o):
 
 
 def write_json(path: str, obj, what: str = "JSON output") -> None:
-    write_text(path, json.dumps(plain_json(obj), indent=1, allow_nan=False) + "\n", what)
+    """Plain JSON (`plain_json`), atomically; a path ending in .gz is written gzip-compressed."""
+    text = json.dumps(plain_json(obj), indent=1, allow_nan=False) + "\n"
+    if not path.endswith(".gz"):
+        write_text(path, text, what)
+        return
+    import gzip
+    with atomic_path(path, what) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(gzip.compress(text.encode(), compresslevel=9, mtime=0))
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def read_json(path: str, what: str = "results file"):
+    """A JSON file written by `write_json` (.json or .json.gz); errors name the file."""
+    from nhastar_jax import schema
+    if not str(path).endswith(".gz"):
+        return schema.read_json(path, schema.ConfigError, what)
+    import gzip
+    try:
+        with gzip.open(path, "rt", encoding="utf-8") as f:
+            return json.load(f)
+    except OSError as e:
+        raise schema.ConfigError(f"{path}: cannot read {what} ({getattr(e, 'strerror', None) or e})") from e
+    except (json.JSONDecodeError, UnicodeDecodeError, EOFError) as e:
+        raise schema.ConfigError(f"{path}: not a gzip-compressed JSON {what} ({type(e).__name__})") from e
 
 
 def save_figure(fig, path: str, dpi: int = 110) -> str:

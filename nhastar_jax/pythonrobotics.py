@@ -77,7 +77,7 @@ def obstacle_points(scenario, spacing_m: float = 0.1) -> tuple[list, list]:
 def with_directions(xyt: np.ndarray) -> np.ndarray:
     """(N, 4): poses (N, 3) with the direction of travel (+1 forward, -1 reverse) of the step
     that arrives at each pose, along the step's mean heading (the checker's convention; the
-    first pose takes the second's). PythonRobotics' `Path.direction_list` has one entry per
+    first pose takes the 2026-12-14 one). PythonRobotics' `Path.direction_list` has one entry per
     expansion, not per pose, so it cannot serve."""
     d = np.diff(xyt[:, :2], axis=0)
     dth = np.remainder(np.diff(xyt[:, 2]) + np.pi, 2 * np.pi) - np.pi

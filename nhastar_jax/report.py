@@ -6,7 +6,9 @@ import re
 
 from nhastar_jax import files
 
-RESULTS_BLOCK = re.compile(r"(<!-- results:start -->\n).*?(<!-- results:end -->)", re.S)
+def results_marker(level: str) -> re.Pattern:
+    """The README's generated block of one level's results."""
+    return re.compile(rf"(<!-- results:{re.escape(level)}:start -->\n).*?(<!-- results:{re.escape(level)}:end -->)", re.S)
 
 
 def table(rows: list[dict], cols: list[str]) -> str:
@@ -96,14 +98,55 @@ def weighted_lines(s: dict) -> str:
     return text
 
 
-def replace_results_block(readme_path: str, text: str) -> bool:
-    """Replace the README's generated Results block (atomically); False if it has none."""
+def replace_results_block(readme_path: str, text: str, level: str = "paper") -> bool:
+    """Replace the README's generated Results block of `level` (atomically); False if it has none."""
     with open(readme_path) as f:
         src = f.read()
-    new, n = RESULTS_BLOCK.subn(lambda m: m.group(1) + text + m.group(2), src)
+    new, n = results_marker(level).subn(lambda m: m.group(1) + text + m.group(2), src)
     if n:
         files.write_text(readme_path, new, "README")
     return bool(n)
+
+
+def level_results(level: str, models: dict, t1s: dict | None = None) -> str:
+    """One level's generated Results block: per model, the planners on the held-out lots led by
+    the guided planner against its cost-matched conventional planner, then Table I (paper lot)."""
+    md = []
+    for name, m in models.items():
+        s = m.get("summary")
+        if not s:
+            continue
+        g = m["guidance"]
+        cm = s.get("cost_matched", {})
+        base = cm.get("neural", {}).get("baseline")
+        rows = []
+        for k in ["hybrid", base, "neural", "oracle", "constant"]:
+            if k is None or k not in s["planners"] or (k == base and k == "hybrid" and rows):
+                continue
+            st, pr = s["planners"][k], s["paired_vs_hybrid"].get(k, {})
+            vs = cm.get(k, {}).get("vs_baseline", {})
+            rows.append({"planner": {"hybrid": "conventional, weight 1.5", base: f"conventional, weight {k[8:]} (cost-matched)",
+                                     "neural": f"guided (`{name}`)", "oracle": "oracle map (no inference)",
+                                     "constant": "all-zero map"}[k],
+                         "success": _f(st["success_rate"], ".1f", 100, "%"),
+                         "median ms": _f(st["median_time_s"], ".1f", 1e3), "p90 ms": _f(st["p90_time_s"], ".1f", 1e3),
+                         "open list": _f(st["median_open_list"], ".0f"),
+                         "mean cost ratio": _f(pr.get("mean_cost_ratio", 1.0 if k == "hybrid" else math.nan), ".3f"),
+                         "time vs weight 1.5": _f(pr.get("median_time_ratio", 1.0 if k == "hybrid" else math.nan), ".3f"),
+                         "time vs its cost-matched": _f(vs.get("median_time_ratio", math.nan), ".3f", suffix="")
+                         if vs else "",
+                         "fallback": _f(st["fallback_rate"], ".1f", 100, "%")})
+        tau = f"τ per map (area {g.area:g})" if g.area else f"τ {g.threshold:g}"
+        md += [f"**`{level}`, model `{name}`**: {s['n']} held-out lots; {tau}, p {g.prob:g}, K {g.num_samples}, "
+               f"z temperature {g.temperature:g}, boosts {g.heuristic_boost:g} / {g.ridge_boost:g}"
+               + (", keep_best" if g.keep_best else "") + (", resumed fallback" if g.resume_fallback else "")
+               + (", escape before the fallback" if g.escape_first else "") + ".", "",
+               table(rows, list(rows[0])), ""]
+    if t1s:
+        runs = next(iter(next(iter(t1s.values())).values()))["runs"]
+        md += [f"**Table I** (the four fixed scenarios, mean of {runs} runs; neural time includes inference; "
+               f"reductions are 1 - neural / Hybrid A*):", "", table1(t1s), ""]
+    return "\n".join(md)
 
 
 def level_block(st: dict) -> str:

@@ -11,7 +11,7 @@ For each checkpoint (default: the two shipped models) and each K it prints the m
     at hand: the polygons are tested per pixel);
   * the parts: `arrows_device_ms` (the query's arrows, on the device), `condition_ms` (the
     same arrows drawn in NumPy, `world.condition_image`, as queries did before 2026-12-16's
-    twelfth session, and as `query_raster_ms` still does), `raster_ms` (the obstacle raster alone) and
+    2026-12-16, and as `query_raster_ms` still does), `raster_ms` (the obstacle raster alone) and
     `network_ms` (encoder + K decodes + transfer: the fast pass of `nhastar_jax.inference`)
     and `flax_network_ms` (the same function through the Flax modules, `guidance.make_sampler`,
     in the same run).

@@ -2,7 +2,7 @@
 
 The suite compiles the same planner and model functions many times (a fresh `jax.jit` per
 planner configuration, per training run, per script run in a subprocess). A compilation cache
-private to this session (a new empty directory, inherited by the subprocesses) lets XLA reuse
+private to that day (a new empty directory, inherited by the subprocesses) lets XLA reuse
 them; it changes no result, only the time.
 """
 import os

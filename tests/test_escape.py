@@ -160,7 +160,7 @@ def test_escape_first_leaves_an_end_without_room_before_the_unguided_search():
     assert cfg.search.start_refined
     assert r.success and r.reason.startswith(
         "guided with 0.5 m cells and the exact footprint test: open list exhausted; escaping: "
-        "guided search failed"), r.reason
+        "guided with 0.5 m cells and the exact footprint test: open list exhausted; then unguided"), r.reason
     assert "goal without room: left by" in r.reason and r.escape_expansions > 0
     assert r.fallback and r.time_s <= cfg.search.time_limit_s
     rep = checker.check_path(pr.scenario, r.path)
@@ -171,5 +171,5 @@ def test_escape_first_leaves_an_end_without_room_before_the_unguided_search():
     r2 = search.plan(pr, tiny, guidance=block)
     assert not r2.success and r2.fallback and r2.escape_expansions == 3
     assert r2.reason.count("; escaping: ") == 1 and "escape budget reached (3 expansions)" in r2.reason
-    assert r2.reason.endswith("unguided: open list exhausted"), r2.reason
+    assert r2.reason.endswith("then unguided with 0.5 m cells and the exact footprint test: open list exhausted"), r2.reason
     assert r2.expanded_nodes <= cfg.search.max_expansions and r2.time_s <= cfg.search.time_limit_s

@@ -106,8 +106,8 @@ def test_a_start_parked_in_another_slot_leaves_it_first():
             abs(np.sin(sc.start[2] - np.pi / 2))
         assert along <= np.sin(noise), sc.start                                   # along the slot's axis
         assert world.footprint_clear(sc, sc.start, exp.motion.margin_m) and check(sc, sc.start)
-    # The shipped extreme model's data is the level's config as it stands (the twenty-third
-    # session's: refined-first expert paths, three per lot); the fields added for the level
+    # The shipped extreme model's data is the level's config as it stands (made 2026-12-20:
+    # refined-first expert paths, three per lot); the fields added for the level
     # each enter the key
     off = config.load(config.level_config("extreme"))
     assert off.level.start_slot_prob == 0.0 and off.search.refine_gears and off.search.start_refined

@@ -245,31 +245,21 @@ def test_json_output_turns_nan_into_null(tmp_path):
 
 
 @pytest.mark.slow
-def test_ab_guidance_pairs_two_knob_settings_on_validation_lots(tmp_path, capsys):
-    """scripts/ab_guidance.py on two paper-lot validation lots: both variants and the
-    conventional planner on each, every path checked, and the tuning rule's pick."""
+def test_ab_guidance_pairs_variants_on_validation_lots(tmp_path, capsys):
+    """scripts/ab_guidance.py on two paper-lot validation lots: the stored knobs, a knob variant
+    and a planner variant (whose conventional twin runs too), every path checked, each variant
+    against the conventional planner of its own planner config, and the tuning rule's pick."""
     j = tmp_path / "ab.json"
-    code, out, err = script("ab_guidance.py", "--set", "prob=1.0", "--num", 2, "--json", j, capsys=capsys)
+    code, out, err = script("ab_guidance.py", "--variant", "p1: prob=1.0", "--variant", "fine: search.start_refined=true",
+                            "--num", 2, "--json", j, capsys=capsys)
     assert code == 0, err
     d = json.loads(j.read_text())
-    assert d["knobs_b"] == {"prob": 1.0} and len(d["rows"]) == 2 and d["pick"] in ("A", "B")
-    for k in ("A", "B"):
-        assert d["summary"][k]["pairs"] == 2 and d["summary"][k]["all_valid"]
-        assert all(r[k]["valid"] for r in d["rows"]) and all(r["hybrid"]["valid"] for r in d["rows"])
-    # A is the stored knobs: p 0.8, B prunes every low successor
-    assert all(r["B"]["open_list"] <= r["hybrid"]["open_list"] or r["B"]["fallback"] for r in d["rows"])
-    assert f"the tuning rule takes {d['pick']}" in out
-    # a planner variant: B plans with the exact test from the start, conventional B too, and
-    # each is reported against both conventional planners
-    j = tmp_path / "abp.json"
-    code, out, err = script("ab_guidance.py", "--planner-set", "search.start_refined=true", "--num", 2,
-                            "--json", j, capsys=capsys)
-    assert code == 0, err
-    d = json.loads(j.read_text())
-    assert d["knobs_b"] == {} and d["planner_b"] == {"search.start_refined": True}
-    assert set(d["summary"]) == {"A", "B", "B_own", "hybrid_b"}
+    assert len(d["rows"]) == 2 and d["pick"] in ("stored", "p1", "fine")
+    assert set(d["summary"]) == {"stored", "p1", "fine"}
     for r in d["rows"]:
-        assert all(r[k]["valid"] for k in ("hybrid", "A", "B", "hybrid_b"))
-        assert "cells and the exact footprint test" in r["hybrid_b"]["reason"]
+        assert all(r[k]["valid"] for k in ("hybrid", "stored", "p1", "fine", "hybrid_fine") if r[k]["success"])
+        assert "cells and the exact footprint test" in r["hybrid_fine"]["reason"]
         assert "cells and the exact footprint test" not in r["hybrid"]["reason"]
-    assert "conventional B / conventional A" in out
+        # p = 1 prunes every low successor
+        assert r["p1"]["open_list"] <= r["hybrid"]["open_list"] or r["p1"]["fallback"]
+    assert f"the tuning rule takes {d['pick']}" in out

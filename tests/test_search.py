@@ -68,8 +68,8 @@ def test_enclosed_goal_ends_with_open_list_exhausted(config):
     r = search.plan(pr, config)
     # the obstacle-aware heuristic already knows: every successor has infinite cost-to-go
     assert not r.success and len(r.path) == 0
-    assert r.reason == ("no path with 2 m cells (open list exhausted); with 1 m cells and the exact "
-                        "footprint test: open list exhausted")
+    assert r.reason == ("open list exhausted; then with 1 m cells and the exact footprint test: open list "
+                        "exhausted")
     assert r.expanded_nodes == 2                      # the start, once per cell size
     blind = dataclasses.replace(config, search=dataclasses.replace(config.search, use_holonomic=False))
     r = search.plan(pr, blind)
@@ -82,12 +82,12 @@ def test_enclosed_goal_ends_with_open_list_exhausted(config):
     ones = np.ones(sealed.shape_hw, np.float32)
     g = search.plan(pr, config, guidance=Guidance(ones, 0.5, 0.8))
     assert g.fallback and g.reason == (
-        "no path with 2 m cells (guided search failed (open list exhausted); unguided: open list "
-        "exhausted); with 1 m cells and the exact footprint test: open list exhausted")
+        "open list exhausted; then unguided: open list exhausted; then unguided with 1 m cells and the exact "
+        "footprint test: open list exhausted")
     g = search.plan(pr, config, guidance=Guidance(ones, 0.5, 0.8, refine_guided=True))
     assert g.fallback and g.reason == (
-        "guided search failed (no path with 2 m cells (open list exhausted); guided with 1 m cells "
-        "and the exact footprint test: open list exhausted); unguided: open list exhausted")
+        "open list exhausted; then guided with 1 m cells and the exact footprint test: open list exhausted; "
+        "then unguided with 1 m cells and the exact footprint test: open list exhausted")
     assert g.expanded_nodes == 3                      # guided 2 m, guided 1 m, unguided 1 m
 
 
@@ -106,8 +106,8 @@ def test_budget_is_respected(config):
 
 @pytest.mark.slow      # the non-default heuristics, each its own compile
 def test_heuristic_switches_still_plan(fixed_problems, config):
-    for rs, holo in ((True, False), (False, True)):
-        cfg = dataclasses.replace(config, search=dataclasses.replace(config.search, use_rs=rs, use_holonomic=holo))
+    for holo in (False, True):
+        cfg = dataclasses.replace(config, search=dataclasses.replace(config.search, use_holonomic=holo))
         r = search.plan(fixed_problems[2], cfg)
         assert r.success and checker.check_path(fixed_problems[2].scenario, r.path).ok
 

@@ -116,13 +116,13 @@ def _plan(problem, config, guidance, seed, fallback, action_order) -> PlanResult
             continue
         pr = fine if st.fine else problem
         result = _run_search(result, pr, config, guidance if st.guided else None, seed, order,
-                             tight or st.fine, st.resume, st.fine)
+                             tight or st.fine, st.resume, st.fine, guidance is not None)
         result.fallback = result.fallback or st.fallback
     return result
 
 
 def _run_search(first: PlanResult | None, problem: Problem, config: PlannerConfig, guidance, seed, order,
-                tight: bool, resume: bool, fine: bool) -> PlanResult:
+                tight: bool, resume: bool, fine: bool, guided_plan: bool = False) -> PlanResult:
     """A search stage with what is left of the budget, reported together with the stages before."""
     s = config.search
     spent_n, spent_t = (0, 0.0) if first is None else (first.expanded_nodes, first.time_s)
@@ -134,7 +134,8 @@ def _run_search(first: PlanResult | None, problem: Problem, config: PlannerConfi
     if first is None:
         r.reason = f"{'guided ' if guidance is not None else ''}{cells}: {r.reason}" if fine else r.reason
     else:
-        what = ("guided" if guidance is not None else "unguided") + (" " + cells if fine else "")
+        what = " ".join(w for w in ("guided" if guidance is not None else "unguided" if guided_plan else "",
+                                    cells if fine else "") if w)
         r.reason = f"{first.reason}; then {what}: {r.reason}"
     return merged(first, r)
 
