@@ -110,7 +110,8 @@ def scenario_from_args(a) -> tuple[world.Scenario, Experiment, str]:
 
 
 def result_json(label: str, planner: str, seed: int, sc: world.Scenario, r) -> dict:
-    """The documented plan JSON (exactly these keys: other tools check the path from it)."""
+    """The documented plan JSON: other tools check the path from it, so it holds every obstacle
+    (polygons, and the polylines and points where the scenario has them)."""
     v = sc.vehicle_or_default
     m = {"width_m": sc.width_m, "height_m": sc.height_m, "resolution_m": sc.resolution_m}
     if tuple(sc.origin) != (0.0, 0.0):
@@ -121,6 +122,8 @@ def result_json(label: str, planner: str, seed: int, sc: world.Scenario, r) -> d
         "expanded_nodes": r.expanded_nodes, "open_list_nodes": r.open_list_nodes,
         "path_length_m": r.path_length_m, "gear_switches": r.gear_switches, "map": m,
         "obstacles": [np.asarray(p).tolist() for p in sc.obstacles],
+        # every obstacle the path was planned around (the scenario file's polylines and points too)
+        **{k: v for k, v in world.scenario_to_dict(sc).items() if k in ("polylines", "points")},
         "vehicle": schema.to_dict(v),
         "start": [float(x) for x in sc.start], "goal": [float(x) for x in sc.goal],
         "path": [[float(x), float(y), float(t), int(d)] for x, y, t, d in r.path],

@@ -30,15 +30,41 @@ def read_json(path: str | os.PathLike, error=ConfigError, what: str = "file"):
     except UnicodeDecodeError as e:
         raise error(f"{path}: not a text {what} (byte {e.start} is not UTF-8)") from e
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as e:
         raise error(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from e
+    except RecursionError:
+        raise error(f"{path}: not valid JSON here (nested too deeply)") from None
+    except _DuplicateKey as e:
+        raise error(f"{path}: key '{e.args[0]}' appears twice in one object") from None
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs):
+    """json's object hook: an object whose key appears twice is refused (the last would win)."""
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
+def _finite(v) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:          # an integer beyond float64's range
+        return False
 
 
 def _check_value(ref, v, where: str, key: str, error):
     """`v` converted to the type of the default `ref`, or `error` naming the field."""
     def bad(kind):
-        return error(f"{where}: field '{key}' must be {kind}, got {v!r}")
+        text = repr(v)
+        return error(f"{where}: field '{key}' must be {kind}, got {text if len(text) <= 60 else text[:57] + '...'}")
     if isinstance(ref, bool):
         if not isinstance(v, bool):
             raise bad("true or false")
@@ -48,7 +74,7 @@ def _check_value(ref, v, where: str, key: str, error):
             raise bad("a whole number")
         return v
     if isinstance(ref, float):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
             raise bad("a finite number")
         return float(v)
     if isinstance(ref, str):
@@ -64,7 +90,7 @@ def _check_value(ref, v, where: str, key: str, error):
             return tuple(v)
         if kind is float:
             if not isinstance(v, list) or not v or any(
-                    isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in v):
+                    isinstance(x, bool) or not isinstance(x, (int, float)) or not _finite(x) for x in v):
                 raise bad("a non-empty list of finite numbers")
             return tuple(float(x) for x in v)
         if not isinstance(v, list) or not v or any(isinstance(x, bool) or not isinstance(x, int)

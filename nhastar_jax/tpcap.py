@@ -44,7 +44,14 @@ def load_tpcap(path: str | os.PathLike, margin_m: float = 3.0, resolution_m: flo
         raise ScenarioError(f"{path}: value {int(np.argmin(np.isfinite(vals))) + 1} is not a finite number")
     if len(vals) < 7:
         raise ScenarioError(f"{path}: too short for a TPCAP case ({len(vals)} numbers)")
+    whole = lambda v: float(v).is_integer()                                    # noqa: E731
+    if not whole(vals[6]):
+        raise ScenarioError(f"{path}: value 7 (the obstacle count) must be a whole number, got {vals[6]:g}")
     start, goal, n_obs = vals[0:3], vals[3:6], int(vals[6])
+    if n_obs > 0 and not all(whole(v) for v in vals[7:7 + n_obs]):
+        bad = next(i for i, v in enumerate(vals[7:7 + n_obs]) if not whole(v))
+        raise ScenarioError(f"{path}: value {8 + bad} (the vertex count of obstacle {bad + 1}) must be a whole "
+                            f"number, got {vals[7 + bad]:g}")
     counts = vals[7:7 + n_obs].astype(int)
     coords = vals[7 + n_obs:]
     if n_obs < 0 or len(counts) != n_obs or np.any(counts < 3) or len(coords) != 2 * counts.sum():
@@ -61,6 +68,11 @@ def load_tpcap(path: str | os.PathLike, margin_m: float = 3.0, resolution_m: flo
     lo = np.maximum(allpts.min(0) - margin_m, -max_extent_m)
     hi = np.minimum(allpts.max(0) + margin_m, max_extent_m)
     size = np.ceil((hi - lo) / resolution_m) * resolution_m
+    for what, p in (("start", s), ("goal", g)):
+        if np.any(p[:2] - lo < margin_m) or np.any(lo + size - p[:2] < margin_m):
+            raise ScenarioError(f"{path}: the start and goal are {float(np.hypot(*(s[:2] - g[:2]))):.1f} m apart; "
+                                f"the map is clipped to {2 * max_extent_m:g} m around their midpoint, which leaves "
+                                f"the {what} off it")
     name = os.path.splitext(os.path.basename(str(path)))[0]
     return Scenario(width_m=float(size[0]), height_m=float(size[1]), resolution_m=resolution_m,
                     obstacles=tuple(polys), start=s, goal=g, vehicle=TPCAP_VEHICLE,

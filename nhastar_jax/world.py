@@ -265,15 +265,44 @@ def scenario_to_dict(s: Scenario) -> dict:
     return out
 
 
+#: the largest coordinate a scenario may hold [m] (map frames such as UTM are ~1e7 m)
+MAX_COORDINATE_M = 1e9
+
+
+def _finite(v) -> bool:
+    """A JSON number (not a boolean) that is finite as a float64 and within MAX_COORDINATE_M."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        f = float(v)
+    except OverflowError:
+        return False
+    return math.isfinite(f) and abs(f) <= MAX_COORDINATE_M
+
+
 def _field(d: dict, key: str, where: str, kind=None):
     if not isinstance(d, dict) or key not in d:
         raise ScenarioError(f"{where}: missing field '{key}'")
     v = d[key]
     if kind is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ScenarioError(f"{where}: field '{key}' must be a finite number, got {v!r}")
+        if not _finite(v):
+            raise ScenarioError(f"{where}: field '{key}' must be a finite number of at most "
+                                f"{MAX_COORDINATE_M:g} in size, got {_short(v)}")
         return float(v)
     return v
+
+
+def _short(v) -> str:
+    """A value for an error line, cut to 60 characters."""
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _known(d, keys: set, where: str) -> None:
+    if isinstance(d, dict):
+        unknown = sorted(set(d) - keys)
+        if unknown:
+            raise ScenarioError(f"{where}: unknown fields {unknown}; known: {sorted(keys)}")
 
 
 def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
@@ -281,6 +310,9 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
     if not isinstance(d, dict):
         raise ScenarioError(f"{where}: top level must be an object")
     m = _field(d, "map", where)
+    if not isinstance(m, dict):
+        raise ScenarioError(f"{where}: field 'map' must be an object")
+    _known(m, {"width_m", "height_m", "resolution_m", "origin"}, f"{where}: map")
     w = _field(m, "width_m", f"{where}: map", float)
     h = _field(m, "height_m", f"{where}: map", float)
     res = _field({"resolution_m": 0.1, **m}, "resolution_m", f"{where}: map", float)
@@ -295,20 +327,16 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
         raise ScenarioError(f"{where}: map: {round(w / res)} x {round(h / res)} pixels exceed the "
                             f"limit of {MAX_CELLS:,}; use a coarser resolution_m or a smaller map")
     origin = m.get("origin", [0.0, 0.0])
-    if (not isinstance(origin, list) or len(origin) != 2
-            or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in origin)):
-        raise ScenarioError(f"{where}: map: field 'origin' must be [x, y]")
+    if not isinstance(origin, list) or len(origin) != 2 or not all(_finite(v) for v in origin):
+        raise ScenarioError(f"{where}: map: field 'origin' must be [x, y], finite numbers of at most "
+                            f"{MAX_COORDINATE_M:g} in size")
     obstacles = _field(d, "obstacles", where)
     if not isinstance(obstacles, list):
         raise ScenarioError(f"{where}: field 'obstacles' must be a list of polygons")
     polys = []
     for i, p in enumerate(obstacles):
-        try:
-            arr = np.asarray(p, dtype=np.float64)
-        except (TypeError, ValueError):
-            arr = None
-        if arr is None or arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 3 \
-                or not np.all(np.isfinite(arr)):
+        arr = _points(p)
+        if arr is None or arr.shape[0] < 3:
             raise ScenarioError(f"{where}: obstacles[{i}] must be a list of >= 3 finite [x, y] points")
         polys.append(arr)
 
@@ -328,6 +356,9 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
 
     def pose(key):
         p = _field(d, key, where)
+        if not isinstance(p, dict):
+            raise ScenarioError(f"{where}: field '{key}' must be an object with x, y and heading_deg")
+        _known(p, {"x", "y", "heading_deg"}, f"{where}: {key}")
         # wrap in degrees, in float64, before converting: 1e17 deg is a valid (if odd) heading
         heading = math.remainder(_field(p, "heading_deg", f"{where}: {key}", float), 360.0)
         return np.array([_field(p, "x", f"{where}: {key}", float),
@@ -338,6 +369,8 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
     unknown = sorted(set(d) - {"name", "map", "obstacles", "polylines", "points", "start", "goal", "vehicle"})
     if unknown:
         raise ScenarioError(f"{where}: unknown fields {unknown}")
+    if not isinstance(d.get("name", ""), str):
+        raise ScenarioError(f"{where}: field 'name' must be a string, got {type(d['name']).__name__}")
     return Scenario(width_m=w, height_m=h, resolution_m=res, obstacles=tuple(polys),
                     start=pose("start"), goal=pose("goal"), vehicle=vehicle,
                     origin=(float(origin[0]), float(origin[1])), name=str(d.get("name", "")),
@@ -345,14 +378,12 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
 
 
 def _points(p) -> np.ndarray | None:
-    """A list of [x, y] as a finite (V, 2) float64 array, or None."""
-    try:
-        arr = np.asarray(p, dtype=np.float64)
-    except (TypeError, ValueError):
+    """A list of [x, y] pairs of JSON numbers (no booleans, each within MAX_COORDINATE_M) as a
+    (V, 2) float64 array, or None."""
+    if not isinstance(p, list) or not all(isinstance(q, list) and len(q) == 2 and _finite(q[0]) and _finite(q[1])
+                                          for q in p):
         return None
-    if arr.ndim != 2 or arr.shape[1] != 2 or not np.all(np.isfinite(arr)):
-        return None
-    return arr
+    return np.asarray(p, dtype=np.float64).reshape(-1, 2)
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:

@@ -49,6 +49,7 @@ def main(argv=None):
         why = guide.why_unsupported(sc)
         if why:
             print(f"note: guidance unavailable for this map ({why}); planning unguided", file=sys.stderr)
+            a.planner = "hybrid"           # what ran, in the table and the JSON
         else:
             guide.warmup()
             search.prewarm(prob, cfg, guided=True)       # compile before the query's clock

@@ -68,10 +68,15 @@ def test_plan_json_contract_and_plot(tmp_path):
 
 def test_readme_api_example_runs():
     text = open(os.path.join(REPO, "README.md")).read()
-    block = text.split("```python\n", 1)[1].split("```", 1)[0]
-    p = subprocess.run([sys.executable, "-c", block], cwd=REPO, capture_output=True, text=True, timeout=300)
+    blocks = [b.split("```", 1)[0] for b in text.split("```python\n")[1:]]
+    assert len(blocks) == 2                       # the motion core, then the planner's step
+    check = ("\nfirst = motion.expand_jit(prims, grid, np.array([5.0, 3.0, 0.0], np.float32), 1.0, 0.0)"
+             "\nprint(first.pose.shape, first.path.shape, first.cost.shape, first.valid.shape)"
+             "\nprint(succ.valid.shape, e.pose.shape, e.keep.shape, int(e.keep.sum()) > 0)")
+    p = subprocess.run([sys.executable, "-c", "\n".join(blocks) + check], cwd=REPO, capture_output=True,
+                       text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    assert "(18, 3) (18, 25, 3) (18,) (18,)" in p.stdout and "(2, 18)" in p.stdout
+    assert "(18, 3) (18, 25, 3) (18,) (18,)" in p.stdout and "(18,) (18, 3) (18,) True" in p.stdout
 
 
 def _scenario_file(tmp_path, name=None, **changes):

@@ -1,6 +1,7 @@
 """Hybrid A*: solves the shipped scenarios with paths the independent checker accepts."""
 import dataclasses
 import math
+import re
 import os
 
 import chex
@@ -442,3 +443,29 @@ def test_the_stages_of_each_shipped_level():
         assert search.stages(exp.planner, g) == guided, level
         # without the fallback: the guided stages only
         assert all(st.guided for st in search.stages(exp.planner, g, fallback=False))
+
+
+def test_gear_switches_count_the_path_s_motions_only():
+    """Row 0 of a path is the start pose, which no motion reached: its direction is a label, so a
+    path that starts in reverse has no switch there (the count is of the motions' changes)."""
+    rows = lambda dirs: np.array([[0.1 * i, 0.0, 0.0, d] for i, d in enumerate(dirs)])  # noqa: E731
+    assert search.gear_switches(rows([1, -1, -1, 1])) == 1
+    assert search.gear_switches(rows([-1, -1, -1, 1, 1, -1])) == 2
+    assert search.gear_switches(rows([1, 1])) == 0
+    sc = world.load_fixed_scenario(2)
+    cfg = config_lib.load()
+    r = search.plan(search.prepare(sc, cfg.planner), cfg.planner)
+    assert r.success and r.gear_switches == int(np.count_nonzero(np.diff(r.path[1:, 3])))
+
+
+def test_tpcap_counts_must_be_whole_and_the_ends_on_the_map(tmp_path):
+    """A fractional obstacle or vertex count is refused, not truncated; start and goal too far
+    apart for the clipped map are refused, not cut off."""
+    cases = {"n.csv": ("0,0,0,5,0,0,1.5,4," + "2,2,3,2,3,3,2,3", "value 7 (the obstacle count) must be a whole"),
+             "v.csv": ("0,0,0,5,0,0,1,4.9," + "2,2,3,2,3,3,2,3", "value 8 (the vertex count of obstacle 1)"),
+             "far.csv": ("0,0,0,500,0,0,1,4," + "2,2,3,2,3,3,2,3", "which leaves the start off it")}
+    for name, (text, needle) in cases.items():
+        p = tmp_path / name
+        p.write_text(text)
+        with pytest.raises(world.ScenarioError, match=re.escape(needle)):
+            tpcap.load_tpcap(p)

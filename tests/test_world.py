@@ -45,6 +45,17 @@ def test_scenario_json_roundtrip(tmp_path):
     (lambda d: d["obstacles"].append([[0, 0], [1, 1]]), "obstacles[3]"),
     (lambda d: d["start"].update(x=float("nan")), "start: field 'x'"),
     (lambda d: d.update(vehicle={"wheelbase": 2.0}), "vehicle: unknown keys"),
+    # unknown keys inside a section (a misspelt key would silently keep its default)
+    (lambda d: d["map"].update(resolution=0.2), "map: unknown fields ['resolution']"),
+    (lambda d: d["start"].update(heading=90), "start: unknown fields ['heading']"),
+    # booleans are not numbers, nor is a dict a name
+    (lambda d: d["map"].update(origin=[True, 0]), "map: field 'origin' must be [x, y]"),
+    (lambda d: d.update(polylines=[[[0, 0], [False, 1]]]), "polylines[0]"),
+    (lambda d: d["obstacles"][0].__setitem__(0, [True, 0]), "obstacles[0]"),
+    (lambda d: d.update(name={"a": 1}), "field 'name' must be a string"),
+    # numbers beyond float64 or any map's reach, cut short in the line
+    (lambda d: d["start"].update(x=10 ** 400), "start: field 'x' must be a finite number"),
+    (lambda d: d["map"].update(origin=[1e300, 1e300]), "map: field 'origin'"),
 ])
 def test_malformed_scenario_file_names_file_and_field(tmp_path, mutate, needle):
     d = world.scenario_to_dict(world.load_fixed_scenario(1))
@@ -55,6 +66,26 @@ def test_malformed_scenario_file_names_file_and_field(tmp_path, mutate, needle):
     with pytest.raises(world.ScenarioError) as e:
         world.load_scenario(p)
     assert str(p) in str(e.value) and needle in str(e.value)
+
+
+def test_json_that_reads_two_ways_is_refused(tmp_path):
+    """A duplicate key (the last would silently win, hiding the first) and nesting deeper than
+    the parser can follow each get one line naming the file."""
+    dup = tmp_path / "dup.json"
+    dup.write_text('{"map": {"width_m": 25, "width_m": -1}}')
+    with pytest.raises(world.ScenarioError, match="dup.json: key 'width_m' appears twice"):
+        world.load_scenario(dup)
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(world.ScenarioError, match="deep.json: .*nested too deeply"):
+        world.load_scenario(deep)
+    long = tmp_path / "long.json"
+    d = world.scenario_to_dict(world.load_fixed_scenario(1))
+    d["start"]["x"] = 10 ** 400
+    long.write_text(json.dumps(d))
+    with pytest.raises(world.ScenarioError) as e:
+        world.load_scenario(long)
+    assert len(str(e.value)) < 300
 
 
 def test_unparseable_and_missing_files(tmp_path):
