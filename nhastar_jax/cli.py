@@ -37,26 +37,32 @@ def pos_int(text: str) -> int:
     return v
 
 
-def pos_float(text: str) -> float:
-    """argparse type: a finite number > 0 (seconds, lengths)."""
+def _float(text: str, ok, what: str) -> float:
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    if not (math.isfinite(v) and ok(v)):
+        raise argparse.ArgumentTypeError(f"must be a finite number {what}, got {text}")
     return v
+
+
+def pos_float(text: str) -> float:
+    """argparse type: a finite number > 0 (seconds, lengths)."""
+    return _float(text, lambda v: v > 0, "> 0")
 
 
 def nonneg_float(text: str) -> float:
     """argparse type: a finite number >= 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return v
+    return _float(text, lambda v: v >= 0, ">= 0")
+
+
+def write_json(path: str | None, obj) -> None:
+    """A script's --json output, if asked for, and the line that says so."""
+    if path:
+        from nhastar_jax import files
+        files.write_json(path, obj)
+        print(f"wrote {path}")
 
 
 def parser(doc: str) -> argparse.ArgumentParser:

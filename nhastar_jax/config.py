@@ -44,25 +44,20 @@ class SearchConfig:
         expansions have passed since the last one (so every expansion once h_rs < this).
       analytic_paths: how many of the shortest words each shot collision-checks.
       analytic_max_m: longest word a shot samples (fixed shapes in the jitted shot).
-      pop_batch: nodes popped from the open list and expanded in one jitted call (1: the
-        paper's one at a time). With k > 1 the k best live nodes are closed and expanded
-        together, so a node may be expanded before the children of a better one in its batch
-        are pushed: a bounded reordering, measured in the README (The planner).
+      pop_batch: nodes popped and expanded in one jitted call (1: the paper's one at a time);
+        with k > 1 a node may be expanded before the children of a better one in its batch.
       refine_cells: when the open list runs dry, search once more with closed-list cells of
         half the size (what is left of the budget): the 2 m cells are only resolution-complete.
       refine_gears: the refined cells are also split by the gear that reached a pose, so a
         car that drove past a parallel slot forwards may come back through the same cells in
         reverse, the textbook parallel manoeuvre that one cell per (x, y, heading) closes off.
       start_refined: the first search is already the refined one (with the exact footprint
-        test), with no search in the unrefined cells before it: for levels where those run dry
-        on most lots (measured in the README, Scenario levels). Needs refine_cells.
+        test): for levels where the unrefined cells run dry on most lots. Needs refine_cells.
       max_expansions, time_limit_s: search budget.
       shortcut_m: after a search succeeds, the shortcut pass (`nhastar_jax.shortcut`) splices
         cheaper collision-free Reeds-Shepp words into its path, from splice points this far
-        apart along it [m]; its time counts in the plan's. Every planner gets it alike, guided
-        or not. 0 (the default): the search's own path. Expert datasets always record the
-        search's own paths (the lattice path a guided search must find), so it is not part
-        of a dataset's key.
+        apart [m], in the plan's time; 0: the search's own path. Expert datasets record the
+        search's own paths, so it is not part of a dataset's key.
     """
     xy_cell_m: float = 2.0
     yaw_cell_deg: float = 15.0
@@ -172,27 +167,20 @@ class ModelConfig:
     # The reconstruction term. "l2" is the paper's squared error; "bce" is the Bernoulli
     # log-likelihood of the (soft) target, the natural likelihood of a map of probabilities.
     loss: str = "l2"
-    # "mean" averages the per-pixel term over pixels (PyTorch's MSELoss default), "sum" adds it
-    # up (a log-likelihood). With the paper's L2 "sum" makes 0.1 * KL negligible next to
-    # ~37,500 pixel errors: z carries the trajectory and maps decoded from z ~ N(0, I) ignore
-    # the condition (our first run); with "mean" the KL term keeps z nearly uninformative.
+    # "mean" averages the per-pixel term (PyTorch's MSELoss default), "sum" adds it up (a
+    # log-likelihood; with the paper's L2 it makes 0.1 * KL negligible and z carries the path).
     rec_reduction: str = "mean"
-    # The decoder's output pixel is output_stride x the map's: 1 is the paper's full-resolution
-    # decoder; 2 drops its last transposed convolution (a 0.2 m map, upsampled by repetition).
+    # The decoder's output pixel is output_stride x the map's (1: the paper's; 2 drops its last
+    # transposed convolution, a 0.2 m map upsampled by repetition).
     output_stride: int = 1
     # log-variance of q(z | c, xi) = b - softplus(b - raw), b = logvar_max: linear below b (the
-    # KL's gradient, 0.5 (exp(logvar) - 1), never vanishes there), and smoothly capped above,
-    # so an eval-mode outlier cannot make exp(logvar) explode. Our first fixes clipped both
-    # sides (tanh, then a softplus std): the reconstruction drove the posterior to the lower
-    # clip early, whose vanishing gradient kept the KL stuck there (~126 nats, z unused).
+    # KL's gradient never vanishes there) and smoothly capped above (no eval-mode explosion).
     logvar_max: float = 5.0
     # Free bits (Kingma et al. 2016): each latent dimension's KL counts in the loss only above
     # this many nats, so the encoder may spend up to that much on telling the paths apart
     # without the KL term erasing it (posterior collapse: the decoder ignoring z). 0: plain KL.
     free_bits: float = 0.0
-    # BatchNorm's running-statistics momentum. Flax's 0.99 averages over ~100 steps, four
-    # epochs of our 25-step epochs: the eval-mode statistics then lag a network that is still
-    # changing and the recognition encoder's outputs (mu, logvar) explode in eval mode.
+    # BatchNorm's running-statistics momentum (Flax's 0.99 lags a network still changing).
     bn_momentum: float = 0.9
     RETIRED: ClassVar[dict] = {"pos_weight": 1.0, "input_stride": 1, "prior": "standard", "prior_hidden": 64,
                                "prior_rec_weight": 0.0, "skips": False}
@@ -400,8 +388,7 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
                          {k: parts[k] for k in planner}, *level)
 
 
-#: Planner and level fields that did not exist when a shipped dataset was generated, with the
-#: value that reproduces the behaviour of before.
+#: Fields added after a shipped dataset was made, with the value that behaves as before.
 LATER_FIELDS = {("motion", "short_when"): "all_blocked", ("level", "start_slot_prob"): 0.0,
                 ("search", "refine_gears"): False, ("search", "start_refined"): False}
 

@@ -16,9 +16,11 @@ import zipfile
 
 import numpy as np
 
-from nhastar_jax import checker, files, geometry, levels, problem, schema, search, world
+from nhastar_jax import backends, checker, files, levels, problem, schema, search, world
 from nhastar_jax import config as config_lib
 from nhastar_jax.config import DatasetConfig, Experiment, PlannerConfig
+from nhastar_jax.data import (DatasetError, diversity, experiment_of, load, pairwise_overlap,  # noqa: F401
+                              rasterise_paths, scenario_at, scenario_paths, trajectory_images)
 
 GENERATOR_VERSION = "2"
 SPLITS = ("train", "val", "test")
@@ -31,10 +33,6 @@ SPLIT_TAG = 0x53504C54                # "SPLT"
 #: [seed, i, a, SCENARIO_TAG, HEADING_TAG]: whether (and at what heading) scenario i, attempt a
 #: of the validation stream starts at a random heading (evaluate.validation_stream)
 HEADING_TAG = 0x48454144              # "HEAD"
-
-
-class DatasetError(schema.ConfigError):
-    """Bad dataset arguments, or an existing chunk that is corrupt or from another run."""
 
 
 def dataset_key(exp: Experiment) -> str:
@@ -50,44 +48,6 @@ def split_of(seed: int, index: int, cfg: DatasetConfig) -> int:
     if u < cfg.test_fraction + cfg.val_fraction:
         return 1
     return 0
-
-
-def rasterise_paths(paths, shape_hw, origin, resolution_m, thickness_px: int) -> np.ndarray:
-    """(H, W) uint8: 1 on pixels the rear-axle traces of `paths` pass over, dilated."""
-    h, w = shape_hw
-    img = np.zeros((h, w), dtype=bool)
-    for p in paths:
-        xy = np.asarray(p, np.float64)[:, :2]
-        # densify to a fraction of a pixel so the trace is continuous
-        seg = np.hypot(*np.diff(xy, axis=0).T)
-        n = np.maximum(1, np.ceil(seg / (0.5 * resolution_m))).astype(int)
-        pts = [xy[:1]] + [a + (b - a) * (np.arange(1, k + 1) / k)[:, None]
-                          for a, b, k in zip(xy[:-1], xy[1:], n)]
-        row, col, ok = geometry.pixel_index(np.concatenate(pts), np.asarray(origin, np.float64),
-                                            resolution_m, (h, w))
-        img[row[ok], col[ok]] = True
-    if thickness_px > 0:
-        r = thickness_px
-        out = img.copy()
-        for dr in range(-r, r + 1):
-            for dc in range(-r, r + 1):
-                if dr * dr + dc * dc <= r * r:
-                    out |= np.roll(np.roll(img, dr, axis=0), dc, axis=1) & _roll_valid(h, w, dr, dc)
-        img = out
-    return img.astype(np.uint8)
-
-
-def _roll_valid(h, w, dr, dc):
-    m = np.ones((h, w), dtype=bool)
-    if dr > 0:
-        m[:dr] = False
-    elif dr < 0:
-        m[dr:] = False
-    if dc > 0:
-        m[:, :dc] = False
-    elif dc < 0:
-        m[:, dc:] = False
-    return m
 
 
 def jittered(cfg: PlannerConfig, rng: np.random.Generator, jitter: float) -> PlannerConfig:
@@ -250,18 +210,6 @@ def write_chunk(seed: int, chunk: int, exp: Experiment, n_total: int, workdir: s
     return len(arrays["index"])
 
 
-def _chunk_job(args):
-    return write_chunk(*args)
-
-
-def _pin_pool_worker(counter) -> None:
-    """Pool initializer: worker i plans on core i (mod the cores), before it starts JAX."""
-    from nhastar_jax import runtime
-    with counter.get_lock():
-        index, counter.value = counter.value, counter.value + 1
-    runtime.pin_worker(index)
-
-
 def check_output_path(out: str) -> None:
     """Refuse an output path before any work (a directory, under a file, not writable)."""
     try:
@@ -271,7 +219,6 @@ def check_output_path(out: str) -> None:
 
 
 BACKENDS = ("local", "ray")
-RAY_INSTALL = "pip install -e '.[cluster]'"
 
 
 def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str | None = None,
@@ -300,7 +247,7 @@ def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str
     if backend not in BACKENDS:
         raise DatasetError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if backend == "ray":
-        _import_ray()
+        backends.import_ray()
     elif ray_address:
         raise DatasetError("--ray-address needs --backend ray")
     workers = (os.cpu_count() or 1) if workers is None else workers
@@ -319,56 +266,14 @@ def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str
     done = cfg.num_scenarios - sum(min(cfg.chunk_size, cfg.num_scenarios - c * cfg.chunk_size) for c in todo)
     with tqdm(total=cfg.num_scenarios, initial=done, desc="scenarios", disable=not progress) as bar:
         if backend == "ray":
-            _run_ray(jobs, workers, ray_address, bar.update)
-        elif workers == 1 or len(jobs) <= 1:
-            if pin:
-                from nhastar_jax import runtime
-                runtime.pin_search()
-            for j in jobs:
-                bar.update(_chunk_job(j))
+            backends.run_ray(jobs, workers, ray_address, bar.update)
         else:
-            import multiprocessing as mp
-            ctx = mp.get_context("spawn")
-            init = dict(initializer=_pin_pool_worker, initargs=(ctx.Value("i", 0),)) if pin else {}
-            with ctx.Pool(workers, **init) as pool:
-                for n in pool.imap_unordered(_chunk_job, jobs):
-                    bar.update(n)
+            backends.run_local(jobs, workers, pin, bar.update)
     gen_time = time.perf_counter() - t0
     meta = merge(exp, workdir, out, n_chunks)
     meta["generation_time_s_this_run"] = gen_time
     meta["chunks_generated_this_run"] = len(todo)
     return meta
-
-
-def _import_ray():
-    try:
-        import ray
-    except ImportError as e:
-        raise DatasetError(f"--backend ray needs Ray, an optional extra: {RAY_INSTALL}") from e
-    return ray
-
-
-def _run_ray(jobs: list, workers: int, address: str | None, done) -> None:
-    """Each chunk a Ray task of one CPU; `done(n)` as each finishes (in completion order)."""
-    ray = _import_ray()
-    started = not ray.is_initialized()
-    if started:
-        kw = {"address": address} if address else {"num_cpus": workers}
-        try:
-            ray.init(include_dashboard=False, log_to_driver=False, logging_level="ERROR", **kw)
-        except (ConnectionError, RuntimeError, ValueError) as e:
-            raise DatasetError(f"--ray-address {address}: cannot join a Ray cluster there "
-                               f"({type(e).__name__})" if address else
-                               f"cannot start a local Ray instance ({type(e).__name__}: {e})") from e
-    try:
-        task = ray.remote(num_cpus=1, max_retries=2)(write_chunk)
-        pending = [task.remote(*j) for j in jobs]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            done(ray.get(ready[0]))
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def merge(exp: Experiment, workdir: str, out: str, n_chunks: int) -> dict:
@@ -407,86 +312,3 @@ def merge(exp: Experiment, workdir: str, out: str, n_chunks: int) -> dict:
               "metadata": np.array(json.dumps(meta, sort_keys=True))}
     save_npz(out, arrays)
     return meta
-
-
-def load(path: str) -> dict:
-    """Load a merged dataset; `metadata` is parsed from JSON."""
-    if not os.path.isfile(path):
-        raise DatasetError(f"{path}: no dataset there; make one with scripts/make_dataset.py")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        # np.load's own messages (e.g. its allow_pickle hint for random bytes) mislead here
-        raise DatasetError(f"{path}: not a readable .npz dataset (corrupt or another kind of file: "
-                           f"{type(e).__name__})") from e
-    if "metadata" not in d or "condition" not in d:
-        raise DatasetError(f"{path}: not an nhastar_jax dataset (no metadata/condition arrays)")
-    try:
-        d["metadata"] = json.loads(str(d["metadata"]))
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{path}: corrupt dataset metadata") from e
-    return d
-
-
-def scenario_paths(d: dict, i: int) -> list[np.ndarray]:
-    """The expert paths of scenario i of a loaded dataset."""
-    first = int(np.sum(d["paths_per_scenario"][:i]))
-    off = d["path_offsets"]
-    return [d["path_points"][off[j]:off[j + 1]] for j in range(first, first + int(d["paths_per_scenario"][i]))]
-
-
-def experiment_of(d: dict) -> Experiment:
-    """The generating experiment stored in a loaded dataset's metadata."""
-    return config_lib.from_dict(d["metadata"]["experiment"], "dataset metadata")
-
-
-def trajectory_images(d: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Each expert path of a loaded dataset rasterised on its own (thickness as generated).
-
-    Returns (N, T, H, W) uint8 traces (scenarios with fewer paths repeat their first) and the
-    (N,) number of paths per scenario.
-    """
-    exp = experiment_of(d)
-    lot = exp.lot
-    n, (h, w) = len(d["condition"]), d["condition"].shape[1:]
-    counts = d["paths_per_scenario"].astype(np.int64)
-    out = np.zeros((n, max(1, int(counts.max(initial=1))), h, w), np.uint8)
-    for i in range(n):
-        paths = scenario_paths(d, i)
-        for j in range(out.shape[1]):
-            out[i, j] = rasterise_paths([paths[j if j < len(paths) else 0]], (h, w), (0.0, 0.0),
-                                        lot.resolution_m, exp.dataset.thickness_px)
-    return out, counts
-
-
-def scenario_at(d: dict, i: int) -> world.Scenario:
-    """Rebuild scenario i of a loaded dataset (its lot and vehicle from the metadata)."""
-    exp = experiment_of(d)
-    lot = exp.lot
-    first = int(np.sum(d["obstacles_per_scenario"][:i]))
-    off = d["obstacle_offsets"]
-    polys = tuple(d["obstacle_vertices"][off[j]:off[j + 1]].astype(np.float64)
-                  for j in range(first, first + int(d["obstacles_per_scenario"][i])))
-    return world.Scenario(width_m=lot.width_m, height_m=lot.height_m, resolution_m=lot.resolution_m,
-                          obstacles=polys, start=d["start"][i].astype(np.float64),
-                          goal=d["goal"][i].astype(np.float64), vehicle=exp.vehicle,
-                          name=f"data-{int(d['index'][i])}")
-
-
-def pairwise_overlap(paths, shape_hw, origin, resolution_m, thickness_px=1) -> float:
-    """Mean pairwise IoU of the rasterised trajectories (1 = identical paths)."""
-    imgs = [rasterise_paths([p], shape_hw, origin, resolution_m, thickness_px).astype(bool) for p in paths]
-    ious = [np.sum(a & b) / max(1, np.sum(a | b)) for i, a in enumerate(imgs) for b in imgs[i + 1:]]
-    return float(np.mean(ious)) if ious else 1.0
-
-
-def diversity(d: dict, n: int) -> dict:
-    """Mean pairwise IoU of the expert trajectories over the first `n` scenarios of a dataset."""
-    n = min(n, len(d["split"]))
-    exp = experiment_of(d)
-    lot, px = exp.lot, exp.dataset.thickness_px
-    shape = (int(round(lot.height_m / lot.resolution_m)), int(round(lot.width_m / lot.resolution_m)))
-    ious = [pairwise_overlap(scenario_paths(d, i), shape, (0.0, 0.0), lot.resolution_m, px) for i in range(n)]
-    return {"n": n, "mean_iou": float(np.mean(ious)) if ious else float("nan"),
-            "identical": int(sum(v > 0.999 for v in ious))}

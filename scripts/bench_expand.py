@@ -67,9 +67,7 @@ def main(argv=None):
         print(f"batch {b:>3}: expand_batch {res['batch_us'][b]:.2f} us/node, NodeExpander.batch "
               f"{res['bound_batch_us'][b]:.2f} us/node   NumPy: {res['numpy_batch_us'][b]:.1f} us/node")
     print(f"speed-up over vectorised NumPy at batch 256: {res['speedup_vs_numpy_at_256']:.1f}x")
-    if a.json:
-        files.write_json(a.json, res)
-        print(f"wrote {a.json}")
+    cli.write_json(a.json, res)
 
 
 if __name__ == "__main__":

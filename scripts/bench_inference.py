@@ -85,9 +85,7 @@ def main(argv=None):
                   f"reference pass {v['flax_network_ms']:.2f} ms, ratio "
                   f"{v['network_ms'] / v['flax_network_ms']:.2f}); rasterising again: "
                   f"{v['query_raster_ms']:.2f} ms")
-    if a.json:
-        files.write_json(a.json, res)
-        print(f"wrote {a.json}")
+    cli.write_json(a.json, res)
 
 
 if __name__ == "__main__":

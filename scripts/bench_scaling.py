@@ -56,9 +56,7 @@ def main(argv=None):
         res["train"][str(n)] = r
         print(f"training, {n} forced host device(s): {r['step_s']:.2f} s per step of "
               f"{exp.train.batch_size}, ~{r['epoch_s_800']:.0f} s per 25-step epoch")
-    if a.json:
-        files.write_json(a.json, res)
-        print(f"wrote {a.json}")
+    cli.write_json(a.json, res)
 
 
 if __name__ == "__main__":

@@ -95,9 +95,7 @@ def main(argv=None):
               f"median speed-up {cmp['median_speedup_solved']:.1f}x on the cases both solved, "
               f"{cmp['median_speedup_all_lower_bound']:.1f}x on all (stopped runs at the timeout: a lower bound); "
               f"ratio of median times {cmp['ratio_of_medians_solved']:.1f}x")
-    if a.json:
-        files.write_json(a.json, out)
-        print(f"wrote {a.json}")
+    cli.write_json(a.json, out)
 
 
 if __name__ == "__main__":

@@ -20,12 +20,10 @@ Example: python scripts/evaluate.py --update-readme            # everything, bot
          python scripts/evaluate.py --num 20 --no-ablations --no-figures --model default
          python scripts/evaluate.py --report docs/results/heldout_complex_eded177.json.gz --update-readme
 """
-import os
-
 import json
 import os
 
-from nhastar_jax import cli, evaluate, figures, files, guidance, report, schema, study
+from nhastar_jax import cli, evaluate, figures, files, guidance, report, study
 from nhastar_jax.config import REPO
 
 

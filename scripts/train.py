@@ -25,7 +25,7 @@ import time
 
 import jax
 
-from nhastar_jax import checkpoint, cli, dataset, files, training
+from nhastar_jax import checkpoint, cli, dataset, export, files, training
 
 
 def main(argv=None):
@@ -53,7 +53,7 @@ def main(argv=None):
     data = dataset.load(a.data)
     training.check_splits(data, a.data)
     if a.export_from:
-        out = training.export_model(a.export_from, a.export, data, a.data)
+        out = export.export_model(a.export_from, a.export, data, a.data)
         print(json.dumps({"exported": a.export_from, "epoch": out["selected_epoch"], **out["export_val"]}, indent=1))
         print(f"wrote {a.export}")
         return 0
@@ -69,7 +69,7 @@ def main(argv=None):
                       "mean_epoch_time_s": sum(h["epoch_time_s"] for h in hist) / max(1, len(hist)),
                       "best": best}, indent=1))
     if a.export:
-        training.export_model(os.path.join(a.workdir, "best"), a.export, data, a.data)
+        export.export_model(os.path.join(a.workdir, "best"), a.export, data, a.data)
         print(f"wrote {a.export}")
     return 0
 

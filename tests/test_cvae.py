@@ -11,7 +11,7 @@ import optax
 import pytest
 from flax import nnx
 
-from nhastar_jax import checkpoint, config, cvae, guidance, training
+from nhastar_jax import checkpoint, cvae, export, guidance, training
 from nhastar_jax.config import Experiment, ModelConfig, TrainConfig
 from random_models import random_module
 
@@ -337,4 +337,4 @@ def test_non_finite_loss_stops_with_clear_message(tmp_path):
 def test_export_from_refuses_an_inference_checkpoint(tmp_path):
     m = _saved(tmp_path)
     with pytest.raises(checkpoint.CheckpointError, match="--export-from needs a training checkpoint"):
-        training.export_model(str(m), str(tmp_path / "out"), _data_dict(), "d.npz")
+        export.export_model(str(m), str(tmp_path / "out"), _data_dict(), "d.npz")
