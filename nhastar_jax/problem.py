@@ -154,6 +154,7 @@ def make_pose_check(config: PlannerConfig = PlannerConfig()):
     The grid of the last scenario's obstacles is kept in the closure, since the sampler asks
     many times about one map.
     """
+    runtime.use_sync_dispatch()
     last: dict = {}
 
     def pose_ok(scenario: Scenario, pose) -> bool:

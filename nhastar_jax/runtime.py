@@ -54,6 +54,7 @@ def pin_search(core: int | None = None) -> str:
     Call it before the first JAX computation. `core` defaults to the lowest core the process
     may use. Returns what happened, in words (scripts print nothing on success).
     """
+    use_sync_dispatch()                   # also a setting JAX reads when it starts
     if not hasattr(os, "sched_setaffinity"):
         return "not pinned (no CPU affinity on this platform)"
     if _state["search"] is not None:
@@ -90,6 +91,20 @@ def use_sync_dispatch() -> bool:
         jax.config.update("jax_cpu_enable_async_dispatch", False)
         _state["sync"] = True
     return _state.get("sync", False)
+
+
+def warn_if_async() -> None:
+    """Warn once if the search runs with JAX's asynchronous CPU dispatch (it started before
+    `use_sync_dispatch`): each per-node call then takes ~1.4x as long."""
+    if _state.get("warned") or os.environ.get("NHASTAR_KEEP_ASYNC_DISPATCH"):
+        return
+    import jax
+    if jax.config.read("jax_cpu_enable_async_dispatch"):
+        import warnings
+        _state["warned"] = True
+        warnings.warn("nhastar_jax: JAX's asynchronous CPU dispatch is on, so the search's per-node calls run "
+                      "~1.4x slower; call nhastar_jax.runtime.use_sync_dispatch() before any JAX work",
+                      RuntimeWarning, stacklevel=3)
 
 
 @functools.lru_cache(maxsize=4096)

@@ -15,6 +15,11 @@ Side by side with PythonRobotics' Hybrid A* (issue 10's speed-up figure): clone 
 and its planner runs on the fixed scenarios and the TPCAP cases in the same run, each case in a
 child process on the same core, with its own resolutions and costs and the scenario's car
 (nhastar_jax/pythonrobotics.py says what is adapted). Nothing of it is copied here.
+
+Side by side with OMPL (`pip install ompl`): --ompl runs, per case, RRTConnect (its first
+solution within --ompl-first seconds) and BIT* (after --ompl-optimal seconds) with OMPL's
+Reeds-Shepp space and an exact footprint check, every path through our checker
+(nhastar_jax/ompl_peer.py).
 """
 import os
 
@@ -38,6 +43,9 @@ def main(argv=None):
                    help="a PythonRobotics checkout: run its Hybrid A* on the fixed and TPCAP cases too")
     p.add_argument("--pr-timeout", type=cli.pos_float, default=60.0,
                    help="seconds before a PythonRobotics plan is stopped (default 60)")
+    p.add_argument("--ompl", action="store_true", help="run OMPL's RRTConnect and BIT* on every case too")
+    p.add_argument("--ompl-first", type=cli.pos_float, default=20.0, help="RRTConnect's budget per case [s]")
+    p.add_argument("--ompl-optimal", type=cli.pos_float, default=10.0, help="BIT*'s time per case [s]")
     p.add_argument("--json")
     a = p.parse_args(argv)
     if a.json:
@@ -48,6 +56,10 @@ def main(argv=None):
             pythonrobotics.check_checkout(a.pythonrobotics)
         except pythonrobotics.CheckoutError as e:
             cli.fail(f"--pythonrobotics {e}")
+    if a.ompl:
+        from nhastar_jax import ompl_peer
+        if not ompl_peer.available():
+            cli.fail("--ompl needs OMPL: pip install ompl")
     exp = cli.experiment_from_args(a)
     guide = None
     if a.planner == "neural":
@@ -95,6 +107,18 @@ def main(argv=None):
               f"median speed-up {cmp['median_speedup_solved']:.1f}x on the cases both solved, "
               f"{cmp['median_speedup_all_lower_bound']:.1f}x on all (stopped runs at the timeout: a lower bound); "
               f"ratio of median times {cmp['ratio_of_medians_solved']:.1f}x")
+    if a.ompl:
+        cmp = ompl_peer.compare(groups, res, a.ompl_first, a.ompl_optimal, a.seed)
+        out["ompl"] = cmp
+        print(f"\nOMPL beside ours, same run (RRTConnect within {a.ompl_first:g} s, BIT* after {a.ompl_optimal:g} s):")
+        print(report.table(cmp["rows"], ["group", "case", "ours_time_s", "rrtconnect_time_s", "time_ratio_vs_rrtconnect",
+                                         "ours_length_m", "rrtconnect_length_m", "bitstar_length_m",
+                                         "length_ratio_vs_bitstar", "ours_gear_switches", "rrtconnect_gear_switches",
+                                         "bitstar_gear_switches", "rrtconnect_valid", "bitstar_valid"]))
+        print(f"solved and valid of {cmp['cases']}: ours {cmp['success']['ours']}, RRTConnect "
+              f"{cmp['success']['rrtconnect']}, BIT* {cmp['success']['bitstar']}; median time against RRTConnect's "
+              f"first solution {cmp['median_time_ratio_vs_rrtconnect']:.3f}, median length against BIT*'s "
+              f"{cmp['median_length_ratio_vs_bitstar']:.3f}")
     cli.write_json(a.json, out)
 
 

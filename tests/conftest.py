@@ -27,7 +27,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import pytest  # noqa: E402
 
-from nhastar_jax import search, world  # noqa: E402
+from nhastar_jax import runtime, search, world  # noqa: E402
+
+runtime.use_sync_dispatch()       # as the scripts do, before any JAX work (runtime.py)
 
 SHARED_TPCAP = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "tpcap")
 

@@ -25,11 +25,13 @@ def _run(code: str, **env) -> dict:
 
 PIN_THEN_PLAN = """
 import json, os
+import jax
+import nhastar_jax, nhastar_jax.search, nhastar_jax.guidance
+imported = bool(jax.config.read("jax_cpu_enable_async_dispatch"))
 from nhastar_jax import runtime
 msg = runtime.pin_search()
-import jax
 print(json.dumps({"msg": msg, "main": sorted(os.sched_getaffinity(0)), "again": runtime.pin_search(),
-                  "async": bool(jax.config.read("jax_cpu_enable_async_dispatch"))}))
+                  "imported": imported, "pinned": bool(jax.config.read("jax_cpu_enable_async_dispatch"))}))
 """
 
 
@@ -39,7 +41,8 @@ def test_the_search_keeps_one_core_and_importing_the_package_changes_nothing():
     assert d["msg"] == f"search on core {allowed[0]}"
     assert d["main"] == [allowed[0]]
     assert d["again"] == "already pinned: search on core %d" % allowed[0]
-    assert d["async"]                   # importing nhastar_jax left JAX's dispatch setting alone
+    assert d["imported"]                # importing nhastar_jax left JAX's dispatch setting alone
+    assert not d["pinned"]              # pinning the search (before JAX starts) makes it synchronous
 
 
 def test_pinning_is_refused_once_jax_started_and_can_be_turned_off():

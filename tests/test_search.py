@@ -390,10 +390,9 @@ def test_fused_step_carries_the_shot_and_the_same_expansion(fixed_problems, conf
         want = np.asarray(plain(k, node))
         verdict = np.asarray(shoot(sk, node[:3], node[3], node[4]))
         out = np.asarray(fused(k, node))
-        n_rows = len(step.FIELDS)
-        chex.assert_shape(out, (n_rows + step.shot_rows(n_act), n_act))
-        np.testing.assert_array_equal(out[:n_rows], want)
-        np.testing.assert_array_equal(out[n_rows:].ravel()[:analytic.PACKED_SHOT], verdict)
+        chex.assert_shape(out, (n_act + step.shot_rows(), len(step.FIELDS)))
+        np.testing.assert_array_equal(out[:n_act], want)
+        np.testing.assert_array_equal(out[n_act:].ravel()[:analytic.PACKED_SHOT], verdict)
         found += bool(verdict[0] > 0.5)
     assert 0 < found < len(rows)            # both verdicts were compared
 

@@ -184,8 +184,8 @@ class _Run:
                 # network), in a call whose expansion keeps everything and is dropped.
                 row = step_lib.pack_nodes(np.empty(5 + self.n_act, np.float32), tree.pose[nid], tree.dir[nid],
                                           tree.steer[nid], self.no_draws)
-                rows = np.asarray(self.fused(self.src.ones(), row)).tolist()
-                shot = step_lib.shot_in(rows, tree.pose[nid], self.n_act, self.problem, self.config)
+                out = np.asarray(self.fused(self.src.ones(), row))
+                shot = step_lib.shot_in(out, tree.pose[nid], self.n_act, self.problem, self.config)
             self.t_shots += time.perf_counter() - t
             if shot is not None:
                 return (nid, shot), False
@@ -201,10 +201,11 @@ class _Run:
         packed[len(batch):] = packed[0]                 # padded with copies of the first node
         t = time.perf_counter()
         if fused or n_pop == 1:
-            outs = [(self.fused if fused else self.step)(k, packed[0])]
+            a = np.asarray((self.fused if fused else self.step)(k, packed[0]))
+            self.shot_out = a if fused else None
+            outs = [step_lib.columns(a, self.n_act)]
         else:
-            outs = self.step(k, packed)
-        outs = np.asarray(outs)[:len(batch)].tolist()
+            outs = [step_lib.columns(a, self.n_act) for a in np.asarray(self.step(k, packed))[:len(batch)]]
         dt = time.perf_counter() - t
         if fused:
             self.t_shots += dt
@@ -221,7 +222,8 @@ class _Run:
                 self.reserve.keep(nid, g, cols)
 
     def shot_of(self, cols: list, pose, nid: int):
-        shot = step_lib.shot_in(cols, pose, self.n_act, self.problem, self.config)
+        """The shot that rode in the last step call (its node `nid`), if one was found."""
+        shot = step_lib.shot_in(self.shot_out, pose, self.n_act, self.problem, self.config)
         return None if shot is None else (nid, shot)
 
 

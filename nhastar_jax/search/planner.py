@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from nhastar_jax import escape, heuristics, shortcut
+from nhastar_jax import escape, heuristics, runtime, shortcut
 from nhastar_jax.config import PlannerConfig
 from nhastar_jax.problem import Problem, validate_query
 from nhastar_jax.search import escaping, pruning
@@ -86,6 +86,7 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(), guidance: Gu
     Raises:
       PlanningError: start or goal off the map, non-finite or in collision.
     """
+    runtime.warn_if_async()
     result = _plan(problem, config, guidance, seed, fallback, action_order)
     if config.search.shortcut_m > 0 and result.success:
         result = shortcut.apply(problem, config, result, config.search.shortcut_m)

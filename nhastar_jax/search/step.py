@@ -4,8 +4,10 @@
 actions from each node (`motion.expand_subposes`), the collision check of every sub-pose, the
 heuristics, the closed-list cells and (when guided) Algorithm 2's rule (`pruning.apply`). Its
 inputs and outputs are NamedTuples, packed into one float32 array each way only at the jit
-boundary (one transfer instead of eight). The output is column-major, one row per Expansion
-field (`FIELDS`), so the host reads a node's successors as named columns with one `tolist`.
+boundary (one transfer instead of eight). The output has one row per action and one column
+per Expansion field (`FIELDS`); the host reads it transposed (`columns`), as named columns of
+Python floats. (Stacking the fields column-major inside the step made XLA:CPU's call ~20 us
+slower on a `complex` node, measured 2026-12-22: 102 against 80 us.)
 A node whose analytic shot is due gets it in the same call (`shot`).
 
 This is the part other planners reuse: `make_step`, `consts` and `pack_nodes` need only a
@@ -105,19 +107,25 @@ def _unpack_node(v: jax.Array) -> NodeInput:
 
 
 def _pack(e: Expansion) -> jax.Array:
-    return jnp.stack([jnp.asarray(c, jnp.float32) for c in e])          # (len(FIELDS), A)
+    return jnp.concatenate([jnp.asarray(c, jnp.float32)[:, None] for c in e], axis=1)   # (A, len(FIELDS))
+
+
+def columns(a: np.ndarray, n_act: int) -> list:
+    """A step's output on the host -> its expansion as `len(FIELDS)` lists of A Python floats
+    (the rows past the A actions, a step-with-shot's verdict, left out)."""
+    return a[:n_act].T.tolist()
 
 
 def unpack(a: np.ndarray) -> Expansion:
-    """A packed (len(FIELDS), A) expansion -> Expansion of NumPy columns (cells as ints, flags
+    """A packed (A, len(FIELDS)) expansion -> Expansion of NumPy columns (cells as ints, flags
     as bools)."""
-    e = Expansion(*a[:len(FIELDS)])
+    e = Expansion(*np.asarray(a).T[:len(FIELDS)])
     return e._replace(cell=e.cell.astype(np.int64), keep=e.keep > 0.5, pruned=e.pruned > 0.5)
 
 
-def shot_rows(n_act: int) -> int:
-    """Rows of a step-with-shot's output that carry the shot's verdict (`analytic.pack_shot`)."""
-    return -(-analytic.PACKED_SHOT // n_act)
+def shot_rows() -> int:
+    """Rows of a step-with-shot's output past the A actions' that carry the shot's verdict."""
+    return -(-analytic.PACKED_SHOT // len(FIELDS))
 
 
 @functools.lru_cache(maxsize=64)
@@ -127,13 +135,13 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_holo: bool, guided: b
     """The per-expansion jitted function `(StepConsts, packed NodeInput) -> packed Expansion`.
 
     With `batch` > 1 it expands that many nodes at once (inputs (batch, 5 + A), outputs
-    (batch, len(FIELDS), A)). With `tight`, an action the disc cover rejects is kept when the
+    (batch, A, len(FIELDS))). With `tight`, an action the disc cover rejects is kept when the
     exact footprint test clears all its sub-poses (`exact.poses_clear_near`). With
     `short_substeps` = m > 0, a node none of whose full-length actions is free gets, for each
     action, its longest free prefix of a multiple of m sub-poses instead; with `short_any`,
     every action whose full arc collides gets its free prefix, at every node. With `shot` (one
     node per call only) the step also tries the node's analytic shot (`analytic.shot_body`) and
-    its output has `shot_rows(A)` more rows holding the shot's packed verdict: one call instead
+    its output has `shot_rows()` more rows holding the shot's packed verdict: one call instead
     of two (a shot behind a `lax.cond` in every call cost ~30 us even when not taken). Static
     values are closed over, so the step compiles once per configuration and map shape.
     """
@@ -182,11 +190,10 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_holo: bool, guided: b
 
     def hybrid_astar_step_and_shot(k: StepConsts, packed: jax.Array) -> jax.Array:
         out = one(k, packed)
-        n_act = out.shape[1]
         sk = analytic.ShotConsts(k.prims, k.grid, k.goal, k.costs, k.footprint)
         verdict = shoot(sk, packed[:3], packed[3], packed[4])
-        rows = shot_rows(n_act)
-        verdict = jnp.pad(verdict, (0, rows * n_act - analytic.PACKED_SHOT)).reshape(rows, n_act)
+        rows, width = shot_rows(), len(FIELDS)
+        verdict = jnp.pad(verdict, (0, rows * width - analytic.PACKED_SHOT)).reshape(rows, width)
         return jnp.concatenate([out, verdict], axis=0)
 
     return jax.jit(hybrid_astar_step_and_shot)
@@ -267,10 +274,10 @@ def shot_for(problem: Problem, config: PlannerConfig, tight: bool = False):
         fn, sk, v.min_turn_radius_m, config.motion.substep_m, pose, prev_dir, prev_steer)
 
 
-def shot_in(rows: list, pose, n_act: int, problem: Problem, config: PlannerConfig) -> analytic.Shot | None:
-    """The shot in a step-with-shot's output rows (lists of floats), sampled again from `pose`
-    in float64 (None if no word was free)."""
-    flat = [v for row in rows[len(FIELDS):] for v in row][:analytic.PACKED_SHOT]
+def shot_in(a: np.ndarray, pose, n_act: int, problem: Problem, config: PlannerConfig) -> analytic.Shot | None:
+    """The shot in a step-with-shot's output (on the host), sampled again from `pose` in float64
+    (None if no word was free)."""
+    flat = a[n_act:].ravel()[:analytic.PACKED_SHOT]
     return analytic.found_shot(analytic.unpack_shot(flat), pose, problem.vehicle.min_turn_radius_m,
                                config.motion.substep_m)
 

@@ -1,0 +1,57 @@
+"""The OMPL peer (nhastar_jax/ompl_peer.py): its paths are sampled exactly along OMPL's
+Reeds-Shepp curves, labelled by gear, and accepted by our independent checker."""
+import numpy as np
+import pytest
+
+from nhastar_jax import checker, geometry, ompl_peer, reeds_shepp, world
+
+
+def test_sampled_waypoints_follow_the_reeds_shepp_word_with_its_gears():
+    """Between two waypoints the samples are the shortest word's (cusps exact), the gears those
+    of its segments, and the path ends at the second waypoint."""
+    a, b = np.array([0.0, 0.0, 0.0]), np.array([-1.0, 3.0, np.pi / 2])
+    rho = 5.0
+    path = ompl_peer.sampled(np.stack([a, b]), rho)
+    seg, kinds = reeds_shepp.shortest_paths(a, b, rho, 1)[0]
+    used = seg[np.abs(seg) >= 1e-4]
+    assert np.allclose(path[-1, :3], b, atol=1e-6) and np.allclose(path[0, :3], a)
+    assert geometry.gear_switches(path) == int(np.count_nonzero(np.diff(np.sign(used))))
+    steps = np.hypot(*np.diff(path[:, :2], axis=0).T)
+    assert steps.max() <= ompl_peer.SPACING_M + 1e-9
+    np.testing.assert_allclose(steps.sum(), np.abs(used).sum(), rtol=0.02)
+
+
+@pytest.mark.skipif(not ompl_peer.available(), reason="OMPL not installed (pip install ompl)")
+def test_ompl_plans_a_shipped_scenario_and_its_path_passes_our_checker():
+    sc = world.load_fixed_scenario(3)
+    r = ompl_peer.plan(sc, "rrtconnect", 20.0, seed=1)
+    assert r["success"] and r["valid"], r.get("problems")
+    assert checker.check_path(sc, r["path"]).ok
+    assert np.allclose(r["path"][0, :3], sc.start) and np.allclose(r["path"][-1, :3], sc.goal)
+
+
+def test_the_fast_footprint_check_gives_the_exact_test_s_verdicts():
+    """On random poses over a shipped lot, a TPCAP case and a lot of segments and points, the
+    OMPL peer's vectorised check agrees with world.footprint_clear, both ways."""
+    from nhastar_jax import tpcap
+    lots = [world.load_fixed_scenario(2), tpcap.load_tpcap(ompl_peer_case()),
+            world.Scenario(width_m=20.0, height_m=12.0, resolution_m=0.1, obstacles=(),
+                           start=np.zeros(3), goal=np.zeros(3),
+                           polylines=(np.array([[5.0, 2.0], [9.0, 2.0], [9.0, 8.0]]), np.array([[14.0, 6.0], [14.0, 6.0]])))]
+    rng = np.random.default_rng(0)
+    for sc in lots:
+        check = ompl_peer.FootprintCheck(sc)
+        ox, oy = sc.origin
+        agree = clear = 0
+        for _ in range(400):
+            pose = np.array([ox + rng.uniform(0, sc.width_m), oy + rng.uniform(0, sc.height_m), rng.uniform(-np.pi, np.pi)])
+            want = world.footprint_clear(sc, pose)
+            assert check(*pose) == want, (sc.name, pose)
+            clear += want
+        assert 20 < clear < 380            # both verdicts occur
+
+
+def ompl_peer_case():
+    import os
+    from conftest import SHARED_TPCAP
+    return os.path.join(SHARED_TPCAP, "Case3.csv")
