@@ -1,19 +1,18 @@
-"""Where dataset generation runs: local processes (one core each) or Ray tasks. Both run
-`chunk_job`, and the merged file is the same byte for byte either way (`dataset.generate`)."""
+"""Where dataset generation runs: local processes (one core each) or Ray tasks. Both run the
+same unit of work (`dataset.write_chunk`), so the merged file is the same byte for byte
+either way (`dataset.generate`)."""
 from __future__ import annotations
 
 RAY_INSTALL = "pip install -e '.[cluster]'"
 
 
-def _error():
-    from nhastar_jax.dataset import DatasetError
-    return DatasetError
+import functools
+
+from nhastar_jax.data import DatasetError
 
 
-def chunk_job(args) -> int:
-    """One chunk (`dataset.write_chunk`): the unit of work of both backends."""
-    from nhastar_jax import dataset
-    return dataset.write_chunk(*args)
+def _call(fn, args) -> int:
+    return fn(*args)
 
 
 def pin_pool_worker(counter) -> None:
@@ -25,38 +24,33 @@ def pin_pool_worker(counter) -> None:
 
 
 
-def run_local(jobs: list, workers: int, pin: bool, done) -> None:
-    """The chunks in this process (one worker) or a spawned pool; `done(n)` as each finishes."""
+def run_local(fn, jobs: list, workers: int, pin: bool, done) -> None:
+    """`fn(*job)` for each job (a chunk: `dataset.write_chunk`), in this process (one worker) or
+    a spawned pool; `done(n)` as each finishes."""
     if workers == 1 or len(jobs) <= 1:
         if pin:
             from nhastar_jax import runtime
             runtime.pin_search()
         for j in jobs:
-            done(chunk_job(j))
+            done(fn(*j))
         return
     import multiprocessing as mp
     ctx = mp.get_context("spawn")
     init = dict(initializer=pin_pool_worker, initargs=(ctx.Value("i", 0),)) if pin else {}
     with ctx.Pool(workers, **init) as pool:
-        for n in pool.imap_unordered(chunk_job, jobs):
+        for n in pool.imap_unordered(functools.partial(_call, fn), jobs):
             done(n)
-
-
-def chunk_task(*args) -> int:
-    """A Ray task's body: `dataset.write_chunk`."""
-    from nhastar_jax import dataset
-    return dataset.write_chunk(*args)
 
 
 def import_ray():
     try:
         import ray
     except ImportError as e:
-        raise _error()(f"--backend ray needs Ray, an optional extra: {RAY_INSTALL}") from e
+        raise DatasetError(f"--backend ray needs Ray, an optional extra: {RAY_INSTALL}") from e
     return ray
 
 
-def run_ray(jobs: list, workers: int, address: str | None, done) -> None:
+def run_ray(fn, jobs: list, workers: int, address: str | None, done) -> None:
     """Each chunk a Ray task of one CPU; `done(n)` as each finishes (in completion order)."""
     ray = import_ray()
     started = not ray.is_initialized()
@@ -65,11 +59,11 @@ def run_ray(jobs: list, workers: int, address: str | None, done) -> None:
         try:
             ray.init(include_dashboard=False, log_to_driver=False, logging_level="ERROR", **kw)
         except (ConnectionError, RuntimeError, ValueError) as e:
-            raise _error()(f"--ray-address {address}: cannot join a Ray cluster there "
+            raise DatasetError(f"--ray-address {address}: cannot join a Ray cluster there "
                                f"({type(e).__name__})" if address else
                                f"cannot start a local Ray instance ({type(e).__name__}: {e})") from e
     try:
-        task = ray.remote(num_cpus=1, max_retries=2)(chunk_task)
+        task = ray.remote(num_cpus=1, max_retries=2)(fn)
         pending = [task.remote(*j) for j in jobs]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)

@@ -201,14 +201,17 @@ def load_model(path: str, expect: ModelConfig | None = None) -> LoadedModel:
     # (~8 s for the full-size model) values that the checkpoint's replace at once
     graphdef, params, stats = split_model(nnx.eval_shape(lambda: cvae.make_model(cfg)))
     if meta.get("kind") == "inference":
+        if meta.get("dtype", "float32") not in ("float16", "bfloat16", "float32"):
+            raise CheckpointError(f"{path}/meta.json: field 'dtype' must be float16, bfloat16 or float32, "
+                                  f"got {str(meta.get('dtype'))[:40]!r}")
         dtype = jnp.dtype(meta.get("dtype", "float32"))
         like = lambda t: jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, dtype), t)  # noqa: E731
         got = restore_state(path, {"params": like(nnx.to_pure_dict(params)),
                                    "stats": like(nnx.to_pure_dict(stats))})
     elif meta.get("kind") == "train":
-        from nhastar_jax import training
+        from nhastar_jax import train_state
         got = restore_state(path, jax.eval_shape(
-            lambda p, s: training.disk_template(graphdef, p, s, exp), params, stats))
+            lambda p, s: train_state.disk_template(graphdef, p, s, exp), params, stats))
     else:
         raise CheckpointError(f"{path}: unknown checkpoint kind {meta.get('kind')!r}")
     f32 = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a, np.float32)), t)  # noqa: E731

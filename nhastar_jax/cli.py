@@ -23,9 +23,11 @@ def nonneg_int(text: str) -> int:
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text[:40]!r}") from None
     if v < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    if v >= 2 ** 63:
+        raise argparse.ArgumentTypeError(f"must be below 2**63, got a {len(str(v))}-digit number")
     return v
 
 

@@ -126,11 +126,8 @@ def free_mask(distance_m: np.ndarray, resolution_m: float, disc_radius_m: float,
 
 
 def make_grid(distance_m: np.ndarray, origin_xy, resolution_m: float,
-              prims: Primitives, motion: MotionConfig | None = None) -> Grid:
+              prims: Primitives, motion: MotionConfig) -> Grid:
     """Build the collision grid from an exact distance field (geometry.distance_field)."""
-    if motion is None:
-        from nhastar_jax.motion import MotionConfig
-        motion = MotionConfig()
     free = free_mask(distance_m, resolution_m, prims.disc_radius_m, motion.margin_m)
     return Grid(free=jnp.asarray(free), origin_xy=jnp.asarray(origin_xy, jnp.float32),
                 resolution_m=float(resolution_m))

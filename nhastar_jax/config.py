@@ -80,6 +80,9 @@ class SearchConfig:
     def problems(self):
         out = [(k, "must be positive") for k in ("xy_cell_m", "holo_cell_m", "analytic_every_m",
                                                  "analytic_max_m", "time_limit_s") if not getattr(self, k) > 0]
+        if self.holo_cell_m > 0 and self.holo_cell_m < 0.05:
+            out.append(("holo_cell_m", f"must be at least 0.05 m (finer than the maps' pixels buys nothing), "
+                                       f"got {self.holo_cell_m:g}"))
         if not 0 < self.yaw_cell_deg <= 180:
             out.append(("yaw_cell_deg", "must lie in (0, 180]"))
         if not self.heuristic_weight >= 0:

@@ -266,9 +266,9 @@ def generate(exp: Experiment, out: str, workers: int | None = None, workdir: str
     done = cfg.num_scenarios - sum(min(cfg.chunk_size, cfg.num_scenarios - c * cfg.chunk_size) for c in todo)
     with tqdm(total=cfg.num_scenarios, initial=done, desc="scenarios", disable=not progress) as bar:
         if backend == "ray":
-            backends.run_ray(jobs, workers, ray_address, bar.update)
+            backends.run_ray(write_chunk, jobs, workers, ray_address, bar.update)
         else:
-            backends.run_local(jobs, workers, pin, bar.update)
+            backends.run_local(write_chunk, jobs, workers, pin, bar.update)
     gen_time = time.perf_counter() - t0
     meta = merge(exp, workdir, out, n_chunks)
     meta["generation_time_s_this_run"] = gen_time

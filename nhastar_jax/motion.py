@@ -45,6 +45,10 @@ class Vehicle:
         """(field, message) for every dimension the vehicle model cannot represent."""
         out = [(k, "must be positive") for k in ("wheelbase_m", "length_m", "width_m", "max_steer_rad")
                if not getattr(self, k) > 0]
+        # a car's size, not a ship's or a toy's (the cover and the grids are built for one)
+        for k, lo, hi in (("wheelbase_m", 0.3, 20.0), ("length_m", 0.5, 30.0), ("width_m", 0.3, 10.0)):
+            if getattr(self, k) > 0 and not lo <= getattr(self, k) <= hi:
+                out.append((k, f"must lie in [{lo:g}, {hi:g}] m for a road vehicle, got {getattr(self, k):g}"))
         if not 0 <= self.rear_overhang_m < self.length_m:
             out.append(("rear_overhang_m", "must lie in [0, length_m)"))
         if not self.max_steer_rad < math.radians(80):
@@ -59,6 +63,8 @@ class Vehicle:
 #: Upper bound on the disc cover's size (rows x cols): beyond it a single expansion costs more
 #: than an exact footprint test and memory grows with no gain in accuracy.
 MAX_DISCS = 256
+#: Upper bound on the steering angles per gear (each node's step evaluates 2 x this many arcs).
+MAX_STEER_ANGLES = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,8 +102,8 @@ class MotionConfig:
             out.append(("substep_m", "must lie in (0, step_m]"))
         elif self.step_m / self.substep_m > 1000:
             out.append(("substep_m", "gives more than 1000 checked poses per primitive"))
-        if self.n_steer < 1:
-            out.append(("n_steer", "must be at least 1"))
+        if not 1 <= self.n_steer <= MAX_STEER_ANGLES:
+            out.append(("n_steer", f"must lie in 1..{MAX_STEER_ANGLES} (2 x n_steer actions per node)"))
         if self.disc_rows < 1 or self.disc_cols < 1 or self.disc_rows * self.disc_cols > MAX_DISCS:
             out.append(("disc_rows", f"disc_rows and disc_cols must be >= 1 with at most {MAX_DISCS} discs"))
         if not self.margin_m >= 0:

@@ -59,7 +59,7 @@ def plan(sc: world.Scenario, planner: str = "rrtconnect", time_s: float = 10.0, 
     for st, pose in ((start, sc.start), (goal, sc.goal)):
         st.setX(float(pose[0]))
         st.setY(float(pose[1]))
-        st.setYaw(float(pose[2]))
+        st.setYaw(float((pose[2] + math.pi) % (2 * math.pi) - math.pi))     # OMPL's SO(2) is [-pi, pi)
     ss.setStartAndGoalStates(start, goal)
     si = ss.getSpaceInformation()
     if planner == "bitstar":
@@ -77,7 +77,7 @@ def plan(sc: world.Scenario, planner: str = "rrtconnect", time_s: float = 10.0, 
     p = ss.getSolutionPath()
     waypoints = np.array([[p.getState(i).getX(), p.getState(i).getY(), p.getState(i).getYaw()]
                           for i in range(p.getStateCount())])
-    path = sampled(waypoints, float(v.min_turn_radius_m))
+    path = sampled(waypoints, float(v.min_turn_radius_m), check)
     length = float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T)))
     path[0, :3], path[-1, :3] = sc.start, sc.goal
     rep = checker.check_path(sc, path)
@@ -140,17 +140,26 @@ class FootprintCheck:
         return True
 
 
-def sampled(waypoints: np.ndarray, turn_radius_m: float) -> np.ndarray:
+def sampled(waypoints: np.ndarray, turn_radius_m: float, check=None) -> np.ndarray:
     """OMPL's waypoints (M, 3) joined by the shortest Reeds–Shepp word between each pair (the
-    curve OMPL's space connects them by), sampled every SPACING_M with cusps exact -> (N, 4)
-    rows of x, y, heading and the direction of the motion that reached each."""
+    curve OMPL's space connects them by; of words of equal length, the first that `check`
+    passes at every sample), sampled every SPACING_M with cusps exact -> (N, 4) rows of x, y,
+    heading and the direction of the motion that reached each."""
     rows = [np.r_[waypoints[0], 1.0][None]]
     for a, b in zip(waypoints[:-1], waypoints[1:]):
-        words = reeds_shepp.shortest_paths(a, b, turn_radius_m, 1)
+        words = reeds_shepp.shortest_paths(a, b, turn_radius_m, 6)
         if not words:
             continue
-        seg, kinds = words[0]
-        poses, dirs, _ = reeds_shepp.sample_path(a, seg, kinds, turn_radius_m, SPACING_M)
+        best = float(np.abs(words[0][0]).sum())
+        pick = None
+        for seg, kinds in words:
+            if float(np.abs(seg).sum()) > best + 1e-6:
+                break
+            poses, dirs, _ = reeds_shepp.sample_path(a, seg, kinds, turn_radius_m, SPACING_M)
+            if check is None or all(check(*q) for q in poses):
+                pick = poses, dirs
+                break
+        poses, dirs = pick if pick is not None else reeds_shepp.sample_path(a, *words[0], turn_radius_m, SPACING_M)[:2]
         if len(poses):
             poses[-1] = b
             rows.append(np.concatenate([poses, dirs[:, None]], axis=1))

@@ -11,7 +11,7 @@ import numpy as np
 
 from nhastar_jax import files, schema
 from nhastar_jax.motion import Vehicle
-from nhastar_jax.world import MAX_CELLS, MAX_RESOLUTION_M, Scenario, ScenarioError
+from nhastar_jax.scenario import MAX_CELLS, MAX_RESOLUTION_M, Scenario, ScenarioError
 
 
 def scenario_to_dict(s: Scenario) -> dict:

@@ -22,6 +22,7 @@ from flax import nnx
 from jax.sharding import NamedSharding, PartitionSpec
 
 from nhastar_jax import checkpoint, cvae, files, schema
+from nhastar_jax.train_state import _from_disk, _initial_state, _optimizer, _to_disk, disk_template  # noqa: F401
 from nhastar_jax import dataset as dataset_lib
 from nhastar_jax import config as config_lib
 from nhastar_jax.checkpoint import CheckpointError, split_model
@@ -174,37 +175,6 @@ def batch_targets(traces, counts, idx, rng: np.random.Generator) -> np.ndarray:
     """One trajectory per example, drawn uniformly among the scenario's paths."""
     j = np.floor(rng.random(len(idx)) * counts[idx]).astype(np.int64)
     return traces[idx, j]
-
-
-# ----------------------------------------------------------------------------- state on disk
-
-def _optimizer(exp: Experiment):
-    return optax.adam(exp.train.learning_rate)
-
-
-def _to_disk(jstate: dict, key) -> dict:
-    """Training state as plain arrays: pure dicts for NNX state, a leaf list for Adam."""
-    return {"params": nnx.to_pure_dict(jstate["params"]), "stats": nnx.to_pure_dict(jstate["stats"]),
-            "opt": jax.tree_util.tree_leaves(jstate["opt"]), "step": jstate["step"],
-            "key": jax.random.key_data(key)}
-
-
-def _from_disk(d: dict, params, stats, opt_tree) -> dict:
-    p, s = nnx.clone(params), nnx.clone(stats)
-    nnx.replace_by_pure_dict(p, d["params"])
-    nnx.replace_by_pure_dict(s, d["stats"])
-    return {"params": p, "stats": s, "opt": jax.tree_util.tree_unflatten(opt_tree, list(d["opt"])),
-            "step": jnp.asarray(d["step"])}
-
-
-def _initial_state(params, stats, exp: Experiment) -> dict:
-    return {"params": params, "stats": stats, "opt": _optimizer(exp).init(params),
-            "step": jnp.zeros((), jnp.int32)}
-
-
-def disk_template(graphdef, params, stats, exp: Experiment) -> dict:
-    """The on-disk pytree of a training checkpoint, for restoring."""
-    return _to_disk(_initial_state(params, stats, exp), jax.random.key(0))
 
 
 # ----------------------------------------------------------------------------- configs

@@ -1,4 +1,5 @@
-"""Parking-lot world: scenarios, their JSON format, the random generator and the condition image.
+"""Parking-lot world: the paper's lot, the random generator and the condition image; the
+`Scenario` type (`scenario`) and its JSON format (`scenario_file`) are re-exported here.
 
 Obstacles are polygons in metres (the truth); every grid is derived from them. Grids use
 row i <-> y in [oy + i*res, oy + (i+1)*res), so images are drawn with origin='lower'.
@@ -14,56 +15,10 @@ import numpy as np
 from nhastar_jax import geometry, schema
 from nhastar_jax.motion import Vehicle
 
-#: Largest map grid accepted (pixels): 16 M is 400 m x 400 m at 0.1 m. Every derived grid
-#: (distance field, collision grid, condition image) has this size, so a finer or larger map
-#: is refused up front instead of running out of memory.
-MAX_CELLS = 16_000_000
-#: Coarsest pixel accepted: the collision model keeps res/sqrt(2) of clearance per pixel.
-MAX_RESOLUTION_M = 0.5
-
-
-class ScenarioError(schema.ConfigError):
-    """A scenario file or scenario object is malformed or infeasible."""
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Scenario:
-    """One planning query on a rectangular map.
-
-    Attributes:
-      width_m, height_m: map extent [m]; the map spans origin + [0, width] x [0, height].
-      resolution_m: grid pixel size [m].
-      obstacles: tuple of (V, 2) float64 polygons [m].
-      start, goal: (3,) rear-axle poses x [m], y [m], heading [rad].
-      vehicle: vehicle to plan for (None: the default `Vehicle()`).
-      origin: (2,) lower-left corner [m].
-      name: free-form label.
-      polylines: open obstacle boundaries (fused sensor segments), each (V >= 2, 2) float64 [m];
-        a sensed point is a polyline of two equal vertices.
-    """
-    width_m: float
-    height_m: float
-    obstacles: tuple
-    start: np.ndarray
-    goal: np.ndarray
-    resolution_m: float = 0.1
-    vehicle: Vehicle | None = None
-    origin: tuple = (0.0, 0.0)
-    name: str = ""
-    polylines: tuple = ()
-
-    @property
-    def shape_hw(self) -> tuple[int, int]:
-        return (int(round(self.height_m / self.resolution_m)),
-                int(round(self.width_m / self.resolution_m)))
-
-    @property
-    def vehicle_or_default(self) -> Vehicle:
-        return self.vehicle if self.vehicle is not None else Vehicle()
-
-
-def with_vehicle(s: Scenario, vehicle: Vehicle) -> Scenario:
-    return dataclasses.replace(s, vehicle=vehicle)
+from nhastar_jax.scenario import (MAX_CELLS, MAX_RESOLUTION_M, Scenario, ScenarioError,  # noqa: F401
+                                  with_vehicle)
+from nhastar_jax.scenario_file import (MAX_COORDINATE_M, load_scenario, save_scenario,  # noqa: F401
+                                       scenario_from_dict, scenario_to_dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -251,8 +206,3 @@ def load_fixed_scenario(n: int) -> Scenario:
     if n not in (1, 2, 3, 4):
         raise ScenarioError(f"fixed scenarios are 1..4, got {n}")
     return load_scenario(fixed_scenario_path(n))
-
-
-# the JSON format of scenario files (`scenario_file`), part of this module's API
-from nhastar_jax.scenario_file import (MAX_COORDINATE_M, load_scenario, save_scenario,  # noqa: E402,F401
-                                       scenario_from_dict, scenario_to_dict)

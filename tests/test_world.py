@@ -257,3 +257,30 @@ def test_large_point_sets_give_the_same_verdicts_with_indices_computed_apart():
     small = motion.SPLIT_INDEX_MIN // 2
     np.testing.assert_array_equal(np.asarray(one(grid, jnp.asarray(x[0, :small]), jnp.asarray(y[0, :small]))),
                                   want[0, :small])
+
+
+@pytest.mark.parametrize("section,field,value", [
+    ("motion", "n_steer", 10_000_000),          # 2 x 10 M arcs per node: refused, not allocated
+    ("search", "holo_cell_m", 1e-4),           # a 279 GiB heuristic grid: refused up front
+    ("vehicle", "length_m", 100.0),            # a ship, not a car: named itself, not substep_m
+    ("vehicle", "wheelbase_m", 1e-9),
+])
+def test_sizes_the_planner_cannot_build_are_refused_naming_their_field(section, field, value):
+    from nhastar_jax import config
+    with pytest.raises(config.ConfigError, match=rf"x.json: {section}: field '{field}'"):
+        config.from_dict({section: {field: value}}, "x.json")
+
+
+def test_a_seed_beyond_64_bits_and_a_bogus_checkpoint_dtype_get_one_line(tmp_path):
+    import argparse
+    import shutil
+    from nhastar_jax import checkpoint, cli
+    with pytest.raises(argparse.ArgumentTypeError, match="below 2\\*\\*63"):
+        cli.nonneg_int(str(2 ** 70))
+    ck = tmp_path / "ck"
+    shutil.copytree("checkpoints/cvae", ck)
+    meta = json.loads((ck / "meta.json").read_text())
+    meta["dtype"] = "bogus"
+    (ck / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="field 'dtype' must be float16"):
+        checkpoint.load_model(str(ck))

@@ -8,6 +8,9 @@ import time
 import numpy as np
 
 from nhastar_jax import escape
+from nhastar_jax.config import PlannerConfig
+from nhastar_jax.problem import Problem
+from nhastar_jax.search.pruning import Guidance, ready_map
 from nhastar_jax.search.result import PlanResult, failure, gear_switches, merged
 
 
@@ -16,7 +19,6 @@ def plan_escaping(plan_fn, problem, config, guidance, seed: int, fallback: bool,
     """Leave the ends `ends` (default the boxed-in ones), plan between the poses with room with
     `plan_fn` (the stages' planner, the escape turned off), join the pieces. With `first` (a
     plan that exhausted its open list) in what is left of its budget, reported together."""
-    from nhastar_jax.search.planner import boxed_ends, settled
     sc, s = problem.scenario, config.search
     start_esc, goal_esc = ends if ends is not None else boxed_ends(problem, config)
     escape.warmup(problem, config.escape)
@@ -108,3 +110,28 @@ def _join_pieces(r: PlanResult, problem, config, found: dict) -> None:
     path[0, :3], path[-1, :3] = sc.start, sc.goal
     r.path, r.cost, r.path_length_m = path, cost, length
     r.gear_switches = gear_switches(path)
+
+
+def settled(guidance: Guidance | None, first: PlanResult | None) -> Guidance | None:
+    """The guidance of a stage after `first`: a pending map is made by now, and its time is
+    `first`'s, counted once."""
+    if guidance is None or first is None or guidance.t_query is None:
+        return guidance
+    return dataclasses.replace(guidance, dmap=np.asarray(ready_map(guidance.dmap)), t_query=None,
+                               inference_time_s=first.inference_time_s)
+
+
+def boxed_ends(problem: Problem, config: PlannerConfig) -> tuple[bool, bool]:
+    """Whether the start and the goal are boxed in (`escape.boxed`; False, False with the
+    escape off). Kept on the problem and made before any clock, with the escape's step
+    compiled when one is needed."""
+    if not config.escape.enabled:
+        return False, False
+    key = ("boxed", config.escape)
+    if key not in problem.checked:
+        sc = problem.scenario
+        ends = (escape.boxed(problem, sc.start), escape.boxed(problem, sc.goal))
+        if any(ends):
+            escape.warmup(problem, config.escape)
+        problem.checked[key] = ends
+    return problem.checked[key]

@@ -19,6 +19,7 @@ from nhastar_jax import escape, heuristics, runtime, shortcut
 from nhastar_jax.config import PlannerConfig
 from nhastar_jax.problem import Problem, validate_query
 from nhastar_jax.search import escaping, pruning
+from nhastar_jax.search.escaping import boxed_ends, settled
 from nhastar_jax.search import step as step_lib
 from nhastar_jax.search.loop import search
 from nhastar_jax.search.pruning import Guidance, ready_map
@@ -141,15 +142,6 @@ def _run_search(first: PlanResult | None, problem: Problem, config: PlannerConfi
     return merged(first, r)
 
 
-def settled(guidance: Guidance | None, first: PlanResult | None) -> Guidance | None:
-    """The guidance of a stage after `first`: a pending map is made by now, and its time is
-    `first`'s, counted once."""
-    if guidance is None or first is None or guidance.t_query is None:
-        return guidance
-    return dataclasses.replace(guidance, dmap=np.asarray(ready_map(guidance.dmap)), t_query=None,
-                               inference_time_s=first.inference_time_s)
-
-
 def refined(problem: Problem, config: PlannerConfig) -> Problem:
     """The problem with closed-list cells of half the size in x and y, split by gear with
     `search.refine_gears` (compiled before use)."""
@@ -170,22 +162,6 @@ def _holonomically_connected(problem: Problem, config: PlannerConfig) -> bool:
     hmap = step_lib.holonomic_map(problem, config)
     start = jnp.asarray(np.asarray(problem.scenario.start[:2], np.float32))[None]
     return bool(np.isfinite(np.asarray(heuristics.holonomic_lookup(hmap, start))[0]))
-
-
-def boxed_ends(problem: Problem, config: PlannerConfig) -> tuple[bool, bool]:
-    """Whether the start and the goal are boxed in (`escape.boxed`; False, False with the
-    escape off). Kept on the problem and made before any clock, with the escape's step
-    compiled when one is needed."""
-    if not config.escape.enabled:
-        return False, False
-    key = ("boxed", config.escape)
-    if key not in problem.checked:
-        sc = problem.scenario
-        ends = (escape.boxed(problem, sc.start), escape.boxed(problem, sc.goal))
-        if any(ends):
-            escape.warmup(problem, config.escape)
-        problem.checked[key] = ends
-    return problem.checked[key]
 
 
 def warmup(problem: Problem, config: PlannerConfig, guidance: Guidance | None, tight: bool = False) -> None:
