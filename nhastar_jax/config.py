@@ -26,8 +26,8 @@ CONFIG_DIR = os.path.join(REPO, "configs")
 DEFAULT_CONFIG = os.path.join(CONFIG_DIR, "default.json")
 TPCAP_CONFIG = os.path.join(CONFIG_DIR, "tpcap.json")
 
-__all__ = ["ConfigError", "SearchConfig", "PlannerConfig", "DatasetConfig", "ModelConfig",
-           "TrainConfig", "GuidanceConfig", "Experiment", "load", "from_dict", "dataset_key"]
+__all__ = ["ConfigError", "SearchConfig", "PlannerConfig", "DatasetConfig", "ModelConfig", "TrainConfig",
+           "GuidanceConfig", "Experiment", "load", "from_dict", "dataset_key"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,9 +80,8 @@ class SearchConfig:
     def problems(self):
         out = [(k, "must be positive") for k in ("xy_cell_m", "holo_cell_m", "analytic_every_m",
                                                  "analytic_max_m", "time_limit_s") if not getattr(self, k) > 0]
-        if self.holo_cell_m > 0 and self.holo_cell_m < 0.05:
-            out.append(("holo_cell_m", f"must be at least 0.05 m (finer than the maps' pixels buys nothing), "
-                                       f"got {self.holo_cell_m:g}"))
+        if 0 < self.holo_cell_m < 0.05:
+            out.append(("holo_cell_m", f"must be at least 0.05 m (a finer heuristic grid buys nothing), got {self.holo_cell_m:g}"))
         if not 0 < self.yaw_cell_deg <= 180:
             out.append(("yaw_cell_deg", "must lie in (0, 180]"))
         if not self.heuristic_weight >= 0:
@@ -358,8 +357,7 @@ def from_dict(d, where: str = "config") -> Experiment:
 
 def load(path: str | os.PathLike | None = None) -> Experiment:
     """Read an experiment file (None: configs/default.json)."""
-    path = DEFAULT_CONFIG if path is None else path
-    return from_dict(schema.read_json(path, ConfigError, "config file"), str(path))
+    return from_dict(schema.read_json(path or DEFAULT_CONFIG, ConfigError, "config file"), str(path or DEFAULT_CONFIG))
 
 
 def dataset_key(exp: Experiment, generator_version: str) -> str:
@@ -392,8 +390,7 @@ def dataset_key(exp: Experiment, generator_version: str) -> str:
 
 
 #: Fields added after a shipped dataset was made, with the value that behaves as before.
-LATER_FIELDS = {("motion", "short_when"): "all_blocked", ("level", "start_slot_prob"): 0.0,
-                ("search", "refine_gears"): False, ("search", "start_refined"): False}
+LATER_FIELDS = {("motion", "short_when"): "all_blocked", ("level", "start_slot_prob"): 0.0, ("search", "refine_gears"): False, ("search", "start_refined"): False}
 
 
 def level_config(name: str) -> str:

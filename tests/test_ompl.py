@@ -31,10 +31,9 @@ def test_ompl_plans_a_shipped_scenario_and_its_path_passes_our_checker():
 
 
 def test_the_fast_footprint_check_gives_the_exact_test_s_verdicts():
-    """On random poses over a shipped lot, a TPCAP case and a lot of segments and points, the
-    OMPL peer's vectorised check agrees with world.footprint_clear, both ways."""
-    from nhastar_jax import tpcap
-    lots = [world.load_fixed_scenario(2), tpcap.load_tpcap(ompl_peer_case()),
+    """On random poses over two shipped lots and a lot of segments and points, the OMPL peer's
+    vectorised check agrees with world.footprint_clear, both ways."""
+    lots = [world.load_fixed_scenario(2), world.load_fixed_scenario(4),
             world.Scenario(width_m=20.0, height_m=12.0, resolution_m=0.1, obstacles=(),
                            start=np.zeros(3), goal=np.zeros(3),
                            polylines=(np.array([[5.0, 2.0], [9.0, 2.0], [9.0, 8.0]]), np.array([[14.0, 6.0], [14.0, 6.0]])))]
@@ -50,8 +49,3 @@ def test_the_fast_footprint_check_gives_the_exact_test_s_verdicts():
             clear += want
         assert 20 < clear < 380            # both verdicts occur
 
-
-def ompl_peer_case():
-    import os
-    from conftest import SHARED_TPCAP
-    return os.path.join(SHARED_TPCAP, "Case3.csv")
