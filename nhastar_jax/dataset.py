@@ -76,7 +76,7 @@ def expert_paths(prob: problem.Problem, planner: PlannerConfig, rng: np.random.G
         order = None if k == 0 else rng.permutation(n_act)
         pc = planner if k == 0 else jittered(planner, rng, jitter)
         r = search.plan(prob, pc, action_order=order)
-        if not r.success or not checker.check_path(prob.scenario, r.path).ok:
+        if not r.success or not checker.check_path(prob.query, r.path).ok:
             break
         paths.append(r.path)
     return paths

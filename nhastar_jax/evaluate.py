@@ -32,7 +32,7 @@ HARD_EXPANSIONS = 100
 def run(pr: problem.Problem, cfg: PlannerConfig, guidance: Guidance | None = None,
         seed: int = 0) -> dict:
     """One planner run -> metrics row; the path is verified by the independent checker."""
-    sc = pr.scenario
+    sc = pr.query                          # the path comes back in the scenario's own frame
     r = search.plan(pr, cfg, guidance=guidance, seed=seed)
     valid = bool(r.success and checker.check_path(sc, r.path).ok)
     return {"case": sc.name, "success": bool(r.success), "valid": valid, "reason": r.reason,
@@ -207,7 +207,7 @@ def oracle_map(pr: problem.Problem, exp: Experiment, seed: int = 0) -> np.ndarra
     """The rasterised expert trajectories of this scenario (the dataset's recipe), as a map."""
     rng = np.random.default_rng([seed, 99, EVAL_TAG])
     paths = dataset.expert_paths(pr, exp.planner, rng, exp.dataset.trajectories, exp.dataset.cost_jitter)
-    sc = pr.scenario
+    sc = pr.query
     return dataset.rasterise_paths(paths, sc.shape_hw, sc.origin, sc.resolution_m,
                                    exp.dataset.thickness_px).astype(np.float32)
 

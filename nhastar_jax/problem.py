@@ -94,12 +94,44 @@ class Problem:
     warmed: set = dataclasses.field(default_factory=set, repr=False)
     # validate_query's verdict, once made (start and goal are fixed per problem)
     checked: dict = dataclasses.field(default_factory=dict, repr=False)
+    # the scenario's frame: `scenario` is the query moved by -offset (float64) so that the map's
+    # corner is near 0 and float32 grids keep their precision; paths are moved back by `plan`
+    offset: tuple = (0.0, 0.0)
+    source: Scenario | None = dataclasses.field(default=None, repr=False)   # the query as given
+
+    @property
+    def query(self) -> Scenario:
+        """The scenario in its own frame (what a returned path is checked against)."""
+        return self.scenario if self.source is None else self.source
+
+
+#: A map whose corner lies farther than this from 0 [m] is planned in a frame moved to it.
+RECENTRE_M = 1000.0
+
+
+def local_frame(scenario: Scenario) -> tuple[Scenario, tuple]:
+    """The scenario moved by -offset (float64, whole metres) so that its map's corner is near
+    0, and the offset; (scenario, (0, 0)) where it is near 0 already."""
+    ox, oy = scenario.origin
+    if max(abs(ox), abs(oy)) <= RECENTRE_M:
+        return scenario, (0.0, 0.0)
+    off = (float(math.floor(ox)), float(math.floor(oy)))
+    shift = np.array(off)
+    pose = lambda p: np.asarray(p, np.float64) - np.r_[shift, 0.0]                  # noqa: E731
+    return dataclasses.replace(scenario, obstacles=tuple(np.asarray(p, np.float64) - shift for p in scenario.obstacles),
+                               polylines=tuple(np.asarray(p, np.float64) - shift for p in scenario.polylines),
+                               start=pose(scenario.start), goal=pose(scenario.goal),
+                               origin=(ox - off[0], oy - off[1])), off
 
 
 def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Problem:
-    """Derive the grids of a scenario (map building; not part of plan time)."""
+    """Derive the grids of a scenario (map building; not part of plan time). A map far from
+    the origin (map-frame, UTM-like coordinates) is planned in a frame moved to its corner
+    (`local_frame`); `search.plan` returns paths in the scenario's own frame."""
     runtime.use_sync_dispatch()        # before JAX starts: the search's tiny calls (runtime.py)
     t0 = time.perf_counter()
+    source = scenario
+    scenario, offset = local_frame(scenario)
     vehicle = scenario.vehicle_or_default
     prims = primitives(vehicle, config.motion)
     dist, inside = distance_field(scenario, with_inside=True)
@@ -126,7 +158,8 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
                             f"use larger search.xy_cell_m or yaw_cell_deg")
     occupancy_device = jax.device_put(occupancy.astype(np.uint8))
     return Problem(scenario, vehicle, config.motion, prims, grid, fp, blocked, layout, occupancy,
-                   occupancy_device, time.perf_counter() - t0)
+                   occupancy_device, time.perf_counter() - t0, offset=offset,
+                   source=None if offset == (0.0, 0.0) else source)
 
 
 def distance_field(scenario: Scenario, with_inside: bool = False):

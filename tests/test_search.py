@@ -468,3 +468,21 @@ def test_tpcap_counts_must_be_whole_and_the_ends_on_the_map(tmp_path):
         p.write_text(text)
         with pytest.raises(world.ScenarioError, match=re.escape(needle)):
             tpcap.load_tpcap(p)
+
+
+def test_a_lot_in_map_frame_coordinates_plans_the_same_relative_path(config):
+    """Scenario 1 moved by 1e5 m and 1e7 m (origin and every coordinate, as a map-frame stack
+    hands it over) plans in a frame moved to its corner: the same search, the path in the
+    file's frame, the same relative path, and the checker accepts it there."""
+    sc = world.load_fixed_scenario(1)
+    base = search.plan(search.prepare(sc, config), config)
+    for d in (1e5, 1e7):
+        far = dataclasses.replace(sc, origin=(d, d), start=sc.start + [d, d, 0], goal=sc.goal + [d, d, 0],
+                                  obstacles=tuple(np.asarray(p) + d for p in sc.obstacles))
+        pr = search.prepare(far, config)
+        assert pr.offset == (d, d) and pr.query is far
+        r = search.plan(pr, config)
+        assert r.success and r.expanded_nodes == base.expanded_nodes and r.cost == pytest.approx(base.cost, abs=1e-6)
+        np.testing.assert_allclose(r.path[:, :2] - d, base.path[:, :2], atol=1e-6)
+        np.testing.assert_allclose(r.path[:, 2:], base.path[:, 2:], atol=1e-9)
+        assert checker.check_path(far, r.path).ok

@@ -91,7 +91,18 @@ def plan(problem: Problem, config: PlannerConfig = PlannerConfig(), guidance: Gu
     result = _plan(problem, config, guidance, seed, fallback, action_order)
     if config.search.shortcut_m > 0 and result.success:
         result = shortcut.apply(problem, config, result, config.search.shortcut_m)
-    return result
+    return in_frame(problem, result)
+
+
+def in_frame(problem: Problem, result: PlanResult) -> PlanResult:
+    """`result` with its poses moved from the problem's local frame to the scenario's own
+    (`problem.local_frame`: a no-op for maps near the origin)."""
+    if problem.offset == (0.0, 0.0):
+        return result
+    shift = np.asarray(problem.offset, np.float64)
+    moved = lambda p: None if p is None else np.concatenate([p[:, :2] + shift, p[:, 2:]], axis=1)  # noqa: E731
+    return dataclasses.replace(result, path=moved(result.path), search_path=moved(result.search_path),
+                               expanded_xy=np.asarray(result.expanded_xy) + shift)
 
 
 def _plan(problem, config, guidance, seed, fallback, action_order) -> PlanResult:
