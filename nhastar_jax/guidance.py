@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nhastar_jax import geometry, inference, world
-from nhastar_jax.search.pruning import Guidance, PendingMap
+from nhastar_jax.search.pruning import Guidance, PendingMap, knobs_of
 from nhastar_jax.config import REPO, Experiment, GuidanceConfig, ModelConfig
 
 DEFAULT_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae")
@@ -24,11 +24,8 @@ PAPER_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae_paper")
 
 
 def search_knobs(cfg: GuidanceConfig) -> dict:
-    """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p: how the
-    guided search falls back and orders what pruning keeps."""
-    return dict(refine_guided=cfg.refine_guided, resume_fallback=cfg.resume_fallback,
-                escape_first=cfg.escape_first, heuristic_boost=cfg.heuristic_boost,
-                ridge_boost=cfg.ridge_boost, area=cfg.area, keep_best=cfg.keep_best)
+    """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p."""
+    return knobs_of(cfg)
 
 
 def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0):

@@ -16,29 +16,33 @@ import jax.numpy as jnp
 import numpy as np
 
 from nhastar_jax import geometry
+from nhastar_jax.config import GuidanceConfig
 from nhastar_jax.runtime import device_f32
 
 
-@dataclasses.dataclass(frozen=True)
-class Guidance:
-    """One query's guidance: its distribution map on the scenario grid and the rule's knobs.
+#: The GuidanceConfig fields a query's `Guidance` carries beside its map, tau and p: how the
+#: guided search orders what pruning keeps and how it falls back (defined once, in config).
+KNOBS = ("refine_guided", "resume_fallback", "escape_first", "heuristic_boost", "ridge_boost", "area", "keep_best")
 
-    A query's map may still be pending: then `dmap` is a `PendingMap` and `t_query` is the
-    `time.perf_counter()` of the query, from which the plan's time counts. Otherwise the map
-    is ready and `inference_time_s` is what making it took. The knobs are GuidanceConfig's.
-    """
-    dmap: object                   # (H, W) float32 in [0, 1] on the scenario grid (or a PendingMap)
-    threshold: float = 0.5
-    prob: float = 0.8
-    inference_time_s: float | None = 0.0
-    t_query: float | None = None
-    refine_guided: bool = False
-    resume_fallback: bool = False
-    escape_first: bool = False
-    heuristic_boost: float = 0.0
-    ridge_boost: float = 0.0
-    area: float = 0.0
-    keep_best: bool = False
+Guidance = dataclasses.make_dataclass(
+    "Guidance",
+    [("dmap", object), ("threshold", float, dataclasses.field(default=0.5)),
+     ("prob", float, dataclasses.field(default=0.8)),
+     ("inference_time_s", "float | None", dataclasses.field(default=0.0)),
+     ("t_query", "float | None", dataclasses.field(default=None))]
+    + [(f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(GuidanceConfig)
+       if f.name in KNOBS],
+    frozen=True)
+Guidance.__module__ = __name__
+Guidance.__doc__ = """One query's guidance: its distribution map on the scenario grid, tau, p and the knobs
+(`KNOBS`, GuidanceConfig's). A query's map may still be pending: then `dmap` is a `PendingMap`
+and `t_query` is the `time.perf_counter()` of the query, from which the plan's time counts.
+Otherwise the map is ready and `inference_time_s` is what making it took."""
+
+
+def knobs_of(cfg: GuidanceConfig) -> dict:
+    """The `Guidance` fields a GuidanceConfig sets beside the map, tau and p."""
+    return {k: getattr(cfg, k) for k in KNOBS}
 
 
 class PendingMap:
