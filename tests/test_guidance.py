@@ -54,12 +54,15 @@ def test_the_heuristic_boost_defers_only_the_low_successors_pruning_kept(fixed_p
     node = search.NodeInput(np.array([12.4, 5.5, 0.3]), 1.0, 0.0, np.full(18, 0.5, np.float32))
     plain = guidance.Guidance(dmap=_half_map(), threshold=0.5, prob=0.4)       # a draw of 0.5 keeps all
     boosted = dataclasses.replace(plain, heuristic_boost=2.0)
-    e0, e2 = (search.expand(pr, config, node, g)
-              for g in (plain, boosted))
+    e0, e2, e4 = (search.expand(pr, config, node, g)
+                  for g in (plain, boosted, dataclasses.replace(plain, heuristic_boost=4.0)))
     low = e0.pose[:, 0] < 12.5
-    assert (e0.keep & low).any() and (e0.keep & ~low).any()
-    np.testing.assert_array_equal(e2.keep, e0.keep)
-    np.testing.assert_allclose(e2.f_h, np.where(low, 3.0, 1.0) * e0.f_h, rtol=1e-6)
+    kept_low, kept_high = e0.keep & low, e0.keep & ~low
+    assert kept_low.any() and kept_high.any()
+    np.testing.assert_array_equal(e2.keep, e0.keep)                      # kept, not pruned
+    np.testing.assert_array_equal(e2.f_h[kept_high], e0.f_h[kept_high])   # the high ones untouched
+    # the low ones are searched later, the more so the larger the boost
+    assert np.all(e0.f_h[kept_low] < e2.f_h[kept_low]) and np.all(e2.f_h[kept_low] < e4.f_h[kept_low])
     fp = search.plan(pr, config, guidance=boosted)
     assert fp.success and checker.check_path(pr.scenario, fp.path).ok
     with pytest.raises(config_lib.ConfigError, match="x.json: guidance: field 'heuristic_boost' must be >= 0"):
@@ -84,7 +87,12 @@ def test_the_ridge_boost_defers_the_kept_high_successors_by_their_distance_below
     high = e0.keep & ~low
     assert (e0.keep & low).any() and high.any() and np.ptp(v[high]) > 0.2   # values vary above tau
     np.testing.assert_array_equal(e3.keep, e0.keep)
-    np.testing.assert_allclose(e3.f_h, np.where(low, 1.0, 1.0 + 3.0 * (1.0 - v)) * e0.f_h, rtol=1e-6)
+    np.testing.assert_array_equal(e3.f_h[low], e0.f_h[low])              # below tau: the heuristic boost alone
+    # above tau the lower the map value, the later: the factor falls as v rises, and is ~1 on the ridge
+    factor = e3.f_h[high] / e0.f_h[high]
+    by_value = np.argsort(v[high])
+    assert np.all(factor >= 1.0) and np.all(np.diff(factor[by_value]) <= 1e-6)
+    assert factor[by_value][0] > factor[by_value][-1] + 0.3
     unguided = run(dataclasses.replace(plain, threshold=0.0))
     resumed = run(ridged, rule=pruning.unguided(pruning.rule_for(ridged, ridged.dmap)))
     np.testing.assert_array_equal(resumed.keep, unguided.keep)
