@@ -12,6 +12,10 @@ from nhastar_jax.motion import Vehicle
 #: (distance field, collision grid, condition image) has this size, so a finer or larger map
 #: is refused up front instead of running out of memory.
 MAX_CELLS = 16_000_000
+#: Most obstacle vertices, segment ends and points one scenario may hold in all: map building
+#: and the exact footprint test grow with them, and a fused sensor map of a parking lot holds
+#: ~25,000 (5,000 segments and 20,000 points).
+MAX_VERTICES = 50_000
 #: Coarsest pixel accepted: the collision model keeps res/sqrt(2) of clearance per pixel.
 MAX_RESOLUTION_M = 0.5
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from nhastar_jax import files, schema
 from nhastar_jax.motion import Vehicle
-from nhastar_jax.scenario import MAX_CELLS, MAX_RESOLUTION_M, Scenario, ScenarioError
+from nhastar_jax.scenario import MAX_CELLS, MAX_RESOLUTION_M, MAX_VERTICES, Scenario, ScenarioError
 
 
 def scenario_to_dict(s: Scenario) -> dict:
@@ -104,6 +104,12 @@ def scenario_from_dict(d: Any, where: str = "scenario") -> Scenario:
     obstacles = _field(d, "obstacles", where)
     if not isinstance(obstacles, list):
         raise ScenarioError(f"{where}: field 'obstacles' must be a list of polygons")
+    sizes = [len(p) if isinstance(p, list) else 0 for key in ("obstacles", "polylines") for p in
+             (d.get(key) if isinstance(d.get(key), list) else [])]
+    total = sum(sizes) + (len(d["points"]) if isinstance(d.get("points"), list) else 0)
+    if total > MAX_VERTICES:
+        raise ScenarioError(f"{where}: {total:,} obstacle vertices and points exceed the limit of {MAX_VERTICES:,}; "
+                            f"merge or thin them")
     polys = []
     for i, p in enumerate(obstacles):
         arr = _points(p)

@@ -284,3 +284,16 @@ def test_a_seed_beyond_64_bits_and_a_bogus_checkpoint_dtype_get_one_line(tmp_pat
     (ck / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(checkpoint.CheckpointError, match="field 'dtype' must be float16"):
         checkpoint.load_model(str(ck))
+
+
+def test_an_obstacle_count_beyond_the_stated_limit_is_refused_before_any_work(tmp_path):
+    """100,000 points, or one polygon of 100,000 vertices, is one line naming the limit (it
+    planned for minutes with no output before), checked while reading the file."""
+    from nhastar_jax.scenario import MAX_VERTICES
+    d = world.scenario_to_dict(world.load_fixed_scenario(1))
+    for key, value in (("points", [[20.0, 4.0]] * 100_000),
+                       ("obstacles", d["obstacles"] + [[[1.0 + 1e-5 * i, 1.0] for i in range(100_000)]])):
+        p = tmp_path / f"{key}.json"
+        p.write_text(json.dumps({**d, key: value}))
+        with pytest.raises(world.ScenarioError, match=f"exceed the limit of {MAX_VERTICES:,}"):
+            world.load_scenario(p)
