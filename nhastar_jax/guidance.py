@@ -15,17 +15,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from nhastar_jax import geometry, inference, world
-from nhastar_jax.search.pruning import Guidance, PendingMap, knobs_of
+from nhastar_jax.search.pruning import Guidance, PendingMap
+from nhastar_jax.search.pruning import knobs_of as search_knobs  # the Guidance fields a GuidanceConfig sets
 from nhastar_jax.config import REPO, Experiment, GuidanceConfig, ModelConfig
 
 DEFAULT_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae")
 #: The paper's model (configs/train_paper.json: L2 + 0.1 KL, full-resolution decoder), for Table I.
 PAPER_CHECKPOINT = os.path.join(REPO, "checkpoints", "cvae_paper")
-
-
-def search_knobs(cfg: GuidanceConfig) -> dict:
-    """The `Guidance` fields that a GuidanceConfig sets beside the map, tau and p."""
-    return knobs_of(cfg)
 
 
 def make_sampler(graphdef, cfg: ModelConfig, num_samples: int, temperature: float = 1.0):

@@ -58,15 +58,9 @@ def _field(d: dict, key: str, where: str, kind=None):
     if kind is float:
         if not _finite(v):
             raise ScenarioError(f"{where}: field '{key}' must be a finite number of at most "
-                                f"{MAX_COORDINATE_M:g} in size, got {_short(v)}")
+                                f"{MAX_COORDINATE_M:g} in size, got {schema.short(v)}")
         return float(v)
     return v
-
-
-def _short(v) -> str:
-    """A value for an error line, cut to 60 characters."""
-    text = repr(v)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _known(d, keys: set, where: str) -> None:

@@ -53,6 +53,12 @@ def _unique_keys(pairs):
     return out
 
 
+def short(v) -> str:
+    """A value for an error line: its repr, cut to 60 characters."""
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _finite(v) -> bool:
     try:
         return math.isfinite(v)
@@ -63,8 +69,7 @@ def _finite(v) -> bool:
 def _check_value(ref, v, where: str, key: str, error):
     """`v` converted to the type of the default `ref`, or `error` naming the field."""
     def bad(kind):
-        text = repr(v)
-        return error(f"{where}: field '{key}' must be {kind}, got {text if len(text) <= 60 else text[:57] + '...'}")
+        return error(f"{where}: field '{key}' must be {kind}, got {short(v)}")
     if isinstance(ref, bool):
         if not isinstance(v, bool):
             raise bad("true or false")

@@ -66,7 +66,8 @@ class Frontier:
     def push_successors(self, parent: int, cols: list, actions: list, dirs: list, steers: list) -> None:
         """Push every kept successor of node `parent` that is cheaper into its cell (Algorithm 1,
         lines 11-18), in the order `actions`; `cols` is its expansion as named columns of
-        Python floats (`step.FIELDS`)."""
+        Python floats (`step.FIELDS`). `push_if_cheaper`'s test, inlined: this runs for every
+        successor of every node, and a call per successor costs what the loop body does."""
         x, y, theta, cost, f_h, h_rs, cell, keep, _, length = cols[:10]
         g, closed, best_g, add = self.tree.g[parent], self.closed, self.best_g, self.tree.add
         for a in actions:

@@ -54,7 +54,7 @@ def search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, s
         outs = run.expand(tree, batch, fused)                                     # 10: successors of n
         for nid, cols in zip(batch, outs):
             if fused:                                                             # 7-9: the shot in the call
-                found = run.shot_of(cols, tree.pose[nid], nid)
+                found = run.shot_of(tree.pose[nid], nid)
                 if found is not None:
                     break
             frontier.push_successors(nid, cols, run.actions, run.dirs, run.steers)  # 11-18: O <- O + n'
@@ -68,11 +68,11 @@ class MapSource:
     """The step's constants for one query. A pending map (`pruning.PendingMap`) is made when
     `ready` is first called, and the seconds that took are `wait`."""
 
-    def __init__(self, problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | None, tight: bool):
+    def __init__(self, problem: Problem, config: PlannerConfig, hmap, guidance: Guidance | None, tight: bool,
+                 pending: bool):
         self.problem, self.config, self.hmap, self.g, self.tight = problem, config, hmap, guidance, tight
-        self.pending = guidance is not None and guidance.t_query is not None
         self.wait, self._ones = 0.0, None
-        self.now = None if self.pending else self._consts(None if guidance is None else guidance.dmap)
+        self.now = None if pending else self._consts(None if guidance is None else guidance.dmap)
 
     def _consts(self, dmap):
         if self.g is None:
@@ -141,7 +141,7 @@ class _Run:
         hmap = step_lib.holonomic_map(problem, config)              # 1-2: the heuristic's map
         hmap.cost.block_until_ready()
         self.t_heur = time.perf_counter() - t0
-        self.src = MapSource(problem, config, hmap, guidance, tight)
+        self.src = MapSource(problem, config, hmap, guidance, tight, self.pending)
         guided = guidance is not None
         self.step = step_lib.step_for(problem, config, guided, tight)
         self.fused = step_lib.step_for(problem, config, guided, tight, fused=True) if s.pop_batch == 1 else None
@@ -159,10 +159,11 @@ class _Run:
         self.xy = []
         self.every = s.analytic_every_m
 
-    def _row(self, tree: Tree, nid: int, out=None):
+    def _row(self, tree: Tree, nid: int, out=None, draws: bool = True):
+        """Node `nid` as the step's input row (Algorithm 2's draws when guided and `draws`)."""
         out = np.empty(5 + self.n_act, np.float32) if out is None else out
         return step_lib.pack_nodes(out, tree.pose[nid], tree.dir[nid], tree.steer[nid],
-                                   self.draws() if self.g is not None else self.no_draws)
+                                   self.draws() if draws and self.g is not None else self.no_draws)
 
     def shots(self, tree: Tree, batch: list):
         """Count the batch's expansions and try each due shot, in f order (the first found wins):
@@ -182,9 +183,7 @@ class _Run:
             else:
                 # The map is not made yet: the shot runs first (a query it solves never runs the
                 # network), in a call whose expansion keeps everything and is dropped.
-                row = step_lib.pack_nodes(np.empty(5 + self.n_act, np.float32), tree.pose[nid], tree.dir[nid],
-                                          tree.steer[nid], self.no_draws)
-                out = np.asarray(self.fused(self.src.ones(), row))
+                out = np.asarray(self.fused(self.src.ones(), self._row(tree, nid, draws=False)))
                 shot = step_lib.shot_in(out, tree.pose[nid], self.n_act, self.problem, self.config)
             self.t_shots += time.perf_counter() - t
             if shot is not None:
@@ -221,7 +220,7 @@ class _Run:
             if n:
                 self.reserve.keep(nid, g, cols)
 
-    def shot_of(self, cols: list, pose, nid: int):
+    def shot_of(self, pose, nid: int):
         """The shot that rode in the last step call (its node `nid`), if one was found."""
         shot = step_lib.shot_in(self.shot_out, pose, self.n_act, self.problem, self.config)
         return None if shot is None else (nid, shot)
@@ -229,7 +228,7 @@ class _Run:
 
 def _finish(run: _Run, tree: Tree, found, reason: str, t0: float) -> PlanResult:
     """The result: the dense path (its making is part of the plan's time) and the counters."""
-    path = None
+    path = chain = None
     if found is not None:
         nid, shot = found
         chain = tree.chain(nid)
@@ -259,5 +258,5 @@ def _finish(run: _Run, tree: Tree, found, reason: str, t0: float) -> PlanResult:
         return failure(reason, **common)
     nid, shot = found
     return PlanResult(success=True, reason=reason, path=path,
-                      path_length_m=sum(tree.length[i] for i in tree.chain(nid)[1:]) + shot.length_m,
+                      path_length_m=sum(tree.length[i] for i in chain[1:]) + shot.length_m,
                       gear_switches=gear_switches(path), cost=tree.g[nid] + shot.cost, **common)

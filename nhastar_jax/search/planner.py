@@ -9,7 +9,6 @@ of the plan's expansions and time, and the result adds them all up (`result.merg
 from __future__ import annotations
 
 import dataclasses
-import re
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -66,7 +65,6 @@ def stages(config: PlannerConfig, guidance: Guidance | None, fallback: bool = Tr
     return out
 
 
-_BUDGET = re.compile(r"(expansion budget reached \(\d+\)|time limit reached \([^)]*\))$")
 
 
 def plan(problem: Problem, config: PlannerConfig = PlannerConfig(), guidance: Guidance | None = None,
@@ -117,7 +115,7 @@ def _plan(problem, config, guidance, seed, fallback, action_order) -> PlanResult
     result = None
     for st in stages(config, guidance, fallback):
         if result is not None:
-            if result.success or _BUDGET.search(result.reason):
+            if result.success or result.out_of_budget:
                 break
             if st.on == "exhausted" and not result.exhausted:
                 continue
@@ -203,8 +201,7 @@ def prewarm(problem: Problem, config: PlannerConfig, guided: bool) -> None:
     """`warmup` for the query `plan` will see (a guided one with any map of the scenario's
     shape): call it before starting a clock that covers the inference."""
     g = Guidance(dmap=np.ones(problem.scenario.shape_hw, np.float32)) if guided else None
-    s = config.search
-    first = refined(problem, config) if s.start_refined and s.refine_cells else problem
+    first = refined(problem, config) if stages(config, g)[0].fine else problem
     warmup(first, config, g, first is not problem or not validate_query(problem))
     boxed_ends(problem, config)                   # compiles the escape when an end is boxed in
     if config.escape.enabled and config.escape.after_exhausted:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 
@@ -49,8 +50,14 @@ class PlanResult:
         """Whether the plan failed by running out of open nodes (not of budget)."""
         return not self.success and self.reason.endswith(EXHAUSTED)
 
+    @property
+    def out_of_budget(self) -> bool:
+        """Whether the plan failed by running out of expansions or time."""
+        return not self.success and bool(_BUDGET.search(self.reason))
+
 
 EXHAUSTED = "open list exhausted"
+_BUDGET = re.compile(r"(expansion budget reached \(\d+\)|time limit reached \([^)]*\))$")
 
 #: the counters and times a later stage's result adds to the one before it
 _SUMMED = ("expanded_nodes", "open_list_nodes", "analytic_attempts", "time_s", "heuristic_time_s",

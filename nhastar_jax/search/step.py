@@ -248,13 +248,15 @@ def consts(problem: Problem, config: PlannerConfig, hmap, rule: pruning.Rule | N
                       problem.footprint if tight else None)    # its shapes vary by map: only when used
 
 
-def step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False, fused: bool = False):
-    """The search's step; `fused` (one node per call only): the step that also carries the
-    node's analytic shot."""
+def step_for(problem: Problem, config: PlannerConfig, guided: bool, tight: bool = False, fused: bool = False,
+             batch: int | None = None):
+    """The search's step (`batch` nodes a call, default `search.pop_batch`); `fused` (one node per
+    call only): the step that also carries the node's analytic shot."""
     s, m = config.search, config.motion
-    spec = shot_spec(problem, config) if fused and s.pop_batch == 1 else None
+    batch = s.pop_batch if batch is None else batch
+    spec = shot_spec(problem, config) if fused and batch == 1 else None
     return make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_holonomic, guided,
-                     s.pop_batch, tight, m.short_substeps, m.short_when == "any_blocked", spec)
+                     batch, tight, m.short_substeps, m.short_when == "any_blocked", spec)
 
 
 def shot_spec(problem: Problem, config: PlannerConfig) -> ShotSpec:
@@ -295,7 +297,5 @@ def expand(problem: Problem, config: PlannerConfig, node: NodeInput, guidance: p
         k = consts(problem, config, hmap, tight=tight)
     n_act = int(problem.prims.steer.shape[0])
     row = pack_nodes(np.empty(5 + n_act, np.float32), node.pose, node.prev_dir, node.prev_steer, node.uniform)
-    s = config.search
-    fn = make_step(problem.vehicle.min_turn_radius_m, problem.cells, s.use_holonomic, guidance is not None, 1, tight,
-                   config.motion.short_substeps, config.motion.short_when == "any_blocked")
+    fn = step_for(problem, config, guidance is not None, tight, batch=1)
     return unpack(np.asarray(fn(k, row)))
