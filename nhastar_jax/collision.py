@@ -118,19 +118,28 @@ class Grid:
     resolution_m: float = struct.field(pytree_node=False)
 
 
+def free_need(resolution_m: float, disc_radius_m: float, margin_m: float) -> float:
+    """The clearance [m] a pixel centre needs for every disc centred in its pixel to be clear."""
+    return disc_radius_m + resolution_m / math.sqrt(2.0) + margin_m
+
+
 def free_mask(distance_m: np.ndarray, resolution_m: float, disc_radius_m: float,
               margin_m: float) -> np.ndarray:
     """Pixels whose centre clearance proves a disc anywhere in the pixel is clear."""
-    need = disc_radius_m + resolution_m / math.sqrt(2.0) + margin_m
-    return np.asarray(distance_m) >= need
+    return np.asarray(distance_m) >= free_need(resolution_m, disc_radius_m, margin_m)
+
+
+def grid_of(free: np.ndarray, origin_xy, resolution_m: float) -> Grid:
+    """The collision grid of a free mask (`free_mask`, or `problem`'s by row intervals)."""
+    return Grid(free=jnp.asarray(free), origin_xy=jnp.asarray(origin_xy, jnp.float32),
+                resolution_m=float(resolution_m))
 
 
 def make_grid(distance_m: np.ndarray, origin_xy, resolution_m: float,
               prims: Primitives, motion: MotionConfig) -> Grid:
     """Build the collision grid from an exact distance field (geometry.distance_field)."""
-    free = free_mask(distance_m, resolution_m, prims.disc_radius_m, motion.margin_m)
-    return Grid(free=jnp.asarray(free), origin_xy=jnp.asarray(origin_xy, jnp.float32),
-                resolution_m=float(resolution_m))
+    return grid_of(free_mask(distance_m, resolution_m, prims.disc_radius_m, motion.margin_m),
+                   origin_xy, resolution_m)
 
 
 def points_free(grid: Grid, xy: jax.Array) -> jax.Array:

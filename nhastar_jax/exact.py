@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from nhastar_jax import geometry, runtime
+from nhastar_jax import geometry, raster, runtime
 from nhastar_jax.motion import MotionConfig, Vehicle, sweep_bound_m
 
 #: Padding edges sit here (far outside any map): they never touch a rectangle.
@@ -42,9 +42,9 @@ class Footprint:
     half_width_m: float = struct.field(pytree_node=False)
     clearance_m: float = struct.field(pytree_node=False)
     # `poses_clear_near`'s edges per table cell, made once per map (`edge_table`) when it has
-    # more than LOCAL_EDGES edges: the LOCAL_EDGES edges nearest to the cell centre (indices
-    # into a / b), and whether they hold every edge within `table_radius_m` of any point of the
-    # cell. None: `poses_clear_near` selects them per call.
+    # more than LOCAL_EDGES edges: whether at most LOCAL_EDGES edges lie within `table_radius_m`
+    # of any point of the cell, and where so, those (indices into a / b, padded with one of
+    # them). None: `poses_clear_near` selects them per call.
     near_idx: jax.Array | None = None         # (Hc, Wc, LOCAL_EDGES) int32
     near_ok: jax.Array | None = None          # (Hc, Wc) bool
     table_cell_m: float = struct.field(pytree_node=False, default=0.0)
@@ -58,27 +58,20 @@ def corner_travel_m(vehicle: Vehicle, motion: MotionConfig) -> float:
     return sweep_bound_m(vehicle, motion, corners)
 
 
-def make_footprint(obstacles, polylines, inside: np.ndarray, origin_xy, size_xy, resolution_m: float,
+def make_footprint(edges: raster.Edges, inside: np.ndarray, origin_xy, size_xy, resolution_m: float,
                    vehicle: Vehicle, motion: MotionConfig) -> Footprint:
-    """The exact model of a map: its obstacle edges, polygon interiors and bounds."""
-    edges = []
-    for poly in obstacles:
-        poly = np.asarray(poly, np.float64)
-        edges += list(zip(poly, np.roll(poly, -1, axis=0)))
-    for line in polylines:
-        line = np.asarray(line, np.float64)
-        edges += list(zip(line[:-1], line[1:]))
-    n = max(16, 16 * math.ceil(len(edges) / 16))
+    """The exact model of a map: its obstacle edges (`raster.segments`), polygon interiors and
+    bounds."""
+    edges_a, edges_b = edges.a, edges.b
+    n = max(16, 16 * math.ceil(len(edges_a) / 16))
     a = np.full((n, 2), _FAR)
     b = np.full((n, 2), _FAR)
-    if edges:
-        a[:len(edges)] = [e[0] for e in edges]
-        b[:len(edges)] = [e[1] for e in edges]
+    a[:len(edges_a)], b[:len(edges_b)] = edges_a, edges_b
     origin = np.asarray(origin_xy, np.float64)
     fp = _footprint(a, b, inside, origin, size_xy, resolution_m, vehicle, motion)
-    if len(edges) > LOCAL_EDGES:
+    if len(edges_a) > LOCAL_EDGES:
         radius = reach_m(fp, motion.step_m)
-        idx, ok = edge_table(a[:len(edges)], b[:len(edges)], origin, size_xy, TABLE_CELL_M, radius)
+        idx, ok = edge_table(edges_a, edges_b, origin, size_xy, TABLE_CELL_M, radius)
         fp = fp.replace(near_idx=jnp.asarray(idx), near_ok=jnp.asarray(ok), table_cell_m=TABLE_CELL_M,
                         table_radius_m=radius)
     return fp
@@ -166,18 +159,14 @@ TABLE_EPS_M = 0.01
 
 def edge_table(a: np.ndarray, b: np.ndarray, origin, size_xy, cell_m: float, radius_m: float,
                n_edges: int = LOCAL_EDGES):
-    """For every `cell_m` cell of the map, the `n_edges` edges nearest to its centre and
-    whether they hold every edge within `radius_m` of any point of the cell (those lie within
-    radius_m + the cell's half diagonal of its centre): ((Hc, Wc, n_edges) int32 indices,
-    (Hc, Wc) bool). Needs more than `n_edges` edges. NumPy, once per map."""
+    """For every `cell_m` cell of the map, whether at most `n_edges` edges lie within `radius_m`
+    of any point of it (those lie within radius_m + the cell's half diagonal of its centre), and
+    where so, those edges (padded with one of them: any real edge keeps the test exact):
+    ((Hc, Wc, n_edges) int32 indices, (Hc, Wc) bool). NumPy, once per map, by row intervals
+    (`raster.near_lists`: a sensor map's 25,000 edges cost what a few hundred did)."""
     wc, hc = (int(math.ceil(float(v) / cell_m)) for v in size_xy)
-    xs = float(origin[0]) + (np.arange(wc) + 0.5) * cell_m
-    ys = float(origin[1]) + (np.arange(hc) + 0.5) * cell_m
-    centres = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)                 # (Hc * Wc, 2)
-    d = geometry.segment_distances(centres, a, b)                                # (Hc * Wc, E)
-    idx = np.argsort(d, axis=1, kind="stable")[:, :n_edges].astype(np.int32)
-    within = (d <= radius_m + cell_m / math.sqrt(2.0) + TABLE_EPS_M).sum(1)
-    return idx.reshape(hc, wc, n_edges), (within <= n_edges).reshape(hc, wc)
+    return raster.near_lists((hc, wc), origin, cell_m, np.asarray(a, np.float64), np.asarray(b, np.float64),
+                             radius_m + cell_m / math.sqrt(2.0) + TABLE_EPS_M, n_edges)
 
 
 def reach_m(fp: Footprint, arc_m: float) -> float:
@@ -196,7 +185,7 @@ def poses_clear_near(fp: Footprint, poses: jax.Array, centre_xy: jax.Array, radi
     if fp.a.shape[0] <= n_edges:
         return poses_clear(fp, poses)
     if fp.near_idx is not None and n_edges == fp.near_idx.shape[-1] and radius_m <= fp.table_radius_m:
-        # the map's table (`edge_table`): the cell's nearest edges, where they hold all in reach
+        # the map's table (`edge_table`): the cell's edges in reach, where there are few
         hc, wc = fp.near_ok.shape
         cell = jnp.floor((centre_xy - fp.origin_xy) / fp.table_cell_m)
         on = jnp.all(jnp.isfinite(cell)) & (cell[0] >= 0) & (cell[0] < wc) & (cell[1] >= 0) & (cell[1] < hc)

@@ -14,17 +14,17 @@ import time
 import jax
 import numpy as np
 
-from nhastar_jax import exact, geometry, heuristics, runtime
+from nhastar_jax import exact, geometry, raster, runtime
 from nhastar_jax.config import PlannerConfig
 from nhastar_jax.motion import (
     Grid,
     MotionConfig,
     Primitives,
     Vehicle,
-    make_grid,
     make_primitives,
     poses_free,
 )
+from nhastar_jax.collision import free_need, grid_of
 from nhastar_jax.world import Scenario, footprint_clear
 
 #: Closed-list cell ids travel through the jitted step as float32, exact below 2**24.
@@ -98,6 +98,8 @@ class Problem:
     # corner is near 0 and float32 grids keep their precision; paths are moved back by `plan`
     offset: tuple = (0.0, 0.0)
     source: Scenario | None = dataclasses.field(default=None, repr=False)   # the query as given
+    # map building's parts [s] (`prepare`; `plan.py --verbose` prints them)
+    map_times: dict = dataclasses.field(default_factory=dict, repr=False)
 
     @property
     def query(self) -> Scenario:
@@ -134,19 +136,24 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     scenario, offset = local_frame(scenario)
     vehicle = scenario.vehicle_or_default
     prims = primitives(vehicle, config.motion)
-    dist, inside = distance_field(scenario, with_inside=True)
-    occupancy = geometry.occupancy(scenario.shape_hw, scenario.origin, scenario.resolution_m,
-                                   list(scenario.obstacles), list(scenario.polylines), inside=inside)
-    grid = make_grid(dist, scenario.origin, scenario.resolution_m, prims, config.motion)
-    fp = exact.make_footprint(scenario.obstacles, scenario.polylines, dist <= 0.0, scenario.origin,
+    times = {"primitives": time.perf_counter() - t0}
+    t = time.perf_counter()
+    edges = raster.segments(scenario.obstacles, scenario.polylines)
+    times["edges"] = time.perf_counter() - t
+    grid, inside, occupancy = _grids(scenario, prims, config.motion, edges, times)
+    t = time.perf_counter()
+    fp = exact.make_footprint(edges, inside, scenario.origin,
                               (scenario.width_m, scenario.height_m), scenario.resolution_m, vehicle,
                               config.motion)
+    times["exact_edges"], t = time.perf_counter() - t, time.perf_counter()
     cell = config.search.holo_cell_m
     coarse_hw = (math.ceil(scenario.height_m / cell), math.ceil(scenario.width_m / cell))
-    cdist = geometry.distance_field(coarse_hw, scenario.origin, cell, list(scenario.obstacles),
-                                    polylines=list(scenario.polylines))
+    # heuristics.blocked_cells's rule (distance + cell / sqrt 2 < clearance) as a mask
     clearance = min(0.5 * vehicle.width_m, vehicle.rear_overhang_m)
-    blocked = heuristics.blocked_cells(cdist, cell, clearance)
+    blocked = raster.near_mask(coarse_hw, scenario.origin, cell, edges,
+                               raster.inside(coarse_hw, scenario.origin, cell, scenario.obstacles),
+                               clearance - cell / math.sqrt(2.0))
+    times["holonomic_grid"] = time.perf_counter() - t
     s = config.search
     layout = CellLayout(s.xy_cell_m,
                         math.ceil(scenario.width_m / s.xy_cell_m) + 1,
@@ -159,20 +166,32 @@ def prepare(scenario: Scenario, config: PlannerConfig = PlannerConfig()) -> Prob
     occupancy_device = jax.device_put(occupancy.astype(np.uint8))
     return Problem(scenario, vehicle, config.motion, prims, grid, fp, blocked, layout, occupancy,
                    occupancy_device, time.perf_counter() - t0, offset=offset,
-                   source=None if offset == (0.0, 0.0) else source)
+                   source=None if offset == (0.0, 0.0) else source, map_times=times)
 
 
-def distance_field(scenario: Scenario, with_inside: bool = False):
-    """Exact distance from every pixel centre to the scenario's obstacles (0 inside polygons);
-    with `with_inside`, also the polygons' inside mask."""
-    return geometry.distance_field(scenario.shape_hw, scenario.origin, scenario.resolution_m,
-                                   list(scenario.obstacles), polylines=list(scenario.polylines),
-                                   with_inside=with_inside)
+def _grids(scenario: Scenario, prims: Primitives, motion: MotionConfig, edges: raster.Edges | None = None,
+           times: dict | None = None):
+    """The collision grid, the polygons' inside mask and the occupancy raster of a scenario, by
+    row intervals (`raster`): a pixel is free where the exact distance from its centre to every
+    obstacle and to the map's boundary is at least `collision.free_need` (what
+    `collision.free_mask` asks of the exact distance field)."""
+    times = {} if times is None else times
+    t = time.perf_counter()
+    sc = scenario
+    edges = raster.segments(sc.obstacles, sc.polylines) if edges is None else edges
+    inside = raster.inside(sc.shape_hw, sc.origin, sc.resolution_m, sc.obstacles)
+    need = free_need(sc.resolution_m, prims.disc_radius_m, motion.margin_m)
+    near = raster.near_mask(sc.shape_hw, sc.origin, sc.resolution_m, edges, inside, need)
+    grid = grid_of(~near, sc.origin, sc.resolution_m)
+    times["collision_grid"], t = time.perf_counter() - t, time.perf_counter()
+    occupancy = raster.occupancy(sc.shape_hw, sc.origin, sc.resolution_m, sc.obstacles, sc.polylines, edges, inside)
+    times["occupancy"] = time.perf_counter() - t
+    return grid, inside, occupancy
 
 
 def collision_grid(scenario: Scenario, prims: Primitives, motion: MotionConfig) -> Grid:
-    """The scenario's collision grid, from the exact distance field of its obstacles."""
-    return make_grid(distance_field(scenario), scenario.origin, scenario.resolution_m, prims, motion)
+    """The scenario's collision grid (`_grids`)."""
+    return _grids(scenario, prims, motion)[0]
 
 
 @functools.lru_cache(maxsize=16)

@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from nhastar_jax import geometry, schema
+from nhastar_jax import geometry, raster, schema
 from nhastar_jax.motion import Vehicle
 
 from nhastar_jax.scenario import (MAX_CELLS, MAX_RESOLUTION_M, Scenario, ScenarioError,  # noqa: F401
@@ -186,8 +186,8 @@ def condition_image(scenario: Scenario, occupancy: np.ndarray | None = None) -> 
     (`problem.Problem.occupancy`); then only the two arrows are drawn here.
     """
     if occupancy is None:
-        occupancy = geometry.occupancy(scenario.shape_hw, scenario.origin, scenario.resolution_m,
-                                       list(scenario.obstacles), list(scenario.polylines))
+        occupancy = raster.occupancy(scenario.shape_hw, scenario.origin, scenario.resolution_m,
+                                     scenario.obstacles, scenario.polylines)
     img = occupancy.astype(np.uint8)
     draw_arrow(img, scenario.start, 2, scenario.origin, scenario.resolution_m)
     draw_arrow(img, scenario.goal, 3, scenario.origin, scenario.resolution_m)
@@ -206,3 +206,28 @@ def load_fixed_scenario(n: int) -> Scenario:
     if n not in (1, 2, 3, 4):
         raise ScenarioError(f"fixed scenarios are 1..4, got {n}")
     return load_scenario(fixed_scenario_path(n))
+
+
+def as_sensor_map(scenario: Scenario, n_segments: int = 5000, n_points: int = 20000, seed: int = 0) -> Scenario:
+    """The same lot as a fused sensor map describes it: the obstacles' boundaries as
+    `n_segments` short segments (split in proportion to each edge's length) and `n_points`
+    points drawn uniformly on them, no polygons (the size a parking stack hands over;
+    `scripts/bench_map.py`). Nothing is added or moved: the free space is the same, except
+    inside the polygons, which no path enters anyway."""
+    rng = np.random.default_rng(seed)
+    edges = [(p[i], p[(i + 1) % len(p)]) for p in map(np.asarray, scenario.obstacles) for i in range(len(p))]
+    if not edges:
+        return scenario
+    a = np.array([e[0] for e in edges], np.float64)
+    d = np.array([e[1] for e in edges], np.float64) - a
+    length = np.hypot(d[:, 0], d[:, 1])
+    share = np.maximum(1, np.round(n_segments * length / length.sum()).astype(int))
+    lines = []
+    for ai, di, k in zip(a, d, share):
+        v = ai + np.linspace(0.0, 1.0, k + 1)[:, None] * di
+        lines += [v[j:j + 2] for j in range(k)]
+    pick = rng.choice(len(edges), n_points, p=length / length.sum())
+    pts = a[pick] + rng.uniform(0.0, 1.0, (n_points, 1)) * d[pick]
+    lines += [np.stack([q, q]) for q in pts]
+    return dataclasses.replace(scenario, obstacles=(), polylines=tuple(lines),
+                               name=f"{scenario.name} as {len(lines) - n_points} segments and {n_points} points")

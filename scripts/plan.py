@@ -9,6 +9,7 @@ Examples:
   python scripts/plan.py --tpcap ../shared/tpcap/Case3.csv --plot case3.png
   python scripts/plan.py --scenario 2 --planner neural --plot p.png --json p.json
   python scripts/plan.py --scenario 2 --shortcut 2     # shortcut the found path (2 m splices)
+  python scripts/plan.py --scenario-file lot.json --verbose   # also what map building cost
 """
 import dataclasses
 import sys
@@ -30,6 +31,8 @@ def main(argv=None):
                    "default: the config's search.shortcut_m); its time counts in the plan's")
     p.add_argument("--plot", help="write a figure of the result (.png, .pdf or .svg)")
     p.add_argument("--json", help="write the result as JSON to this file")
+    p.add_argument("--verbose", action="store_true",
+                   help="also print what map building cost, part by part (the grids, the exact test's edges)")
     a = p.parse_args(argv)
     if a.plot:
         files.check_output(a.plot, "--plot", files.FIGURE_FORMATS)
@@ -40,6 +43,10 @@ def main(argv=None):
     if a.shortcut is not None:
         cfg = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, shortcut_m=a.shortcut))
     prob = problem.prepare(sc, cfg)
+    if a.verbose:
+        parts = ", ".join(f"{k.replace('_', ' ')} {1e3 * v:.1f}" for k, v in prob.map_times.items())
+        print(f"map building: {1e3 * prob.map_time_s:.1f} ms ({parts} ms; {len(prob.footprint.a):,} exact-test "
+              f"edges, grid {prob.scenario.shape_hw[1]} x {prob.scenario.shape_hw[0]})")
     problem.validate_query(prob)          # bad input fails before the model loads
     guidance = None
     if a.planner == "neural":

@@ -11,7 +11,7 @@ import pytest
 import shapely.geometry as sg
 
 from nhastar_jax import config as config_lib
-from nhastar_jax import geometry, motion, reference, world
+from nhastar_jax import geometry, motion, raster, reference, world
 from nhastar_jax.schema import ConfigError
 
 VEH = motion.Vehicle()
@@ -318,7 +318,7 @@ def test_exact_footprint_test_agrees_with_shapely():
     rng = np.random.default_rng(21)
     polys = [sg.Polygon(p) for p in LOT.obstacles]
     inside = np.asarray(geometry.distance_field((150, 250), (0, 0), 0.1, list(LOT.obstacles))) <= 0
-    fp = exact.make_footprint(LOT.obstacles, (), inside, (0, 0), (25, 15), 0.1, VEH, MOT)
+    fp = exact.make_footprint(raster.segments(LOT.obstacles), inside, (0, 0), (25, 15), 0.1, VEH, MOT)
     poses = np.c_[rng.uniform(0, 25, 3000), rng.uniform(0, 15, 3000), rng.uniform(-math.pi, math.pi, 3000)]
     d = 0.05
     got = np.asarray(exact.poses_clear(fp, jnp.asarray(poses, jnp.float32), d))
@@ -353,7 +353,7 @@ def test_the_local_exact_test_equals_the_full_one():
     branches, table = set(), set()
     for obstacles in (clutter(15), clutter(60)):                              # 60 and 240 edges
         inside = np.asarray(geometry.distance_field((150, 250), (0, 0), 0.1, obstacles)) <= 0
-        fp = exact.make_footprint(obstacles, (), inside, (0, 0), (25, 15), 0.1, exp.vehicle, exp.motion)
+        fp = exact.make_footprint(raster.segments(obstacles), inside, (0, 0), (25, 15), 0.1, exp.vehicle, exp.motion)
         assert fp.a.shape[0] > exact.LOCAL_EDGES
         reach = exact.reach_m(fp, exp.motion.step_m)
         near = jax.jit(lambda p, c: exact.poses_clear_near(fp, p, c, reach))
