@@ -221,14 +221,17 @@ def shot_body(turn_radius_m: float, max_steer_rad: float, substep_m: float, n_wo
                 lo = jnp.clip(jnp.floor(seg_end / substep_m).astype(jnp.int32), 0, n_samples)
                 hi = jnp.clip(lo + 1, 0, n_samples)
                 around = jnp.take_along_axis(ex0, lo, -1) & jnp.take_along_axis(ex0, hi, -1)
-                return free | jnp.concatenate([ex, around], axis=-1)
+                # a word passes when one test clears all its samples (not a mix of the two:
+                # search/step.py says why)
+                return jnp.all(free, -1) | jnp.all(jnp.concatenate([ex, around], axis=-1), -1)
             # Needed only for a word the cover rejects that its cheap part does not already
             # refute (a sample the cover rejects whose centre is in a polygon or whose corner is
             # off the map fails the exact test too): else the verdicts are the same without it.
             dead = jnp.any(~free[:, :n_samples] & exact.surely_blocked(k.footprint, poses[:, :n_samples]), -1)
             needed = jnp.any(~jnp.all(free, -1) & ~dead)
-            free = jax.lax.cond(needed, with_exact, lambda: free)
-        free = free.all(-1)
+            free = jax.lax.cond(needed, with_exact, lambda: jnp.all(free, -1))
+        else:
+            free = free.all(-1)
         end_err = jnp.hypot(ends[0] - k.goal[0], ends[1] - k.goal[1])
         end_yaw = jnp.abs(jnp.mod(ends[2] - k.goal[2] + jnp.pi, 2 * jnp.pi) - jnp.pi)
         ok = jnp.isfinite(len_k) & (len_k <= max_length_m) & free & (end_err < 1e-2) & (end_yaw < 1e-2)

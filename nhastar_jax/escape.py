@@ -145,27 +145,33 @@ def clearance_m(problem, cfg: EscapeConfig) -> float:
 
 
 def _search_free(problem, pose):
-    """(A, K) sub-poses of the search's primitives from `pose` that its tests clear (the
-    cover, else the exact test at the search's clearance), and whether `pose` itself is."""
+    """(A, K) sub-poses of the search's primitives from `pose` that each of its tests clears
+    (the cover, the exact test at the search's clearance), and whether `pose` itself is clear."""
     succ, sub = expand_subposes(problem.prims, problem.grid, pose, 0.0, 0.0, Costs())
     fp = problem.footprint
     reach = exact.reach_m(fp, float(problem.prims.step_m))
     ex = exact.poses_clear_near(fp, succ.path, pose[:2], reach)
     here = exact.poses_clear(fp, pose[None])[0]
-    return sub | ex, here
+    return (sub, ex), here
+
+
+def _any_clear(tests, n: int):
+    """Some primitive whose first `n` sub-poses one of the tests clears (as the search
+    decides: search/step.py)."""
+    return jnp.any(functools.reduce(jnp.logical_or, [jnp.all(t[:, :n], axis=-1) for t in tests]))
 
 
 def _room(problem_arrays, pose):
     """`pose` is clear by the search's tests and so is a full-length primitive from it."""
-    free, here = _search_free(problem_arrays, pose)
-    return here & jnp.any(jnp.all(free, axis=-1))
+    tests, here = _search_free(problem_arrays, pose)
+    return here & _any_clear(tests, tests[0].shape[1])
 
 
 @functools.lru_cache(maxsize=16)
 def _boxed_fn(short: int):
     def boxed_fn(problem_arrays, pose):
-        free, _ = _search_free(problem_arrays, pose)
-        return ~jnp.any(jnp.all(free[:, :short], axis=-1))
+        tests, _ = _search_free(problem_arrays, pose)
+        return ~_any_clear(tests, short)
     return jax.jit(boxed_fn)
 
 

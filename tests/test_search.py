@@ -486,3 +486,39 @@ def test_a_lot_in_map_frame_coordinates_plans_the_same_relative_path(config):
         np.testing.assert_allclose(r.path[:, :2] - d, base.path[:, :2], atol=1e-6)
         np.testing.assert_allclose(r.path[:, 2:], base.path[:, 2:], atol=1e-9)
         assert checker.check_path(far, r.path).ok
+
+
+def test_a_kept_arc_is_cleared_whole_by_one_test_never_a_mix():
+    """Each collision test covers the motion between two checked sub-poses only where it passed
+    both (search/step.py): every kept successor of the tight step, full arc or short prefix,
+    has all its sub-poses cleared by the disc cover or all by the exact test, checked here
+    sub-pose by sub-pose with both tests called apart, on nodes of an `extreme` lot near its
+    obstacles."""
+    from nhastar_jax import collision, exact, levels
+    exp = config_lib.load(config_lib.level_config("extreme"))
+    cfg = exp.planner
+    pr = problem.prepare(levels.sample(np.random.default_rng([11, 2]), exp, pose_ok=problem.make_pose_check(cfg)), cfg)
+    rng = np.random.default_rng(0)
+    sc, (h, w) = pr.scenario, pr.grid.free.shape
+    cand = np.c_[rng.uniform(sc.origin[0], sc.origin[0] + w * sc.resolution_m, 3000),
+                 rng.uniform(sc.origin[1], sc.origin[1] + h * sc.resolution_m, 3000),
+                 rng.uniform(-np.pi, np.pi, 3000)].astype(np.float32)
+    ok = np.asarray(exact.poses_clear(pr.footprint, jnp.asarray(cand)))
+    nodes = cand[ok][:60]
+    n_act, n_sub = pr.prims.local_poses.shape[:2]
+    mixed_would_pass = kept = 0
+    for pose in nodes:
+        e = step.expand(pr, cfg, step.NodeInput(pose, 1.0, 0.0, np.zeros(n_act, np.float32)), tight=True)
+        sub = np.asarray(collision.poses_to_world(jnp.asarray(pose), pr.prims.local_poses))      # (A, K, 3)
+        cover = np.asarray(collision.poses_free(pr.prims, pr.grid, jnp.asarray(sub.reshape(-1, 3)))).reshape(n_act, n_sub)
+        ex = np.asarray(exact.poses_clear(pr.footprint, jnp.asarray(sub))).reshape(n_act, n_sub)
+        for a in np.flatnonzero(e.keep):
+            n = int(round(float(e.length[a]) / (float(pr.prims.step_m) / n_sub)))
+            kept += 1
+            assert cover[a, :n].all() or ex[a, :n].all(), (pose, a, n)
+        # what a per-sub-pose mix of the two would have kept on top (the property is not empty)
+        mix = np.cumprod(cover | ex, axis=1).sum(1)
+        one = np.maximum(np.cumprod(cover, axis=1).sum(1), np.cumprod(ex, axis=1).sum(1))
+        mixed_would_pass += int(np.sum(mix > one))
+    assert kept > 100
+    print(f"kept {kept}; arcs a mix of the tests would have lengthened: {mixed_would_pass}")

@@ -150,17 +150,24 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_holo: bool, guided: b
         succ, sub_free = expand_subposes(k.prims, k.grid, node.pose, node.prev_dir, node.prev_steer, k.costs)
         if tight:
             # The exact test, once for the full arcs and their prefixes, only at nodes where the
-            # cover rejects some sub-pose: a full arc passes when it clears all its sub-poses.
+            # cover rejects some sub-pose: an arc (or a prefix) passes when one of the two tests
+            # clears all its sub-poses. Each test's argument for the motion between two checked
+            # sub-poses needs both of them passed by that test (collision.py, exact.py): with one
+            # sub-pose passed by the cover alone and the next by the exact test alone, a body
+            # point between them is only shown to keep margin - L / 4 (L its travel per
+            # substep; -2.5 cm on `extreme`'s car), so the verdicts are not mixed.
             reach = exact.reach_m(k.footprint, float(k.prims.step_m))
             ex = jax.lax.cond(jnp.all(sub_free), lambda: sub_free,
                               lambda: exact.poses_clear_near(k.footprint, succ.path, node.pose[:2], reach))
             succ = succ._replace(valid=succ.valid | ex.all(-1))
-            sub_free = sub_free | ex
+            tests = (sub_free, ex)
+        else:
+            tests = (sub_free,)
         length = jnp.full(succ.cost.shape, k.prims.step_m, jnp.float32)
         if short_substeps:
             done = jnp.all(succ.valid) if short_any else jnp.any(succ.valid)
             succ, length = jax.lax.cond(done, lambda: (succ, length),
-                                        lambda: _prefixes(k, node, succ, sub_free, short_substeps))
+                                        lambda: _prefixes(k, node, succ, tests, short_substeps))
         p = succ.pose
         h_rs = heuristics.rs_lookup(k.rs_table, p, k.goal, turn_radius_m)
         h = jnp.maximum(jnp.zeros_like(h_rs), h_rs)
@@ -199,10 +206,11 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_holo: bool, guided: b
     return jax.jit(hybrid_astar_step_and_shot)
 
 
-def _prefixes(k: StepConsts, node: NodeInput, succ, free, m: int):
+def _prefixes(k: StepConsts, node: NodeInput, succ, tests, m: int):
     """Each action's longest free prefix of a multiple of `m` sub-poses, as a successor
-    (`free` (A, K): the sub-poses the step's tests cleared)."""
-    n_free = jnp.sum(jnp.cumprod(free, axis=1), axis=1)                  # free sub-poses from the start
+    (`tests`: the (A, K) verdicts of each of the step's tests; a prefix is free when one test
+    clears all of it)."""
+    n_free = functools.reduce(jnp.maximum, [jnp.sum(jnp.cumprod(t, axis=1), axis=1) for t in tests])
     n_use = (n_free // m) * m                                            # (A,) multiple of m
     n_sub = succ.path.shape[1]
     pose = jnp.take_along_axis(succ.path, jnp.clip(n_use - 1, 0, n_sub - 1)[:, None, None], axis=1)[:, 0]
