@@ -1,6 +1,7 @@
 """The benchmark's scenario groups and runs, and timing helpers (figures, never assertions)."""
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -75,4 +76,49 @@ def run_benchmark(groups: dict, guide=None, seed: int = 0, progress: bool = True
                 rows.append(row)
                 bar.update(1)
             out[name] = {"rows": rows, "aggregate": evaluate.aggregate(rows)}
+    return out
+
+
+def step_breakdown(pr: problem.Problem, cfg, n_nodes: int = 60, seed: int = 0) -> dict:
+    """Where one node's time goes, per jitted call on `n_nodes` poses of the lot the exact test
+    clears (each timed once per round, best of 3 rounds): an empty call (dispatch and transfer),
+    the step with the disc cover alone, with the exact test behind it (tight mode) and with the
+    node's analytic shot riding along; and for each, XLA's own count of its flops and
+    transcendental functions (`cost_analysis`) and the disc-centre reads of the cover."""
+    import jax
+    import jax.numpy as jnp
+
+    from nhastar_jax import exact
+    from nhastar_jax.search import step as st
+    rng = np.random.default_rng(seed)
+    sc, (h, w) = pr.scenario, pr.grid.free.shape
+    cand = np.c_[rng.uniform(sc.origin[0], sc.origin[0] + w * sc.resolution_m, 40 * n_nodes),
+                 rng.uniform(sc.origin[1], sc.origin[1] + h * sc.resolution_m, 40 * n_nodes),
+                 rng.uniform(-np.pi, np.pi, 40 * n_nodes)].astype(np.float32)
+    poses = cand[np.asarray(exact.poses_clear(pr.footprint, jnp.asarray(cand)))][:n_nodes]
+    n_act, n_sub, n_disc = (int(v) for v in pr.prims.local_discs.shape[:3])
+    nodes = [st.pack_nodes(np.empty(5 + n_act, np.float32), p, 1.0, 0.0, np.zeros(n_act, np.float32)) for p in poses]
+    hmap = st.holonomic_map(pr, cfg)
+
+    def timed(fn, k):
+        for nd in nodes[:3]:
+            np.asarray(fn(k, nd))
+        best = math.inf
+        for _ in range(3):
+            t = time.perf_counter()
+            for nd in nodes:
+                np.asarray(fn(k, nd))
+            best = min(best, (time.perf_counter() - t) / len(nodes))
+        ca = fn.lower(k, nodes[0]).compile().cost_analysis()
+        ca = (ca[0] if isinstance(ca, list) else ca) or {}
+        return {"us": 1e6 * best, "flops": float(ca.get("flops", float("nan"))),
+                "transcendentals": float(ca.get("transcendentals", float("nan")))}
+
+    out = {"nodes": len(nodes), "disc_reads": n_act * n_sub * n_disc, "sub_poses": n_act * n_sub,
+           "exact_edges": int(pr.footprint.a.shape[0]),
+           "empty_call": timed(jax.jit(lambda k, q: q[:3] + 1.0), None)}
+    loose, tight = st.consts(pr, cfg, hmap), st.consts(pr, cfg, hmap, tight=True)
+    out["cover"] = timed(st.step_for(pr, cfg, False, False, batch=1), loose)
+    out["cover_and_exact"] = timed(st.step_for(pr, cfg, False, True, batch=1), tight)
+    out["cover_and_exact_with_shot"] = timed(st.step_for(pr, cfg, False, True, fused=True, batch=1), tight)
     return out

@@ -4,7 +4,8 @@
 Prints and optionally writes (--json) microseconds per node: one node per call including the
 transfer back to NumPy, and per node for batches of 16, 64 and 256; the same for the NumPy
 reference (arrays over nodes, actions, substeps and discs: no per-element Python loop) in the
-same run. Every figure includes checking all intermediate poses. Two JAX entry points are
+same run. Every figure includes checking all intermediate poses. With --breakdown (and --level),
+where a search node's time goes instead (`benchmarking.step_breakdown`). Two JAX entry points are
 timed: the generic `expand_jit` / `expand_batch` (tables passed on every call) and
 `motion.NodeExpander` (tables bound once per map, one packed input and output), the one to use
 for many nodes on one map. Figures, not tests.
@@ -12,7 +13,7 @@ for many nodes on one map. Figures, not tests.
 import jax
 import numpy as np
 
-from nhastar_jax import cli, files, motion, problem, reference, world
+from nhastar_jax import benchmarking, cli, files, levels, motion, problem, reference, world
 from nhastar_jax.benchmarking import best_of
 
 
@@ -21,10 +22,15 @@ def main(argv=None):
     cli.add_config_arg(p)
     p.add_argument("--json", help="write the figures to this file")
     p.add_argument("--reps", type=cli.pos_int, default=300)
+    p.add_argument("--breakdown", action="store_true",
+                   help="instead: where a search node's time goes on a lot of the level (--level): an "
+                   "empty call, the step with the cover, with the exact test, with the shot; XLA's flops")
     a = p.parse_args(argv)
     if a.json:
         files.check_output(a.json)
     exp = cli.experiment_from_args(a)
+    if a.breakdown:
+        return breakdown(exp, a.json)
     sc = world.load_fixed_scenario(1)
     prims = motion.make_primitives(exp.vehicle, exp.motion)
     grid = problem.collision_grid(sc, prims, exp.motion)
@@ -68,6 +74,20 @@ def main(argv=None):
               f"{res['bound_batch_us'][b]:.2f} us/node   NumPy: {res['numpy_batch_us'][b]:.1f} us/node")
     print(f"speed-up over vectorised NumPy at batch 256: {res['speedup_vs_numpy_at_256']:.1f}x")
     cli.write_json(a.json, res)
+
+
+def breakdown(exp, json_path):
+    cfg = exp.planner
+    sc = levels.sample(np.random.default_rng([11, 1]), exp, pose_ok=problem.make_pose_check(cfg))
+    res = benchmarking.step_breakdown(problem.prepare(sc, cfg), cfg)
+    print(f"{exp.level.name}: {res['nodes']} nodes the exact test clears; per node {res['sub_poses']} sub-poses, "
+          f"{res['disc_reads']:,} disc-centre reads, exact test against {res['exact_edges']} edges (32 near ones)")
+    for name in ("empty_call", "cover", "cover_and_exact", "cover_and_exact_with_shot"):
+        r = res[name]
+        print(f"  {name.replace('_', ' '):28s} {r['us']:7.1f} us   {r['flops'] / 1e3:7.0f} kflop   "
+              f"{r['transcendentals']:6.0f} transcendentals   {r['flops'] / max(r['us'], 1e-9) / 1e3:5.2f} Gflop/s")
+    cli.write_json(json_path, res)
+    return 0
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from nhastar_jax import files, world
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = ["plan.py", "train.py", "make_dataset.py", "evaluate.py", "benchmark.py", "bench_expand.py",
            "render_scenario.py", "tune_guidance.py", "render_levels.py", "bench_inference.py",
-           "bench_scaling.py", "ab_guidance.py", "regress.py"]
+           "bench_scaling.py", "ab_guidance.py", "regress.py", "bench_map.py"]
 KEYS = ["scenario", "planner", "seed", "success", "reason", "time_s", "inference_time_s", "expanded_nodes",
         "open_list_nodes", "path_length_m", "gear_switches", "map", "obstacles", "vehicle", "start", "goal", "path"]
 
@@ -64,6 +64,16 @@ def test_plan_json_contract_and_plot(tmp_path):
     assert set(d["vehicle"]) == {"wheelbase_m", "length_m", "width_m", "rear_overhang_m", "max_steer_rad"}
     assert all(len(row) == 4 and row[3] in (-1, 1) for row in d["path"])
     assert png.stat().st_size > 10_000
+
+
+def test_plan_verbose_prints_what_map_building_cost(tmp_path):
+    lot = world.as_sensor_map(world.load_fixed_scenario(1), 200, 800)
+    f = tmp_path / "sensor.json"
+    world.save_scenario(lot, str(f))
+    p = run("scripts/plan.py", "--scenario-file", str(f), "--verbose")
+    line = next(l for l in p.stdout.splitlines() if l.startswith("map building:"))
+    assert "collision grid" in line and "exact edges" in line and "exact-test edges" in line, line
+    assert "independent check: valid" in p.stdout
 
 
 def test_readme_api_example_runs():
@@ -195,6 +205,7 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
         ("tune_guidance.py", ["--sweep", "threshold"], "expected KEY=v1,v2"),
         ("tune_guidance.py", ["--sweep", "keep_best=maybe"], "'maybe' is not a value of it"),
         ("evaluate.py", ["--figdir", tmp_path / "bad.npz"], "--figdir"),
+        ("bench_map.py", ["--json", tmp_path / "adir"], "path is a directory"),
     ]
     for name, args, needle in cases:
         code, _, err = script(name, *args, capsys=capsys)
