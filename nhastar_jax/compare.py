@@ -14,6 +14,7 @@ import math
 
 from nhastar_jax import evaluate, guidance, problem, schema
 from nhastar_jax.config import GuidanceConfig, PlannerConfig
+from nhastar_jax.tuning import matched_time
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,9 +77,12 @@ def planner_of(base: PlannerConfig, v: Variant) -> PlannerConfig:
     return schema.build(PlannerConfig, d, f"--variant {v.name}")
 
 
-def compare(lots, exp, guide: guidance.Guide, variants: list[Variant], progress: bool = True) -> list[dict]:
+def compare(lots, exp, guide: guidance.Guide, variants: list[Variant], progress: bool = True,
+            weights=()) -> list[dict]:
     """Per lot: the conventional planner per distinct planner config ('hybrid', 'hybrid_NAME'),
-    the stored guide ('stored') and each variant, in an order rotating from lot to lot."""
+    the stored guide ('stored') and each variant, in an order rotating from lot to lot; then the
+    conventional planner at each heuristic weight of `weights` ('hybrid_w3', for `summary`'s
+    cost-matched ratio)."""
     from tqdm.auto import tqdm
     cfg = exp.planner
     runs = [("hybrid", None, cfg), ("stored", guide, cfg)]
@@ -97,14 +101,22 @@ def compare(lots, exp, guide: guidance.Guide, variants: list[Variant], progress:
                 preps[c] = problem.prepare(sc, c)
             pr = preps[c]
             row[name] = evaluate.strip(evaluate.run(pr, c) if g is None else evaluate.neural_run(pr, c, g, 0))
+        for w in weights:
+            row[evaluate.weighted_key(w)] = evaluate.strip(evaluate.run(preps[cfg], evaluate.with_weight(cfg, w)))
         rows.append(row)
     return rows
 
 
-def summary(rows: list[dict], k: str, base: str = "hybrid") -> dict:
+def summary(rows: list[dict], k: str, base: str = "hybrid", weights=(), w0: float = 1.5) -> dict:
     """Variant k's success, fallback and summed time, and its paired medians against the
-    conventional planner `base` (the fields `tuning.choose_guidance` reads among them)."""
-    return {"success_rate": sum(r[k]["success"] for r in rows) / len(rows),
+    conventional planner `base` (the fields `tuning.choose_guidance` reads among them); with
+    the rows' conventional runs at `weights` (`compare(weights=)`, `w0` the configured weight)
+    also its time against the fastest of them whose mean path cost is no higher than k's
+    (`tuning.matched_time`: matched_weight, matched_time_ratio)."""
+    matched = {} if not weights else matched_time(
+        [{"hybrid": r[base], "neural": r[k]} for r in rows],
+        [{w0: r["hybrid"], **{w: r[evaluate.weighted_key(w)] for w in weights}} for r in rows], w0)
+    return {**matched,"success_rate": sum(r[k]["success"] for r in rows) / len(rows),
             "baseline_success_rate": sum(r[base]["success"] for r in rows) / len(rows),
             "all_valid": all(r[k]["valid"] for r in rows if r[k]["success"]),
             "fallback_rate": sum(bool(r[k]["fallback"]) for r in rows) / len(rows),

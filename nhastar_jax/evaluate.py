@@ -230,7 +230,7 @@ def with_weight(cfg: PlannerConfig, weight: float) -> PlannerConfig:
     return dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, heuristic_weight=float(weight)))
 
 
-def _weights(weights, cfg: PlannerConfig) -> tuple:
+def extra_weights(weights, cfg: PlannerConfig) -> tuple:
     """The extra baseline weights of a held-out study: positive, other than the planner's own."""
     ws = tuple(dict.fromkeys(float(w) for w in (weights or ())))
     bad = [w for w in ws if not (math.isfinite(w) and w > 0)]
@@ -252,7 +252,7 @@ def heldout(guide: Guide, exp: Experiment, n: int = 200, seed: int = 0, ablation
     from tqdm.auto import tqdm
     cfg = exp.planner
     weak = dataclasses.replace(cfg, search=dataclasses.replace(cfg.search, use_holonomic=False))
-    weights = _weights(weights, cfg)
+    weights = extra_weights(weights, cfg)
     tau, p = guide.cfg.threshold, guide.cfg.prob
     # the ablation maps get the model's fallback and boost, and a fixed tau (a per-map one
     # would be 0 on the constant map, which would then prune nothing)

@@ -16,7 +16,7 @@ import numpy as np
 
 from nhastar_jax import dataset, problem
 from nhastar_jax.config import Experiment, GuidanceConfig
-from nhastar_jax.evaluate import fastest_as_cheap, neural_run, paired, run, with_weight, _weights
+from nhastar_jax.evaluate import fastest_as_cheap, neural_run, paired, run, with_weight, extra_weights
 from nhastar_jax.guidance import Guide
 
 RULES = ("nodes", "matched")
@@ -171,7 +171,7 @@ def guidance_sweep(model, data: dict, exp: Experiment, grid: dict | None = None,
                for (k, _), g in guides.items()}
     problems = plan_problems if plan_problems is not None else \
         [problem.prepare(dataset.scenario_at(data, i), cfg) for i in val[:n_plan]]
-    w0, weights = cfg.search.heuristic_weight, _weights(weights, cfg)
+    w0, weights = cfg.search.heuristic_weight, extra_weights(weights, cfg)
     if rule == "matched" and not weights:
         raise ValueError("the matched rule needs baseline weights")
     ladder = [{w: run(pr, with_weight(cfg, w)) for w in (w0, *weights)}

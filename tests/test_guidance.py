@@ -592,7 +592,7 @@ def test_the_neural_planner_is_also_compared_with_the_fastest_conventional_plann
         row["neural"]["cost"] = row["hybrid"]["cost"]
     assert evaluate.summarise(rows, ablations=False)["cost_matched"]["neural"]["baseline"] == "hybrid"
     with pytest.raises(ValueError, match="finite and > 0"):
-        evaluate._weights([0.0], config_lib.load().planner)
+        evaluate.extra_weights([0.0], config_lib.load().planner)
 
 
 def test_choose_guidance_keeps_success_and_cost_then_fewest_nodes_then_fastest():
@@ -643,6 +643,26 @@ def test_the_matched_rule_takes_the_setting_fastest_against_the_conventional_pla
         tuning.choose_guidance(sweep, "fastest")
     with pytest.raises(ValueError, match="baseline weights"):
         tuning.choose_guidance([{k: v for k, v in sweep[0].items() if k != "matched_time_ratio"}], "matched")
+
+
+def test_a_variant_s_summary_gives_its_time_against_the_conventional_weight_of_its_cost():
+    """compare.summary on rows of `compare(weights=)`: the variant's pair is timed against the
+    configured planner of the same lot and weight 3's against it, so the matched ratio is the
+    variant's time over weight 3's where weight 3 is no dearer, else over the configured's."""
+    from nhastar_jax import compare
+
+    def run(t, c):
+        return {"success": True, "valid": True, "fallback": False, "time_s": t, "cost": c, "open_list": 10,
+                "expanded": 10}
+    rows = [{"hybrid": run(1.0, 10.0), "hybrid_w3": run(0.5, 10.5), "greedy": run(0.4, 11.0), "cheap": run(0.8, 10.0)},
+            {"hybrid": run(2.0, 20.0), "hybrid_w3": run(0.8, 21.0), "greedy": run(0.6, 22.0), "cheap": run(1.2, 20.0)}]
+    g = compare.summary(rows, "greedy", weights=(3.0,), w0=1.5)
+    assert g["matched_weight"] == 3.0
+    np.testing.assert_allclose(g["matched_time_ratio"], np.median([0.4 / 0.5, 0.6 / 0.8]))
+    c = compare.summary(rows, "cheap", weights=(3.0,), w0=1.5)     # no weight is as cheap
+    assert c["matched_weight"] == 1.5
+    np.testing.assert_allclose(c["matched_time_ratio"], np.median([0.8, 0.6]))
+    assert "matched_time_ratio" not in compare.summary(rows, "cheap")
 
 
 def test_with_the_shortcut_pass_the_neural_planner_is_also_compared_with_the_unshortcut_baseline():
@@ -710,3 +730,47 @@ def test_guidance_sweep_plans_each_setting_of_its_grid_and_ships_the_rule_s_choi
     assert len(tuning.settings({"threshold": (0.2, 0.4), "area": (0.0, 0.1)}, base)) == 3
     with pytest.raises(ValueError, match="unknown guidance fields"):
         tuning.settings({"mirror": (True,)}, base)
+
+
+def test_the_focal_list_expands_the_map_s_choice_within_the_bound():
+    """FocalFrontier pops, among the live nodes whose f is within w times the least, the one of
+    least boosted key; a node above the bound waits however well the map rates it; superseded
+    and closed entries never come back."""
+    tree = frontier.Tree()
+    fr = frontier.FocalFrontier(tree, 10, weight=1.5, tau=0.5, boost=1.0, ridge=0.0)
+    # (f, g, cell, value): node 0 least f, node 1 within 1.5x and rated high, node 2 beyond the bound
+    for f, g, cell, value in [(10.0, 4.0, 0, 0.1), (14.0, 4.0, 1, 0.9), (16.0, 4.0, 2, 1.0), (12.0, 4.0, 3, 0.2)]:
+        fr.push_if_cheaper(f, (0.0, 0.0, 0.0), g, -1, 1.0, 0.0, cell, 0.0, 0.0)
+        tree.value[-1] = value
+    # keys: node 0: 4 + 6 * 2 = 16, node 1: 14 (high: no boost), node 3: 4 + 8 * 2 = 20
+    assert fr.pop_live(1) == [1]
+    assert fr.pop_live(1) == [0]             # node 2 (f 16 > 1.5 * 10 = 15) waits
+    # least f is now 12 (node 3): bound 18 admits node 2, whose key 16 beats node 3's 20
+    assert fr.pop_live(2) == [2, 3]
+    assert not fr.pop_live(1) and not fr
+    # a cheaper node into a cell supersedes the queued one
+    fr2 = frontier.FocalFrontier(frontier.Tree(), 4, weight=2.0)
+    fr2.push_if_cheaper(5.0, (0.0, 0.0, 0.0), 3.0, -1, 1.0, 0.0, 0, 0.0, 0.0)
+    fr2.push_if_cheaper(4.0, (0.0, 0.0, 0.0), 2.0, -1, 1.0, 0.0, 0, 0.0, 0.0)
+    assert fr2.pop_live(5) == [1]
+
+
+def test_focal_search_never_prunes_and_the_map_steers_it(fixed_problems, config):
+    """With focal_weight the map orders the open list instead of pruning: a map that rates
+    everything low costs no fallback, and a map high along the conventional path (an oracle)
+    expands fewer nodes than its complement; every path is valid, its cost within the bound."""
+    pr = fixed_problems[2]
+    kw = dict(threshold=0.5, prob=1.0, heuristic_boost=3.0, focal_weight=2.0)
+    base = search.plan(pr, config)
+    low = search.plan(pr, config, guidance=guidance.Guidance(dmap=np.zeros((150, 250), np.float32), **kw))
+    assert low.success and not low.fallback and low.pruned_successors == 0
+    oracle = np.zeros((150, 250), np.float32)
+    for x, y in base.path[:, :2]:
+        r, c = int(y / 0.1), int(x / 0.1)
+        oracle[max(r - 8, 0):r + 9, max(c - 8, 0):c + 9] = 1.0
+    on = search.plan(pr, config, guidance=guidance.Guidance(dmap=oracle, **kw))
+    off = search.plan(pr, config, guidance=guidance.Guidance(dmap=1.0 - oracle, **kw))
+    for r in (low, on, off):
+        assert r.success and not r.fallback and checker.check_path(pr.scenario, r.path).ok
+        assert r.cost <= 2.0 * 1.5 * base.cost          # a loose sanity bound (f is not admissible)
+    assert on.expanded_nodes < off.expanded_nodes, (on.expanded_nodes, off.expanded_nodes)

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from nhastar_jax import files, world
+from nhastar_jax import files, tuning, world
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = ["plan.py", "train.py", "make_dataset.py", "evaluate.py", "benchmark.py", "bench_expand.py",
@@ -200,6 +200,8 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
         ("ab_guidance.py", ["--variant", "b: guidance.prob=1"], "unknown planner section 'guidance'"),
         ("ab_guidance.py", ["--variant", "b: search.nope=1"], "--variant b: search: unknown keys ['nope']"),
         ("ab_guidance.py", ["--variant", "b: search.max_expansions=0.5"], "field 'max_expansions' must be a whole number"),
+        ("ab_guidance.py", ["--variant", "b: prob=1", "--rule", "matched"], "--rule matched needs --baseline-weights"),
+        ("ab_guidance.py", ["--variant", "b: focal_weight=0.5"], "field 'focal_weight' must be 0 (Algorithm 2) or lie in [1, 10]"),
         ("tune_guidance.py", ["--sweep", "mirror=on,off"], "unknown guidance field 'mirror'"),
         ("tune_guidance.py", ["--sweep", "threshold=0.2,2"], "field 'threshold' must lie in [0, 1]"),
         ("tune_guidance.py", ["--sweep", "threshold"], "expected KEY=v1,v2"),
@@ -264,10 +266,11 @@ def test_json_output_turns_nan_into_null(tmp_path):
 def test_ab_guidance_pairs_variants_on_validation_lots(tmp_path, capsys):
     """scripts/ab_guidance.py on two paper-lot validation lots: the stored knobs, a knob variant
     and a planner variant (whose conventional twin runs too), every path checked, each variant
-    against the conventional planner of its own planner config, and the tuning rule's pick."""
+    against the conventional planner of its own planner config and against the cost-matched one
+    (the conventional planner at weight 3 runs on every lot), and the matched rule's pick."""
     j = tmp_path / "ab.json"
     code, out, err = script("ab_guidance.py", "--variant", "p1: prob=1.0", "--variant", "fine: search.start_refined=true",
-                            "--num", 2, "--json", j, capsys=capsys)
+                            "--num", 2, "--baseline-weights", 3, "--rule", "matched", "--json", j, capsys=capsys)
     assert code == 0, err
     d = json.loads(j.read_text())
     assert len(d["rows"]) == 2 and d["pick"] in ("stored", "p1", "fine")
@@ -278,4 +281,16 @@ def test_ab_guidance_pairs_variants_on_validation_lots(tmp_path, capsys):
         assert "cells and the exact footprint test" not in r["hybrid"]["reason"]
         # p = 1 prunes every low successor
         assert r["p1"]["open_list"] <= r["hybrid"]["open_list"] or r["p1"]["fallback"]
+        assert r["hybrid_w3"]["success"] and r["hybrid_w3"]["valid"]
+    for name in ("stored", "p1"):        # against weight 3 only where it is no dearer on average
+        m, rows = d["summary"][name], d["rows"]
+        cost = np.mean([r[name]["cost"] / r["hybrid"]["cost"] for r in rows])
+        w3 = np.mean([r["hybrid_w3"]["cost"] / r["hybrid"]["cost"] for r in rows])
+        w3_time = np.median([r["hybrid_w3"]["time_s"] / r["hybrid"]["time_s"] for r in rows])
+        base = "hybrid_w3" if w3 <= cost and w3_time < 1 else "hybrid"
+        assert m["matched_weight"] == (3.0 if base == "hybrid_w3" else 1.5)
+        np.testing.assert_allclose(m["matched_time_ratio"],
+                                   np.median([r[name]["time_s"] / r[base]["time_s"] for r in rows]), rtol=1e-9)
+    assert d["rule"] == "matched" and d["pick"] == tuning.choose_guidance(
+        [dict(s, name=n) for n, s in d["summary"].items()], "matched")["name"]
     assert f"the tuning rule takes {d['pick']}" in out
