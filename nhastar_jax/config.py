@@ -279,8 +279,6 @@ class GuidanceConfig:
       fraction a of its pixels lie (`threshold` is then not used). 0: the fixed tau.
     keep_best: where Algorithm 2 would prune every successor a node has left, keep the one the
       map rates highest, so a guided search goes on wherever some motion is free.
-    focal_weight: w >= 1 replaces Algorithm 2 by focal search (0: off): nothing is pruned; of the
-      open nodes within w times the least f, the one least by the boosts' order is expanded.
 
     The boosts make the heuristic inadmissible; the evaluation's cost ratios measure it.
     """
@@ -295,7 +293,6 @@ class GuidanceConfig:
     ridge_boost: float = 0.0
     area: float = 0.0
     keep_best: bool = False
-    focal_weight: float = 0.0
     RETIRED: ClassVar[dict] = {"wait_for_map": True, "inference": "inline", "resume_threshold": 0.0,
                                "unguided_expansions": 0, "keep_all": False, "mirror": False}
 
@@ -303,13 +300,13 @@ class GuidanceConfig:
         out = [(k, "must lie in [0, 1]") for k in ("threshold", "prob") if not 0 <= getattr(self, k) <= 1]
         if not 0 <= self.area < 1:
             out.append(("area", "must lie in [0, 1)"))
-        out += [(k, "must be >= 0") for k in ("heuristic_boost", "ridge_boost", "temperature") if not getattr(self, k) >= 0]
+        for k in ("heuristic_boost", "ridge_boost"):
+            if not getattr(self, k) >= 0:
+                out.append((k, "must be >= 0"))
         if self.num_samples < 1:
             out.append(("num_samples", "must be at least 1"))
-        if not (self.focal_weight == 0 or 1 <= self.focal_weight <= 10):
-            out.append(("focal_weight", "must be 0 (Algorithm 2) or lie in [1, 10]"))
-        elif self.focal_weight > 0 and self.area > 0:
-            out.append(("focal_weight", "orders by the fixed threshold: needs area 0"))
+        if not self.temperature >= 0:
+            out.append(("temperature", "must be >= 0"))
         return out
 
 

@@ -169,12 +169,19 @@ def sampled(waypoints: np.ndarray, turn_radius_m: float, check=None) -> np.ndarr
     return path
 
 
+def drive_cost(length_m: float, gear_switches: int, switch_m: float) -> float:
+    """A path's length plus `switch_m` per gear switch: the planner's cost terms that any
+    path can be scored by (OMPL's paths carry no steering, so its steering terms are left out)."""
+    return length_m + switch_m * gear_switches
+
+
 def compare(groups: dict, ours: dict, first_s: float = 20.0, optimal_s: float = 10.0, seed: int = 0,
-            progress: bool = True) -> dict:
+            progress: bool = True, switch_m: float = 3.0) -> dict:
     """OMPL beside our planner on the benchmark's groups (`benchmarking.benchmark_groups`):
     per case RRTConnect (its first solution, within `first_s`) and BIT* after `optimal_s`, with
     our run of the same case (`ours`: `benchmarking.run_benchmark`'s result), every path through
-    our checker. Returns the rows and the medians."""
+    our checker; paths are compared by length and by `drive_cost` (`switch_m` per gear switch).
+    Returns the rows and the medians."""
     from tqdm.auto import tqdm
     rows = []
     cases = [(g, sc, r) for g, v in groups.items() for (sc, _), r in zip(v, ours[g]["rows"])]
@@ -191,9 +198,13 @@ def compare(groups: dict, ours: dict, first_s: float = 20.0, optimal_s: float = 
                      "bitstar_gear_switches": bit["gear_switches"],
                      "time_ratio_vs_rrtconnect": r["time_s"] / rc["time_s"] if rc["success"] and r["success"] else math.nan,
                      "length_ratio_vs_bitstar": r["length_m"] / bit["length_m"] if bit["success"] and r["success"]
+                     else math.nan,
+                     "cost_ratio_vs_bitstar": drive_cost(r["length_m"], r["gear_switches"], switch_m)
+                     / drive_cost(bit["length_m"], bit["gear_switches"], switch_m) if bit["success"] and r["success"]
                      else math.nan})
     med = lambda k: float(np.nanmedian([x[k] for x in rows])) if rows else math.nan   # noqa: E731
     return {"rows": rows, "first_s": first_s, "optimal_s": optimal_s,
             "success": {k: sum(x[f"{k}_success"] and x[f"{k}_valid"] for x in rows) for k in ("ours", "rrtconnect", "bitstar")},
             "cases": len(rows), "median_time_ratio_vs_rrtconnect": med("time_ratio_vs_rrtconnect"),
-            "median_length_ratio_vs_bitstar": med("length_ratio_vs_bitstar")}
+            "median_length_ratio_vs_bitstar": med("length_ratio_vs_bitstar"),
+            "median_cost_ratio_vs_bitstar": med("cost_ratio_vs_bitstar"), "switch_m": switch_m}

@@ -16,7 +16,7 @@ A variant is 'NAME: key=value ...' with GuidanceConfig fields, planner fields
 
 Examples: python scripts/ab_guidance.py --level extreme --variant 'noesc: escape_first=false' --num 180
           python scripts/ab_guidance.py --level extreme --variant 'coarse: search.start_refined=false'
-          python scripts/ab_guidance.py --level extreme --variant 'focal3: focal_weight=3' \
+          python scripts/ab_guidance.py --level extreme --variant 'p1: prob=1' \
               --baseline-weights 2 3 4 6 8 --rule matched
 """
 from nhastar_jax import cli, compare, evaluate, files, guidance, report, tuning

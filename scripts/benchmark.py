@@ -108,17 +108,18 @@ def main(argv=None):
               f"{cmp['median_speedup_all_lower_bound']:.1f}x on all (stopped runs at the timeout: a lower bound); "
               f"ratio of median times {cmp['ratio_of_medians_solved']:.1f}x")
     if a.ompl:
-        cmp = ompl_peer.compare(groups, res, a.ompl_first, a.ompl_optimal, a.seed)
+        cmp = ompl_peer.compare(groups, res, a.ompl_first, a.ompl_optimal, a.seed, switch_m=exp.planner.costs.switch_m)
         out["ompl"] = cmp
         print(f"\nOMPL beside ours, same run (RRTConnect within {a.ompl_first:g} s, BIT* after {a.ompl_optimal:g} s):")
         print(report.table(cmp["rows"], ["group", "case", "ours_time_s", "rrtconnect_time_s", "time_ratio_vs_rrtconnect",
                                          "ours_length_m", "rrtconnect_length_m", "bitstar_length_m",
-                                         "length_ratio_vs_bitstar", "ours_gear_switches", "rrtconnect_gear_switches",
+                                         "length_ratio_vs_bitstar", "cost_ratio_vs_bitstar", "ours_gear_switches", "rrtconnect_gear_switches",
                                          "bitstar_gear_switches", "rrtconnect_valid", "bitstar_valid"]))
         print(f"solved and valid of {cmp['cases']}: ours {cmp['success']['ours']}, RRTConnect "
               f"{cmp['success']['rrtconnect']}, BIT* {cmp['success']['bitstar']}; median time against RRTConnect's "
               f"first solution {cmp['median_time_ratio_vs_rrtconnect']:.3f}, median length against BIT*'s "
-              f"{cmp['median_length_ratio_vs_bitstar']:.3f}")
+              f"{cmp['median_length_ratio_vs_bitstar']:.3f}, median cost (length + {cmp['switch_m']:g} m a gear "
+              f"switch) against BIT*'s {cmp['median_cost_ratio_vs_bitstar']:.3f}")
     cli.write_json(a.json, out)
 
 

@@ -49,3 +49,23 @@ def test_the_fast_footprint_check_gives_the_exact_test_s_verdicts():
             clear += want
         assert 20 < clear < 380            # both verdicts occur
 
+
+
+def test_the_comparison_scores_paths_by_length_and_by_length_plus_the_switch_cost(monkeypatch):
+    """ompl_peer.compare's arithmetic, OMPL's plans stood in by fixed results: the time ratio
+    against RRTConnect, and length and drive cost (length + switch_m per gear switch) against
+    BIT*; a case a planner did not solve has no ratio, and an invalid path is not a success."""
+    made = {"rrtconnect": dict(success=True, valid=True, time_s=2.0, length_m=30.0, gear_switches=4),
+            "bitstar": dict(success=True, valid=False, time_s=10.0, length_m=20.0, gear_switches=3)}
+    monkeypatch.setattr(ompl_peer, "plan", lambda sc, planner, t, seed: made[planner])
+    sc = world.load_fixed_scenario(1)
+    ours = {"g": {"rows": [dict(success=True, valid=True, time_s=0.1, length_m=22.0, gear_switches=1),
+                           dict(success=False, valid=False, time_s=0.5, length_m=np.nan, gear_switches=0)]}}
+    out = ompl_peer.compare({"g": [(sc, None), (sc, None)]}, ours, progress=False, switch_m=3.0)
+    a, b = out["rows"]
+    np.testing.assert_allclose(a["time_ratio_vs_rrtconnect"], 0.05)
+    np.testing.assert_allclose(a["length_ratio_vs_bitstar"], 1.1)
+    np.testing.assert_allclose(a["cost_ratio_vs_bitstar"], (22.0 + 3.0) / (20.0 + 9.0))
+    assert np.isnan(b["cost_ratio_vs_bitstar"]) and np.isnan(b["time_ratio_vs_rrtconnect"])
+    assert out["success"] == {"ours": 1, "rrtconnect": 2, "bitstar": 0}
+    np.testing.assert_allclose(out["median_cost_ratio_vs_bitstar"], 25.0 / 29.0)

@@ -201,7 +201,7 @@ def test_other_scripts_refuse_bad_input(tmp_path, capsys):
         ("ab_guidance.py", ["--variant", "b: search.nope=1"], "--variant b: search: unknown keys ['nope']"),
         ("ab_guidance.py", ["--variant", "b: search.max_expansions=0.5"], "field 'max_expansions' must be a whole number"),
         ("ab_guidance.py", ["--variant", "b: prob=1", "--rule", "matched"], "--rule matched needs --baseline-weights"),
-        ("ab_guidance.py", ["--variant", "b: focal_weight=0.5"], "field 'focal_weight' must be 0 (Algorithm 2) or lie in [1, 10]"),
+        ("ab_guidance.py", ["--variant", "b: prob=1", "--baseline-weights", "0"], "baseline weights must be finite and > 0"),
         ("tune_guidance.py", ["--sweep", "mirror=on,off"], "unknown guidance field 'mirror'"),
         ("tune_guidance.py", ["--sweep", "threshold=0.2,2"], "field 'threshold' must lie in [0, 1]"),
         ("tune_guidance.py", ["--sweep", "threshold"], "expected KEY=v1,v2"),

@@ -13,15 +13,13 @@ import numpy as np
 
 class Tree:
     """Nodes by id: pose, cost so far g, parent, the action that reached it (direction,
-    steering, arc length), closed-list cell, Reeds-Shepp length to the goal and the map's value
-    there (1 unguided)."""
+    steering, arc length), closed-list cell and Reeds-Shepp length to the goal."""
 
     def __init__(self):
-        self.pose, self.g, self.parent, self.dir, self.steer, self.cell, self.h_rs, self.length, self.value = \
-            ([] for _ in range(9))
+        self.pose, self.g, self.parent, self.dir, self.steer, self.cell, self.h_rs, self.length = \
+            ([] for _ in range(8))
 
-    def add(self, pose, g, parent, direction, steer, cell, h_rs, length=0.0, value=1.0) -> int:
-        self.value.append(value)
+    def add(self, pose, g, parent, direction, steer, cell, h_rs, length=0.0) -> int:
         self.length.append(length)
         self.pose.append(pose)
         self.g.append(g)
@@ -70,7 +68,7 @@ class Frontier:
         lines 11-18), in the order `actions`; `cols` is its expansion as named columns of
         Python floats (`step.FIELDS`). `push_if_cheaper`'s test, inlined: this runs for every
         successor of every node, and a call per successor costs what the loop body does."""
-        x, y, theta, cost, f_h, h_rs, cell, keep, _, length, value = cols[:11]
+        x, y, theta, cost, f_h, h_rs, cell, keep, _, length = cols[:10]
         g, closed, best_g, add = self.tree.g[parent], self.closed, self.best_g, self.tree.add
         for a in actions:
             if keep[a] < 0.5:
@@ -80,7 +78,7 @@ class Frontier:
                 continue
             best_g[c] = g2
             heapq.heappush(self.heap, (g2 + f_h[a], add((x[a], y[a], theta[a]), g2, parent, dirs[a], steers[a], c,
-                                                        h_rs[a], length[a], value[a])))
+                                                        h_rs[a], length[a])))
 
     def push_start(self, f: float, pose, cell: int) -> None:
         self.best_g[cell] = 0.0
@@ -97,60 +95,6 @@ class Frontier:
                 continue
             closed[cell] = 1
             out.append(nid)
-        return out
-
-
-class FocalFrontier(Frontier):
-    """Focal search's open list (GuidanceConfig.focal_weight): of the open nodes whose f lies
-    within `weight` times the least f (the focal list), the one the map orders first is expanded:
-    least g + (f - g) * scale(v), v the map's value at the node, scale the boosts' (1 + `boost`
-    below `tau`, 1 + `ridge` (1 - v) at or above it). Nodes enter the focal list from the
-    f-ordered heap as the least f rises; a node whose f is above the bound when it would be
-    expanded (a new, lower least f) goes back. Superseded entries are dropped lazily."""
-
-    def __init__(self, tree: Tree, n_cells: int, weight: float, tau: float = 0.0, boost: float = 0.0,
-                 ridge: float = 0.0):
-        super().__init__(tree, n_cells)
-        self.weight, self.focal, self.focal_f = float(weight), [], []     # (key, f, id), (f, id)
-        self.tau, self.boost, self.ridge = float(tau), float(boost), float(ridge)
-
-    def key(self, f: float, nid: int) -> float:
-        g, v = self.tree.g[nid], self.tree.value[nid]
-        return g + (f - g) * (1.0 + self.boost if v < self.tau else 1.0 + self.ridge * (1.0 - v))
-
-    def __bool__(self) -> bool:
-        return bool(self.heap) or bool(self.focal)
-
-    def _live(self, nid: int) -> bool:
-        cell = self.tree.cell[nid]
-        return not self.closed[cell] and self.tree.g[nid] <= self.best_g[cell]
-
-    def pop_live(self, k: int) -> list[int]:
-        out, heap, focal, focal_f, live = [], self.heap, self.focal, self.focal_f, self._live
-        while len(out) < k:
-            while heap and not live(heap[0][1]):
-                heapq.heappop(heap)
-            while focal_f and not live(focal_f[0][1]):
-                heapq.heappop(focal_f)
-            if not heap and not focal_f:
-                self.focal.clear()
-                break
-            bound = self.weight * min(heap[0][0] if heap else float("inf"), focal_f[0][0] if focal_f else float("inf"))
-            while heap and heap[0][0] <= bound:
-                f, nid = heapq.heappop(heap)
-                if live(nid):
-                    heapq.heappush(focal, (self.key(f, nid), f, nid))
-                    heapq.heappush(focal_f, (f, nid))
-            while focal:
-                _, f, nid = heapq.heappop(focal)
-                if not live(nid):
-                    continue
-                if f > bound:                       # above a bound that fell: back to the heap
-                    heapq.heappush(heap, (f, nid))
-                    continue
-                self.closed[self.tree.cell[nid]] = 1
-                out.append(nid)
-                break
         return out
 
 

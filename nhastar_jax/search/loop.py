@@ -19,7 +19,7 @@ from nhastar_jax.config import PlannerConfig
 from nhastar_jax.problem import Problem
 from nhastar_jax.search import pruning
 from nhastar_jax.search import step as step_lib
-from nhastar_jax.search.frontier import Draws, FocalFrontier, Frontier, Tree
+from nhastar_jax.search.frontier import Draws, Frontier, Tree
 from nhastar_jax.search.pruning import Guidance
 from nhastar_jax.search.result import EXHAUSTED, PlanResult, failure, gear_switches
 
@@ -33,9 +33,7 @@ def search(problem: Problem, config: PlannerConfig, guidance: Guidance | None, s
     run = _Run(problem, config, guidance, seed, order, tight, resume, t0)
     time_limit_s -= run.before                    # a pending query's budget counts from the query
     tree = Tree()
-    g = guidance
-    frontier = (FocalFrontier(tree, problem.cells.n_cells, g.focal_weight, g.threshold, g.heuristic_boost,
-                              g.ridge_boost) if g is not None and g.focal_weight > 0 else Frontier(tree, problem.cells.n_cells))
+    frontier = Frontier(tree, problem.cells.n_cells)
     frontier.push_start(0.0, tuple(map(float, problem.scenario.start)), run.start_cell)   # 3: O <- {start}
     reason, found = EXHAUSTED, None
     while True:

@@ -22,8 +22,7 @@ from nhastar_jax.runtime import device_f32
 
 #: The GuidanceConfig fields a query's `Guidance` carries beside its map, tau and p: how the
 #: guided search orders what pruning keeps and how it falls back (defined once, in config).
-KNOBS = ("refine_guided", "resume_fallback", "escape_first", "heuristic_boost", "ridge_boost", "area", "keep_best",
-         "focal_weight")
+KNOBS = ("refine_guided", "resume_fallback", "escape_first", "heuristic_boost", "ridge_boost", "area", "keep_best")
 
 Guidance = dataclasses.make_dataclass(
     "Guidance",
@@ -95,10 +94,7 @@ NONE = dict(tau=0.0, prob=0.0, boost=0.0, ridge=0.0, keep_best=False)
 
 
 def rule_for(g: Guidance, dmap) -> Rule:
-    """The rule a query prunes with, given its map (for tau from the map's area); focal search
-    (`focal_weight` > 0) prunes nothing and boosts nothing: the map orders the open list."""
-    if g.focal_weight > 0:
-        return rule(**NONE)
+    """The rule a query prunes with, given its map (for tau from the map's area)."""
     return rule(threshold_for(dmap, g.threshold, g.area), g.prob, g.heuristic_boost, g.ridge_boost, g.keep_best)
 
 

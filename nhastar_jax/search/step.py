@@ -51,7 +51,6 @@ class Expansion(NamedTuple):
     keep: jax.Array        # (A,) collision-free, finite heuristic and not pruned
     pruned: jax.Array      # (A,) removed by Algorithm 2
     length: jax.Array      # (A,) arc length of the action [m]: step_m, or shorter near obstacles
-    value: jax.Array       # (A,) the map's value at the successor (1 when unguided): focal search's order
 
     @property
     def pose(self) -> np.ndarray:
@@ -177,13 +176,12 @@ def make_step(turn_radius_m: float, cells: CellLayout, use_holo: bool, guided: b
         keep = succ.valid & jnp.isfinite(h)
         pruned = jnp.zeros_like(keep)
         f_h = k.weight * h
-        values = jnp.ones_like(h)
         if guided:      # Algorithm 2, lines 15-17, on one lookup of the map
             values = pruning.map_values(k.dmap, k.grid.origin_xy, k.grid.resolution_m, p[:, :2])
             keep, pruned, scale = pruning.apply(k.rule, values, keep, node.uniform)
             f_h = f_h * scale
         cell = cells.cell_of(p, k.grid.origin_xy, jnp, k.prims.direction)
-        return Expansion(p[:, 0], p[:, 1], p[:, 2], succ.cost, f_h, h_rs, cell, keep, pruned, length, values)
+        return Expansion(p[:, 0], p[:, 1], p[:, 2], succ.cost, f_h, h_rs, cell, keep, pruned, length)
 
     def one(k: StepConsts, packed: jax.Array) -> jax.Array:
         return _pack(step(k, _unpack_node(packed)))
