@@ -18,7 +18,7 @@ With --update-readme the README's block of the level is regenerated from the run
 
 Example: python scripts/evaluate.py --update-readme            # everything, both models
          python scripts/evaluate.py --num 20 --no-ablations --no-figures --model default
-         python scripts/evaluate.py --report docs/results/heldout_complex_eded177.json.gz --update-readme
+         python scripts/evaluate.py --report docs/results/heldout_complex_a75e1ef.json.gz --update-readme
 """
 import json
 import os
