@@ -112,11 +112,13 @@ def summary(rows: list[dict], k: str, base: str = "hybrid", weights=(), w0: floa
     conventional planner `base` (the fields `tuning.choose_guidance` reads among them); with
     the rows' conventional runs at `weights` (`compare(weights=)`, `w0` the configured weight)
     also its time against the fastest of them whose mean path cost is no higher than k's
-    (`tuning.matched_time`: matched_weight, matched_time_ratio)."""
+    (`tuning.matched_time`: matched_weight, matched_time_ratio). The weights run the configured
+    planner, so the matched ratio is always against it, also for a variant with planner fields
+    (whose twin `base` the other ratios are against)."""
     matched = {} if not weights else matched_time(
-        [{"hybrid": r[base], "neural": r[k]} for r in rows],
+        [{"hybrid": r["hybrid"], "neural": r[k]} for r in rows],
         [{w0: r["hybrid"], **{w: r[evaluate.weighted_key(w)] for w in weights}} for r in rows], w0)
-    return {**matched,"success_rate": sum(r[k]["success"] for r in rows) / len(rows),
+    return {**matched, "success_rate": sum(r[k]["success"] for r in rows) / len(rows),
             "baseline_success_rate": sum(r[base]["success"] for r in rows) / len(rows),
             "all_valid": all(r[k]["valid"] for r in rows if r[k]["success"]),
             "fallback_rate": sum(bool(r[k]["fallback"]) for r in rows) / len(rows),

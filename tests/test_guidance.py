@@ -663,6 +663,9 @@ def test_a_variant_s_summary_gives_its_time_against_the_conventional_weight_of_i
     assert c["matched_weight"] == 1.5
     np.testing.assert_allclose(c["matched_time_ratio"], np.median([0.8, 0.6]))
     assert "matched_time_ratio" not in compare.summary(rows, "cheap")
+    # a planner variant's twin does not enter the matched ratio: the weights ran the configured planner
+    twin = [dict(r, hybrid_t=run(10.0, 10.0)) for r in rows]
+    assert compare.summary(twin, "greedy", "hybrid_t", (3.0,), 1.5)["matched_time_ratio"] == g["matched_time_ratio"]
 
 
 def test_with_the_shortcut_pass_the_neural_planner_is_also_compared_with_the_unshortcut_baseline():
