@@ -179,19 +179,24 @@ def _grids(scenario: Scenario, prims: Primitives, motion: MotionConfig, edges: r
     t = time.perf_counter()
     sc = scenario
     edges = raster.segments(sc.obstacles, sc.polylines) if edges is None else edges
-    inside = raster.inside(sc.shape_hw, sc.origin, sc.resolution_m, sc.obstacles)
-    need = free_need(sc.resolution_m, prims.disc_radius_m, motion.margin_m)
-    near = raster.near_mask(sc.shape_hw, sc.origin, sc.resolution_m, edges, inside, need)
-    grid = grid_of(~near, sc.origin, sc.resolution_m)
+    grid, inside = _collision_grid(sc, prims, motion, edges)
     times["collision_grid"], t = time.perf_counter() - t, time.perf_counter()
     occupancy = raster.occupancy(sc.shape_hw, sc.origin, sc.resolution_m, sc.obstacles, sc.polylines, edges, inside)
     times["occupancy"] = time.perf_counter() - t
     return grid, inside, occupancy
 
 
+def _collision_grid(sc: Scenario, prims: Primitives, motion: MotionConfig, edges: raster.Edges):
+    """The collision grid and the polygons' inside mask (`_grids`)."""
+    inside = raster.inside(sc.shape_hw, sc.origin, sc.resolution_m, sc.obstacles)
+    need = free_need(sc.resolution_m, prims.disc_radius_m, motion.margin_m)
+    near = raster.near_mask(sc.shape_hw, sc.origin, sc.resolution_m, edges, inside, need)
+    return grid_of(~near, sc.origin, sc.resolution_m), inside
+
+
 def collision_grid(scenario: Scenario, prims: Primitives, motion: MotionConfig) -> Grid:
-    """The scenario's collision grid (`_grids`)."""
-    return _grids(scenario, prims, motion)[0]
+    """The scenario's collision grid (`_grids`'s, without the occupancy raster)."""
+    return _collision_grid(scenario, prims, motion, raster.segments(scenario.obstacles, scenario.polylines))[0]
 
 
 @functools.lru_cache(maxsize=16)

@@ -61,15 +61,18 @@ def _centres(shape_hw, origin_xy, resolution_m):
     return xs, ys
 
 
+def _flat_spans(first, end):
+    """For index spans [first, end) (E,): the pairs (span index, index) of every index in a
+    span, as two flat arrays, span by span."""
+    n = np.maximum(end - first, 0)
+    idx = np.repeat(np.arange(len(first)), n)
+    return idx, first[idx] + np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+
+
 def _rows_of(lo, hi, ys):
     """For spans [lo, hi] of y (E,): the pairs (span index, row) of the rows whose centre lies
     in the span, as two flat arrays."""
-    first = np.searchsorted(ys, lo, "left")
-    end = np.searchsorted(ys, hi, "right")
-    n = np.maximum(end - first, 0)
-    idx = np.repeat(np.arange(len(lo)), n)
-    row = first[idx] + np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
-    return idx, row
+    return _flat_spans(np.searchsorted(ys, lo, "left"), np.searchsorted(ys, hi, "right"))
 
 
 def capsule_rows(a: np.ndarray, b: np.ndarray, radius_m: float, ys: np.ndarray):
@@ -135,7 +138,7 @@ def near_counts(shape_hw, origin_xy, resolution_m: float, a: np.ndarray, b: np.n
                 closed: bool = False) -> np.ndarray:
     """(H, W) int32: how many of the segments a-b pass within `radius_m` of each pixel centre
     (strictly nearer; with `closed`, at most that far)."""
-    xs, ys = _centres(shape_hw, origin_xy, resolution_m)
+    _, ys = _centres(shape_hw, origin_xy, resolution_m)
     if len(a) == 0:
         return np.zeros(shape_hw, np.int32)
     _, row, x_min, x_max = capsule_rows(a, b, radius_m, ys)
@@ -201,7 +204,7 @@ def near_lists(shape_hw, origin_xy, resolution_m: float, a: np.ndarray, b: np.nd
     most `n_most`: ((H, W, n_most) int32 segment indices, padded with the pixel's first one or
     0; (H, W) bool, True where the list holds them all)."""
     h, w = shape_hw
-    xs, ys = _centres(shape_hw, origin_xy, resolution_m)
+    _, ys = _centres(shape_hw, origin_xy, resolution_m)
     lists = np.zeros((h * w, n_most), np.int32)
     if len(a) == 0:
         return lists.reshape(h, w, n_most), np.ones(shape_hw, bool)
@@ -212,15 +215,12 @@ def near_lists(shape_hw, origin_xy, resolution_m: float, a: np.ndarray, b: np.nd
     ok = counts <= n_most
     # each span's pixels among the listed ones, without visiting the others
     listed = np.flatnonzero(ok.reshape(-1))
-    lo = np.searchsorted(listed, row * w + np.clip(first, 0, w), "left")
-    hi = np.searchsorted(listed, row * w + np.clip(end, 0, w), "left")
-    n = np.maximum(hi - lo, 0)
-    at = np.repeat(lo, n) + np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
-    pixel, seg = listed[at], np.repeat(seg, n)
+    span, at = _flat_spans(np.searchsorted(listed, row * w + np.clip(first, 0, w), "left"),
+                           np.searchsorted(listed, row * w + np.clip(end, 0, w), "left"))
+    pixel, seg = listed[at], seg[span]
     order = np.lexsort((seg, pixel))
     pixel, seg = pixel[order], seg[order]
     start = np.searchsorted(pixel, pixel, "left")
-    lists[listed, :] = 0
     lists[pixel, np.arange(len(pixel)) - start] = seg
     # pad each list with its first segment (any real edge keeps the exact test exact)
     have = counts.reshape(-1)[listed]

@@ -13,7 +13,7 @@ for many nodes on one map. Figures, not tests.
 import jax
 import numpy as np
 
-from nhastar_jax import benchmarking, cli, files, levels, motion, problem, reference, world
+from nhastar_jax import benchmarking, cli, exact, files, levels, motion, problem, reference, world
 from nhastar_jax.benchmarking import best_of
 
 
@@ -81,7 +81,7 @@ def breakdown(exp, json_path):
     sc = levels.sample(np.random.default_rng([11, 1]), exp, pose_ok=problem.make_pose_check(cfg))
     res = benchmarking.step_breakdown(problem.prepare(sc, cfg), cfg)
     print(f"{exp.level.name}: {res['nodes']} nodes the exact test clears; per node {res['sub_poses']} sub-poses, "
-          f"{res['disc_reads']:,} disc-centre reads, exact test against {res['exact_edges']} edges (32 near ones)")
+          f"{res['disc_reads']:,} disc-centre reads, exact test against {res['exact_edges']} edges ({exact.LOCAL_EDGES} near ones)")
     for name in ("empty_call", "cover", "cover_and_exact", "cover_and_exact_with_shot"):
         r = res[name]
         print(f"  {name.replace('_', ' '):28s} {r['us']:7.1f} us   {r['flops'] / 1e3:7.0f} kflop   "

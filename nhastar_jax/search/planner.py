@@ -65,8 +65,6 @@ def stages(config: PlannerConfig, guidance: Guidance | None, fallback: bool = Tr
     return out
 
 
-
-
 def plan(problem: Problem, config: PlannerConfig = PlannerConfig(), guidance: Guidance | None = None,
          seed: int = 0, fallback: bool = True, action_order: np.ndarray | None = None) -> PlanResult:
     """Plan from the scenario's start to its goal.
