@@ -87,6 +87,24 @@ def test_near_lists_hold_every_edge_in_reach_where_few():
         assert set(np.flatnonzero(within[i, j])) <= set(lists[i, j].tolist()) | {0}
 
 
+def test_near_lists_decide_crowded_cells_as_the_distances_do():
+    # a fused sensor map's table: most cells crowded (decided by the start-point bound), the
+    # open aisle not; the lists and verdicts are those of every cell-edge distance
+    sc = world.as_sensor_map(world.load_fixed_scenario(1), 600, 2400, seed=3)
+    a, b, _ = raster.segments(sc.obstacles, sc.polylines)
+    shape, cell, r, n = (15, 25), 1.0, 2.5, 32
+    lists, ok = raster.near_lists(shape, sc.origin, cell, a, b, r, n)
+    xs = sc.origin[0] + (np.arange(shape[1]) + 0.5) * cell
+    ys = sc.origin[1] + (np.arange(shape[0]) + 0.5) * cell
+    d = geometry.segment_distances(np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2), a, b).reshape(shape + (-1,))
+    within = d <= r
+    np.testing.assert_array_equal(ok, within.sum(-1) <= n)
+    assert 0.2 < ok.mean() < 0.8
+    for i, j in zip(*np.nonzero(ok)):
+        if within[i, j].any():
+            assert set(np.flatnonzero(within[i, j])) == set(lists[i, j].tolist())
+
+
 def _reference_grids(sc, cfg):
     """What map building was before the row intervals: every grid from the distance field."""
     prims = problem.primitives(sc.vehicle_or_default, cfg.motion)
