@@ -238,5 +238,13 @@ def write_meta(path: str, meta: dict) -> None:
                      {**meta, "format_version": FORMAT_VERSION, "checksums": old["checksums"]})
 
 
+def store_guidance(path: str, knobs: dict) -> None:
+    """Store tuned guidance knobs with a checkpoint: meta.json's `guidance` (what it plans
+    with) and its experiment record's (training never reads them), so the config file that
+    reproduces the model holds them too (`tests/test_levels.py`)."""
+    meta = read_meta(path)
+    write_meta(path, {**meta, "guidance": knobs, "experiment": {**meta["experiment"], "guidance": knobs}})
+
+
 __all__ = ["CheckpointError", "check_replaceable", "is_checkpoint", "save_checkpoint", "read_meta", "restore_state", "LoadedModel",
-           "save_inference_model", "load_model", "split_model", "write_meta"]
+           "save_inference_model", "load_model", "split_model", "store_guidance", "write_meta"]

@@ -106,12 +106,7 @@ def main(argv=None):
                                  "planned": ("validation stream" if a.stream else "validation split",
                                              out["planned_scenarios"])})
     if not a.dry_run:
-        meta = checkpoint.read_meta(a.checkpoint)
-        # the knobs it plans with, also in its experiment record (training never reads them),
-        # so the config file that reproduces the model holds them too
-        knobs = schema.to_dict(chosen)
-        checkpoint.write_meta(a.checkpoint, {**meta, "guidance": knobs,
-                                             "experiment": {**meta["experiment"], "guidance": knobs}})
+        checkpoint.store_guidance(a.checkpoint, schema.to_dict(chosen))
     print(f"\nchosen: {schema.to_dict(chosen)}" + ("" if a.dry_run else f" -> stored in {a.checkpoint}/meta.json")
           + f"; wrote {a.results}")
     maps = {(k, i): m for (k, temp, i), m in out["maps"].items() if temp == chosen.temperature}

@@ -292,6 +292,17 @@ def test_checkpoint_errors(tmp_path):
         checkpoint.load_model(str(m))
 
 
+def test_tuned_knobs_are_stored_where_the_model_plans_and_where_its_config_is_read(tmp_path):
+    from nhastar_jax import config
+    m = tmp_path / "cvae_complex"
+    shutil.copytree(f"{config.REPO}/checkpoints/cvae_complex", m)
+    knobs = {**checkpoint.read_meta(str(m))["guidance"], "area": 0.06, "threshold": 0.35}
+    checkpoint.store_guidance(str(m), knobs)
+    meta = checkpoint.read_meta(str(m))                      # the checksums still hold
+    assert meta["guidance"] == knobs and meta["experiment"]["guidance"] == knobs
+    assert checkpoint.load_model(str(m)).guidance.area == 0.06
+
+
 def _largest_data_file(ckpt):
     files = [p for p in (ckpt / "state").rglob("*") if p.is_file()]
     return max(files, key=lambda p: p.stat().st_size)
