@@ -313,15 +313,12 @@ def _reaching(mask: np.ndarray, origin_xy, resolution_m: float, a: np.ndarray, b
     h, w = mask.shape
     integral = np.pad(np.cumsum(np.cumsum(mask, 0), 1), ((1, 0), (1, 0)))
     reach = radius_m + resolution_m
-
-    def index(v, lo, n, side):
-        q = (v - float(lo)) / resolution_m - 0.5
-        return np.clip(np.floor(q) if side == "lo" else np.ceil(q), -1, n).astype(np.int64)
-
-    c0 = np.clip(index(np.minimum(a[:, 0], b[:, 0]) - reach, origin_xy[0], w, "lo"), 0, w)
-    c1 = np.clip(index(np.maximum(a[:, 0], b[:, 0]) + reach, origin_xy[0], w, "hi") + 1, 0, w)
-    r0 = np.clip(index(np.minimum(a[:, 1], b[:, 1]) - reach, origin_xy[1], h, "lo"), 0, h)
-    r1 = np.clip(index(np.maximum(a[:, 1], b[:, 1]) + reach, origin_xy[1], h, "hi") + 1, 0, h)
+    ox, oy = float(origin_xy[0]), float(origin_xy[1])
+    # the pixels whose centres the box holds (`_columns`), and up to one more on each side
+    c0 = np.clip(_columns(np.minimum(a[:, 0], b[:, 0]) - reach, ox, resolution_m, "right") - 1, 0, w)
+    c1 = np.clip(_columns(np.maximum(a[:, 0], b[:, 0]) + reach, ox, resolution_m, "left") + 1, 0, w)
+    r0 = np.clip(_columns(np.minimum(a[:, 1], b[:, 1]) - reach, oy, resolution_m, "right") - 1, 0, h)
+    r1 = np.clip(_columns(np.maximum(a[:, 1], b[:, 1]) + reach, oy, resolution_m, "left") + 1, 0, h)
     inside_box = integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
     return np.flatnonzero(inside_box > 0)
 
