@@ -8,7 +8,9 @@ Decoder (c~, z) -> FC -> deconv 32/16/1 (k4, s2; BN, ReLU between) -> logits -> 
 
 The modules are plain NNX modules; training and inference use them functionally through
 `nnx.split` / `nnx.merge`, so a single-example forward pass can be `jax.vmap`-ed with
-`axis_name="batch"` and BatchNorm takes its statistics across the mapped axis.
+`axis_name="batch"` and BatchNorm takes its statistics across the mapped axis. The network's
+topology (`conv_levels`, `code_of`, `decoder_logits`, `activation`) is written once, over layer
+callables: the modules pass their layers, the test-time pass (`inference`) its folded ops.
 """
 from __future__ import annotations
 
@@ -42,10 +44,46 @@ def encode_condition_image(condition) -> jax.Array:
     return (jnp.asarray(condition, jnp.float32) / 3.0)[..., None]
 
 
+def activation(cfg: ModelConfig):
+    """The nonlinearity after every hidden layer. The Flax modules and the test-time pass
+    (`inference`) both take it from here, with the topology below: an activation option is
+    a change here only."""
+    return jax.nn.relu
+
+
+def conv_levels(x, layers, act) -> list:
+    """The convolution stack's topology: act(norm(conv(x))) for each (conv, norm) of `layers`;
+    every level's output, finest first. The layers are callables: Flax modules in training,
+    the folded test-time ops in `inference`."""
+    out = []
+    for conv, norm in layers:
+        x = act(norm(conv(x)))
+        out.append(x)
+    return out
+
+
+def code_of(c, layers, fc, act):
+    """The condition encoder's topology on one example: c (H, W, 1) -> (code_dim,)."""
+    return fc(conv_levels(c, layers, act)[-1].reshape(-1))
+
+
+def decoder_logits(code, z, fc, layers, act, cfg: ModelConfig):
+    """The decoder's topology on one example: act(fc([code, z])) reshaped to the bottleneck,
+    act(norm(deconv(x))) for every (deconv, norm) of `layers` but the last, whose deconv gives
+    the logits (its norm is not used), cropped to the output grid (cfg.output_hw)."""
+    bh, bw = cfg.bottleneck_hw
+    x = act(fc(jnp.concatenate([code, z]))).reshape(bh, bw, cfg.channels[-1])
+    *hidden, (last, _) = layers
+    for deconv, norm in hidden:
+        x = act(norm(deconv(x)))
+    return crop(last(x)[..., 0], *cfg.output_hw)
+
+
 class ConvStack(nnx.Module):
-    """conv (k4, s2, SAME) -> BatchNorm -> ReLU, once per entry of cfg.channels."""
+    """conv (k4, s2, SAME) -> BatchNorm -> activation, once per entry of cfg.channels."""
 
     def __init__(self, in_ch: int, cfg: ModelConfig, rngs: nnx.Rngs):
+        self.cfg = cfg
         chans = (in_ch,) + tuple(cfg.channels)
         k = (cfg.kernel, cfg.kernel)
         self.convs = nnx.List([nnx.Conv(a, b, k, strides=(2, 2), padding="SAME", kernel_init=lecun_normal,
@@ -57,12 +95,8 @@ class ConvStack(nnx.Module):
         return self.levels(x)[-1].reshape(-1)
 
     def levels(self, x) -> list:
-        """Every layer's output (after ReLU), finest first: (H/2, W/2, c1), ..., the bottleneck."""
-        out = []
-        for conv, norm in zip(self.convs, self.norms):
-            x = nnx.relu(norm(conv(x)))
-            out.append(x)
-        return out
+        """Every layer's output (after the activation), finest first: (H/2, W/2, c1), ..., the bottleneck."""
+        return conv_levels(x, list(zip(self.convs, self.norms)), activation(self.cfg))
 
 
 class Decoder(nnx.Module):
@@ -84,14 +118,8 @@ class Decoder(nnx.Module):
         self.norms = nnx.List([nnx.BatchNorm(b, momentum=cfg.bn_momentum, axis_name=BATCH_AXIS, rngs=rngs) for b in outs[:-1]])
 
     def __call__(self, code, z):
-        cfg = self.cfg
-        bh, bw = cfg.bottleneck_hw
-        x = nnx.relu(self.fc(jnp.concatenate([code, z]))).reshape(bh, bw, cfg.channels[-1])
-        for i, deconv in enumerate(self.deconvs):
-            x = deconv(x)
-            if i < len(self.norms):
-                x = nnx.relu(self.norms[i](x))
-        return crop(x[..., 0], *cfg.output_hw)
+        norms = list(self.norms) + [None]               # the last deconv gives the logits
+        return decoder_logits(code, z, self.fc, list(zip(self.deconvs, norms)), activation(self.cfg), self.cfg)
 
 
 def crop(x: jax.Array, height: int, width: int) -> jax.Array:
@@ -158,7 +186,8 @@ class CVAE(nnx.Module):
 
     def condition_code(self, c):
         """c: (H, W, 1) -> (code_dim,)"""
-        return self.cond_fc(self.cond_enc(c))
+        enc = self.cond_enc
+        return code_of(c, list(zip(enc.convs, enc.norms)), self.cond_fc, activation(self.cfg))
 
     def posterior(self, c, xi):
         """c: (H, W, 1), xi: (H, W) -> mu, logvar (latent_dim,)"""

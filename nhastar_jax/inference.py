@@ -1,7 +1,10 @@
 """The CVAE's test-time pass as plain functions over weights prepared once at load.
 
 `cvae.CVAE.generate` is the reference: the same function, written for training (BatchNorm
-modules, Flax's convolution layers). At test time BatchNorm is a fixed affine map, so
+modules, Flax's convolution layers). Both run one definition of the network's topology
+(`cvae.conv_levels`, `cvae.code_of`, `cvae.decoder_logits`, `cvae.activation`): the modules
+pass their layers to it, this pass its ops, so an activation option or a change of the
+layers' order is written once. At test time BatchNorm is a fixed affine map, so
 `prepare` folds it into the layer before it, and the layers are rewritten in the forms that
 XLA:CPU runs fastest at batch 1 (measured on this 2-core machine, one thread, the 150 x 250
 lot; the whole pass takes 0.77-0.83 of the Flax modules' time, `scripts/bench_inference.py`):
@@ -65,14 +68,15 @@ def prepare(params: dict, stats: dict, cfg: ModelConfig) -> dict:
     }
 
 
-def _conv_one_channel(x, kernel, bias):
-    """(H, W) -> (ceil(H/2), ceil(W/2), cout): conv (k, s2, SAME) of one input channel, as a
+def _conv_one_channel(kernel, bias, x):
+    """(H, W, 1) -> (ceil(H/2), ceil(W/2), cout): conv (k, s2, SAME) of one input channel, as a
     matmul of the k * k shifts, padded as SAME pads.
 
     For an even k the shifts come from the input rearranged into 2 x 2 blocks (space to
     depth: (H', W', 4)), from which tap (2R + a, 2C + b) is block shift (R, C), phase (a, b):
     (k/2)^2 contiguous slices instead of k^2 strided ones (k 4 on the 150 x 250 lot: 0.22
     against 0.48 ms, measured 2026-12-21; XLA's convolution takes 0.75 ms)."""
+    x = x[..., 0]
     h, w = x.shape
     k = kernel.shape[0]
     ho, wo = -(-h // 2), -(-w // 2)
@@ -90,24 +94,26 @@ def _conv_one_channel(x, kernel, bias):
     return cols @ taps + bias
 
 
-def _conv(x, kernel, bias):
+def _conv(kernel, bias, x):
+    """(H, W, cin) -> conv (k, s2, SAME): XLA's own."""
     return jax.lax.conv_general_dilated(x[None], kernel, (2, 2), "SAME", dimension_numbers=_DN)[0] + bias
 
 
-def _deconv(x, kernel, bias):
-    """(N, H, W, cin) -> (N, 2H, 2W, cout): ConvTranspose k4 s2 SAME.
+def _deconv(kernel, bias, x):
+    """(H, W, cin) -> (2H, 2W, cout): ConvTranspose k4 s2 SAME.
 
     With one output channel (and kernel 4), as one matmul to the 16 kernel taps and the four
     output phases' shifted sums (see the module docstring); with more, XLA's own transposed
-    convolution, which is as fast as any rewrite measured for those shapes.
+    convolution, which is as fast as any rewrite measured for those shapes. Written for one
+    example: `decode` maps it over the samples.
     """
-    n, h, w, cin = x.shape
+    h, w, cin = x.shape
     cout = kernel.shape[-1]
     if cout > 1 or kernel.shape[:2] != (4, 4):
-        return jax.lax.conv_transpose(x, kernel, (2, 2), "SAME", dimension_numbers=_DN) + bias
+        return jax.lax.conv_transpose(x[None], kernel, (2, 2), "SAME", dimension_numbers=_DN)[0] + bias
     taps = kernel.reshape(16, cin).T                            # (cin, 16): tap r * 4 + c
-    p = (x.reshape(n * h * w, cin) @ taps).reshape(n, h, w, 4, 4)
-    p = jnp.pad(p, ((0, 0), (1, 1), (1, 1), (0, 0), (0, 0)))    # rows/cols i - 1, i + 1
+    p = (x.reshape(h * w, cin) @ taps).reshape(h, w, 4, 4)
+    p = jnp.pad(p, ((1, 1), (1, 1), (0, 0), (0, 0)))            # rows/cols i - 1, i + 1
     # (tap, start in the padded array) per output phase: phase 0 <- tap 0 of row i - 1 and
     # tap 2 of row i; phase 1 <- tap 1 of row i and tap 3 of row i + 1 (row i is index i + 1)
     pairs = {0: ((0, 0), (2, 1)), 1: ((1, 1), (3, 2))}
@@ -118,42 +124,42 @@ def _deconv(x, kernel, bias):
             acc = 0.0
             for tr, orow in pairs[a]:
                 for tc, ocol in pairs[b]:
-                    acc = acc + p[:, orow:orow + h, ocol:ocol + w, tr, tc]
+                    acc = acc + p[orow:orow + h, ocol:ocol + w, tr, tc]
             row.append(acc)
-        phases.append(jnp.stack(row, axis=-1))                  # (n, h, w, 2[b])
-    out = jnp.stack(phases, axis=2)                             # (n, h, 2[a], w, 2[b])
-    return out.reshape(n, 2 * h, 2 * w, 1) + bias
+        phases.append(jnp.stack(row, axis=-1))                  # (h, w, 2[b])
+    out = jnp.stack(phases, axis=1)                             # (h, 2[a], w, 2[b])
+    return out.reshape(2 * h, 2 * w, 1) + bias
 
 
-def condition_code(weights: dict, condition) -> jax.Array:
-    """uint8 (H, W) condition image -> (code_dim,); `cvae.CVAE.condition_code` in eval mode."""
+def _identity(x):
+    return x
+
+
+def _layers(op, weights, first=None):
+    """Folded (kernel, bias) pairs -> `cvae`'s (layer, norm) callables: the norm is folded in."""
+    ops = [first or op] + [op] * (len(weights) - 1)
+    return [(functools.partial(f, k, b), _identity) for f, (k, b) in zip(ops, weights)]
+
+
+def condition_code(weights: dict, condition, cfg: ModelConfig) -> jax.Array:
+    """uint8 (H, W) condition image -> (code_dim,); `cvae.CVAE.condition_code` in eval mode,
+    the same topology (`cvae.code_of`) over the folded ops."""
     # imported here, not at the top: `guidance` imports this module and must not pull in
     # cvae's training imports (optax; tests/test_motion.py checks it)
     from nhastar_jax import cvae
-    x = cvae.encode_condition_image(condition)[..., 0]
-    (k0, b0), *rest = weights["convs"]
-    x = jax.nn.relu(_conv_one_channel(x, k0, b0))
-    for k, b in rest:
-        x = jax.nn.relu(_conv(x, k, b))
     kt, b = weights["cond_fc"]
-    return kt @ x.reshape(-1) + b
+    return cvae.code_of(cvae.encode_condition_image(condition), _layers(_conv, weights["convs"], _conv_one_channel),
+                        lambda h: kt @ h + b, cvae.activation(cfg))
 
 
 def decode(weights: dict, code, z, cfg: ModelConfig) -> jax.Array:
     """(code_dim,), (K, latent_dim) -> (K, oh, ow) logits on the decoder's output grid:
-    `cvae.Decoder` for each row of z, the K samples in one batch."""
-    bh, bw = cfg.bottleneck_hw
+    `cvae.Decoder`'s topology (`cvae.decoder_logits`) over the folded ops, mapped over z."""
+    from nhastar_jax import cvae
     k, b = weights["dec_fc"]
-    n_z = z.shape[0]
-    x = jax.nn.relu(jnp.concatenate([jnp.broadcast_to(code, (n_z, code.shape[0])), z], 1) @ k + b)
-    x = x.reshape(n_z, bh, bw, cfg.channels[-1])
-    n = len(weights["deconvs"])
-    for i, (kernel, bias) in enumerate(weights["deconvs"]):
-        x = _deconv(x, kernel, bias)
-        if i < n - 1:
-            x = jax.nn.relu(x)
-    oh, ow = cfg.output_hw
-    return x[:, :oh, :ow, 0]
+    layers = _layers(_deconv, weights["deconvs"])
+    act = cvae.activation(cfg)
+    return jax.vmap(lambda zi: cvae.decoder_logits(code, zi, lambda v: v @ k + b, layers, act, cfg))(z)
 
 
 def condition_image(occupancy, start, goal, origin_xy, resolution_m):
@@ -221,7 +227,7 @@ def make_sampler(cfg: ModelConfig, num_samples: int, temperature: float = 1.0):
     from nhastar_jax import cvae     # at call time, as in `condition_code`
 
     def sample_one(weights, condition, key):
-        code = condition_code(weights, condition)
+        code = condition_code(weights, condition, cfg)
         z = temperature * jax.random.normal(key, (num_samples, cfg.latent_dim))
         # the barrier keeps XLA from fusing the mean into the last layer's phase sums, which
         # recomputes them (K = 4, 0.1 m decoder: 12.6 -> 9.9 ms, measured)

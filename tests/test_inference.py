@@ -52,7 +52,7 @@ def test_fast_pass_equals_the_flax_module(cfg):
         return code, jax.vmap(lambda zi: m.decoder(code, zi))(z)
 
     code_ref, ref_logits = (np.asarray(a) for a in reference(params, stats, cond, z))
-    code = inference.condition_code(w, cond)
+    code = inference.condition_code(w, cond, cfg)
     np.testing.assert_allclose(np.asarray(code), code_ref, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(np.asarray(inference.decode(w, code, z, cfg)), ref_logits, rtol=1e-4, atol=1e-4)
     assert np.abs(ref_logits[0] - ref_logits[1]).max() > 1e-3    # the two z decode differently
@@ -108,3 +108,19 @@ def test_query_key_is_made_once_per_seed_and_is_the_seed_key():
     assert inference.query_key(5) is inference.query_key(5)
     np.testing.assert_array_equal(jax.random.key_data(inference.query_key(5)), jax.random.key_data(jax.random.key(5)))
     assert not np.array_equal(jax.random.key_data(inference.query_key(5)), jax.random.key_data(inference.query_key(6)))
+
+
+def test_the_fast_pass_takes_the_network_s_topology_from_cvae(monkeypatch):
+    """One definition of the network: with another activation in `cvae.activation` (the one
+    place an activation option would go), the fast pass still equals the Flax module."""
+    cfg = ModelConfig(height=37, width=61, output_stride=2)
+    gd, params, stats = random_model(cfg, seed=4)
+    cond = _condition(cfg.height, cfg.width, 2)
+    key = jax.random.key(1)
+    w = inference.prepare(nnx.to_pure_dict(params), nnx.to_pure_dict(stats), cfg)
+    relu = np.asarray(inference.make_sampler(cfg, 2)(w, cond, key))
+    monkeypatch.setattr(cvae, "activation", lambda cfg: jax.nn.elu)
+    ref = np.asarray(guidance.make_sampler(gd, cfg, 2)(params, stats, cond, key))
+    got = np.asarray(inference.make_sampler(cfg, 2)(w, cond, key))
+    assert np.abs(ref - relu).max() > 1e-3          # the activation does change the map
+    np.testing.assert_allclose(got, ref, atol=2e-5)
