@@ -165,3 +165,26 @@ def tradeoff_figure(summaries: dict, path: str, title: str = "") -> str:
     ax.legend(fontsize=8)
     ax.set_title(title or "speed against path cost, held-out lots", fontsize=10)
     return files.save_figure(fig, path)
+
+
+def learning_curve_figure(rows: list[dict], path: str, title: str = "") -> str:
+    """`tuning.learning_curve` rows -> against the training-split size: the map's recall at a
+    fixed area (left) and the planning ratios, against the conventional planner as configured
+    and against its cost-matched weight (right)."""
+    n = [r["train_scenarios"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9.6, 3.8))
+    a.plot(n, [r["recall_at_area"] for r in rows], "o-")
+    a.set_ylabel(f"recall at {100 * rows[0]['area']:.0f} % of free space")
+    b.plot(n, [r["median_time_ratio"] for r in rows], "o-", label="time vs weight 1.5")
+    b.plot(n, [r["matched_time_ratio"] for r in rows], "s-", label="time vs the cost-matched weight")
+    b.plot(n, [r["median_open_list_ratio"] for r in rows], "^-", label="open list vs weight 1.5")
+    b.axhline(1.0, c="gray", lw=0.8)
+    b.legend(fontsize=8)
+    b.set_ylabel(f"median ratio (τ {rows[0]['threshold']:g})")
+    for ax in (a, b):
+        ax.set_xscale("log")
+        ax.set_xticks(n, [str(v) for v in n])
+        ax.set_xlabel("training scenarios")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or "learning curve, validation lots", fontsize=10)
+    return files.save_figure(fig, path)

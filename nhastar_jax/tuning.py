@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from nhastar_jax import dataset, problem
+from nhastar_jax import dataset, problem, schema
 from nhastar_jax.config import Experiment, GuidanceConfig
 from nhastar_jax.evaluate import fastest_as_cheap, neural_run, paired, run, with_weight, extra_weights
 from nhastar_jax.guidance import Guide
@@ -202,3 +202,37 @@ def guidance_sweep(model, data: dict, exp: Experiment, grid: dict | None = None,
     chosen = dataclasses.replace(base, **{k: best[k] for k in swept})
     return {"quality": quality, "latency": latency, "sweep": sweep, "chosen": chosen, "maps": maps,
             "validation_scenarios": int(len(val)), "planned_scenarios": len(problems)}
+
+
+def recall_at_area(quality: list[dict], area: float) -> float:
+    """Recall of the conventional paths at a fixed fraction of free space above τ, linearly
+    interpolated along τ (`quality`: a sweep's rows of one K and temperature, each with
+    "recall" and "free_above"); NaN when `area` lies outside the rows' span."""
+    pts = sorted((q["free_above"], q["recall"]) for q in quality)
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    if not pts or not xs[0] <= area <= xs[-1]:
+        return math.nan
+    return float(np.interp(area, xs, ys))
+
+
+def learning_curve(sweeps: list[dict], metas: list[dict], threshold: float, area: float = 0.15) -> list[dict]:
+    """One row per model trained on a dataset of another size, from its sweep (`guidance_sweep`
+    output, all on the same validation lots) and its checkpoint's meta: the training-split
+    size, the recall at `area` of free space (of the setting's K and temperature) and the
+    planning figures of the (first) setting at `threshold`, smallest dataset first."""
+    rows = []
+    for sw, meta in zip(sweeps, metas):
+        at = [s for s in sw["sweep"] if math.isclose(s["threshold"], threshold)]
+        if not at:
+            raise schema.ConfigError(f"{sw.get('checkpoint')}: its sweep has no setting at threshold {threshold}")
+        s = at[0]
+        # the map quality of the setting's K and temperature (a sweep holds a row per K, T and τ)
+        same = [q for q in sw["quality"] if q.get("K", s.get("num_samples")) == s.get("num_samples")
+                and q.get("temperature", s.get("temperature")) == s.get("temperature")]
+        rows.append({"checkpoint": sw.get("checkpoint"), "train_scenarios": int(meta["dataset_counts"]["train"]),
+                     "dataset": meta.get("dataset"), "recall_at_area": recall_at_area(same, area), "area": area,
+                     "threshold": threshold, "validation_scenarios": sw.get("validation_scenarios"),
+                     **{k: s.get(k) for k in ("median_open_list_ratio", "median_time_ratio", "mean_cost_ratio",
+                                              "fallback_rate", "matched_weight", "matched_time_ratio", "recall",
+                                              "free_above")}})
+    return sorted(rows, key=lambda r: r["train_scenarios"])

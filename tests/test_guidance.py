@@ -645,6 +645,32 @@ def test_the_matched_rule_takes_the_setting_fastest_against_the_conventional_pla
         tuning.choose_guidance([{k: v for k, v in sweep[0].items() if k != "matched_time_ratio"}], "matched")
 
 
+def test_the_learning_curve_reads_each_model_s_recall_at_the_area_and_its_plans_at_the_threshold():
+    from nhastar_jax import schema, tuning
+    quality = [{"tau": 0.5, "recall": 0.6, "free_above": 0.05}, {"tau": 0.1, "recall": 0.9, "free_above": 0.2},
+               {"tau": 0.3, "recall": 0.8, "free_above": 0.1}]
+    np.testing.assert_allclose(tuning.recall_at_area(quality, 0.15), 0.85)   # halfway between τ 0.3 and 0.1
+    np.testing.assert_allclose(tuning.recall_at_area(quality, 0.05), 0.6)
+    assert math.isnan(tuning.recall_at_area(quality, 0.3))                   # beyond the rows: not extrapolated
+
+    def sweep(name, ratio):
+        rows = [{"threshold": t, "median_open_list_ratio": 0.5, "median_time_ratio": ratio * t,
+                 "mean_cost_ratio": 1.1, "fallback_rate": 0.0, "matched_weight": 4.0, "matched_time_ratio": ratio}
+                for t in (0.3, 0.54)]
+        rows = [dict(r, num_samples=2, temperature=0.5) for r in rows]
+        other = [dict(q, K=4, recall=0.0) for q in quality]                  # another K's maps: not read
+        return {"checkpoint": name, "quality": [dict(q, K=2, temperature=0.5) for q in quality] + other,
+                "sweep": rows, "validation_scenarios": 9}
+    metas = [{"dataset_counts": {"train": 800}, "dataset": "a"}, {"dataset_counts": {"train": 200}, "dataset": "b"}]
+    rows = tuning.learning_curve([sweep("big", 1.2), sweep("small", 1.5)], metas, 0.54)
+    assert [r["checkpoint"] for r in rows] == ["small", "big"]                 # smallest dataset first
+    assert [r["train_scenarios"] for r in rows] == [200, 800]
+    np.testing.assert_allclose([r["median_time_ratio"] for r in rows], [1.5 * 0.54, 1.2 * 0.54])
+    np.testing.assert_allclose(rows[0]["recall_at_area"], 0.85)
+    with pytest.raises(schema.ConfigError, match="threshold 0.4"):
+        tuning.learning_curve([sweep("big", 1.2)], metas[:1], 0.4)
+
+
 def test_a_variant_s_summary_gives_its_time_against_the_conventional_weight_of_its_cost():
     """compare.summary on rows of `compare(weights=)`: the variant's pair is timed against the
     configured planner of the same lot and weight 3's against it, so the matched ratio is the

@@ -18,7 +18,7 @@ from nhastar_jax import files, tuning, world
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = ["plan.py", "train.py", "make_dataset.py", "evaluate.py", "benchmark.py", "bench_expand.py",
            "render_scenario.py", "tune_guidance.py", "render_levels.py", "bench_inference.py",
-           "bench_scaling.py", "ab_guidance.py", "regress.py", "bench_map.py"]
+           "bench_scaling.py", "ab_guidance.py", "regress.py", "bench_map.py", "learning_curve.py"]
 KEYS = ["scenario", "planner", "seed", "success", "reason", "time_s", "inference_time_s", "expanded_nodes",
         "open_list_nodes", "path_length_m", "gear_switches", "map", "obstacles", "vehicle", "start", "goal", "path"]
 
