@@ -69,6 +69,19 @@ def heldout(s: dict) -> str:
     return table(rows, list(rows[0]))
 
 
+def matched_headline(name: str, s: dict) -> str:
+    """The held-out study's main figure, first: the guided planner against the fastest
+    conventional weight whose mean path cost is no higher, beside the planner as configured."""
+    m = s["cost_matched"]["neural"]
+    w = "the planner as configured" if m["weight"] is None else f"weight {m['weight']:g}"
+    return (f"**`{name}` against the cost-matched conventional planner** ({w}, mean cost ratio "
+            f"{_f(m['baseline_mean_cost_ratio'], '.3f')} against the guided planner's "
+            f"{_f(m['mean_cost_ratio'], '.3f')}): the guided planner takes "
+            f"**{_f(m['vs_baseline']['median_time_ratio'], '.3f')}** of its time (paired median, inference "
+            f"included); against the planner as configured, "
+            f"{_f(s['paired_vs_hybrid']['neural']['median_time_ratio'], '.3f')}.")
+
+
 def weighted_lines(s: dict) -> str:
     """The held-out study against the conventional planner at higher heuristic weights: what
     each weight buys and costs, and the neural planner (and the oracle map) against the
@@ -192,6 +205,8 @@ def results_block(models: dict, t1s: dict | None) -> str:
         s = m.get("summary")
         if s:
             ood, hard = s["ood_heading"], s["hard_subset"]
+            if s.get("weighted_baselines"):
+                md += ["", matched_headline(name, s)]
             md += ["", f"**Held-out scenarios, `{name}`** ({s['n']}, from a seed stream no dataset uses; "
                        f"{ood['n']} with random start headings). Ratios are per-scenario medians against "
                        f"conventional Hybrid A* (for `neural_weak`: against `hybrid_weak`). The `oracle` "

@@ -584,6 +584,9 @@ def test_the_neural_planner_is_also_compared_with_the_fastest_conventional_plann
     text = report.results_block({"m": {"guidance": config_lib.GuidanceConfig(), "about": "x", "summary": s}}, {})
     assert "| hybrid_w4 |" in text and "the fastest conventional planner whose paths are no dearer on average is weight 2" in text
     assert f"**{m['vs_baseline']['median_time_ratio']:.3f}**" in text and "oracle map" not in text
+    # the report leads with the cost-matched figure, before the held-out table
+    head = text.index("against the cost-matched conventional planner** (weight 2")
+    assert head < text.index("**Held-out scenarios") and f"takes **{m['vs_baseline']['median_time_ratio']:.3f}**" in text[head:]
     from nhastar_jax import plot
     fig = plot.tradeoff_figure({"m": s}, str(tmp_path / "tradeoff.png"))
     assert os.path.getsize(fig) > 1000
