@@ -121,4 +121,36 @@ def step_breakdown(pr: problem.Problem, cfg, n_nodes: int = 60, seed: int = 0) -
     out["cover"] = timed(st.step_for(pr, cfg, False, False, batch=1), loose)
     out["cover_and_exact"] = timed(st.step_for(pr, cfg, False, True, batch=1), tight)
     out["cover_and_exact_with_shot"] = timed(st.step_for(pr, cfg, False, True, fused=True, batch=1), tight)
+    from nhastar_jax import search
+    search.plan(pr, cfg)                                    # compiled, then timed
+    res = search.plan(pr, cfg)
+    n = max(res.expanded_nodes, 1)
+    out["search"] = {"expansions": int(res.expanded_nodes), "success": bool(res.success),
+                     "us_per_expansion": 1e6 * res.time_s / n, "step_us": 1e6 * res.step_time_s / n,
+                     "shot_us": 1e6 * res.shot_time_s / n,
+                     "loop_us": 1e6 * (res.search_time_s - res.step_time_s - res.shot_time_s) / n,
+                     "rest_us": 1e6 * (res.time_s - res.search_time_s) / n}
     return out
+
+
+def machine_limits(reps: int = 5) -> dict:
+    """This core's measured limits for a roofline, through XLA as the step runs: the flop rate
+    of a large float32 matmul, the rate of random gathers from a 4 MB table (a sensor-sized
+    grid; the step's reads are gathers) and an empty jitted call's time (dispatch and the
+    transfer back). XLA's own "bytes accessed" is no measure of a gather's reads (it counts
+    the whole table), so the roofline counts the reads themselves."""
+    import jax
+    import jax.numpy as jnp
+    n = 1024
+    a = jnp.ones((n, n), jnp.float32)
+    mm = jax.jit(lambda x: x @ x)
+    t_mm = best_of(lambda: mm(a).block_until_ready(), reps, 3)
+    table = jnp.ones(1 << 20, jnp.float32)
+    idx = jnp.asarray(np.random.default_rng(0).integers(0, 1 << 20, 1 << 20), jnp.int32)
+    gather = jax.jit(lambda t, i: t[i].sum())
+    t_g = best_of(lambda: gather(table, idx).block_until_ready(), reps, 3)
+    empty = jax.jit(lambda q: q[:3] + 1.0)
+    q = np.zeros(8, np.float32)
+    t_e = best_of(lambda: np.asarray(empty(q)), 50 * reps)
+    return {"matmul_gflops": 2 * n ** 3 / t_mm / 1e9, "gathers_per_us": idx.shape[0] / t_g / 1e6,
+            "empty_call_us": 1e6 * t_e}

@@ -215,23 +215,27 @@ def recall_at_area(quality: list[dict], area: float) -> float:
     return float(np.interp(area, xs, ys))
 
 
-def learning_curve(sweeps: list[dict], metas: list[dict], threshold: float, area: float = 0.15) -> list[dict]:
+def learning_curve(sweeps: list[dict], metas: list[dict], threshold: float | None = None,
+                   area: float = 0.15) -> list[dict]:
     """One row per model trained on a dataset of another size, from its sweep (`guidance_sweep`
     output, all on the same validation lots) and its checkpoint's meta: the training-split
     size, the recall at `area` of free space (of the setting's K and temperature) and the
-    planning figures of the (first) setting at `threshold`, smallest dataset first."""
+    planning figures of the (first) setting at `threshold`, or with None at the τ the tuning
+    rule chose for that model (a model's probabilities are its own: a small dataset's model
+    may never reach a τ a large one's passes), smallest dataset first."""
     rows = []
     for sw, meta in zip(sweeps, metas):
-        at = [s for s in sw["sweep"] if math.isclose(s["threshold"], threshold)]
+        tau = sw["chosen"]["threshold"] if threshold is None else threshold
+        at = [s for s in sw["sweep"] if math.isclose(s["threshold"], tau)]
         if not at:
-            raise schema.ConfigError(f"{sw.get('checkpoint')}: its sweep has no setting at threshold {threshold}")
+            raise schema.ConfigError(f"{sw.get('checkpoint')}: its sweep has no setting at threshold {tau}")
         s = at[0]
         # the map quality of the setting's K and temperature (a sweep holds a row per K, T and τ)
         same = [q for q in sw["quality"] if q.get("K", s.get("num_samples")) == s.get("num_samples")
                 and q.get("temperature", s.get("temperature")) == s.get("temperature")]
         rows.append({"checkpoint": sw.get("checkpoint"), "train_scenarios": int(meta["dataset_counts"]["train"]),
                      "dataset": meta.get("dataset"), "recall_at_area": recall_at_area(same, area), "area": area,
-                     "threshold": threshold, "validation_scenarios": sw.get("validation_scenarios"),
+                     "threshold": tau, "validation_scenarios": sw.get("validation_scenarios"),
                      **{k: s.get(k) for k in ("median_open_list_ratio", "median_time_ratio", "mean_cost_ratio",
                                               "fallback_rate", "matched_weight", "matched_time_ratio", "recall",
                                               "free_above")}})

@@ -5,7 +5,10 @@ Prints and optionally writes (--json) microseconds per node: one node per call i
 transfer back to NumPy, and per node for batches of 16, 64 and 256; the same for the NumPy
 reference (arrays over nodes, actions, substeps and discs: no per-element Python loop) in the
 same run. Every figure includes checking all intermediate poses. With --breakdown (and --level),
-where a search node's time goes instead (`benchmarking.step_breakdown`). Two JAX entry points are
+where a search node's time goes instead (`benchmarking.step_breakdown`), as a roofline: each
+step call's time beside this core's measured limits (`benchmarking.machine_limits`: the flop
+rate, the gather rate, an empty call), and a search's time per expansion split into the step
+calls, the shots and the Python loop. Two JAX entry points are
 timed: the generic `expand_jit` / `expand_batch` (tables passed on every call) and
 `motion.NodeExpander` (tables bound once per map, one packed input and output), the one to use
 for many nodes on one map. Figures, not tests.
@@ -24,7 +27,8 @@ def main(argv=None):
     p.add_argument("--reps", type=cli.pos_int, default=300)
     p.add_argument("--breakdown", action="store_true",
                    help="instead: where a search node's time goes on a lot of the level (--level): an "
-                   "empty call, the step with the cover, with the exact test, with the shot; XLA's flops")
+                   "empty call, the step with the cover, with the exact test, with the shot; XLA's flops; "
+                   "the roofline against this core's measured limits; a search's time per expansion")
     a = p.parse_args(argv)
     if a.json:
         files.check_output(a.json)
@@ -82,10 +86,22 @@ def breakdown(exp, json_path):
     res = benchmarking.step_breakdown(problem.prepare(sc, cfg), cfg)
     print(f"{exp.level.name}: {res['nodes']} nodes the exact test clears; per node {res['sub_poses']} sub-poses, "
           f"{res['disc_reads']:,} disc-centre reads, exact test against {res['exact_edges']} edges ({exact.LOCAL_EDGES} near ones)")
+    lim = res["machine"] = benchmarking.machine_limits()
+    print(f"this core: {lim['matmul_gflops']:.1f} Gflop/s (matmul), {lim['gathers_per_us']:.0f} random gathers a us, "
+          f"an empty call {lim['empty_call_us']:.1f} us")
+    print(f"  {'per call':28s} {'time':>10s} {'kflop':>8s} {'Gflop/s':>8s} {'bound':>9s}  (the roofline: the empty "
+          f"call + the flops at the matmul's rate + the cover's {res['disc_reads']:,} reads at the gather rate)")
     for name in ("empty_call", "cover", "cover_and_exact", "cover_and_exact_with_shot"):
         r = res[name]
-        print(f"  {name.replace('_', ' '):28s} {r['us']:7.1f} us   {r['flops'] / 1e3:7.0f} kflop   "
-              f"{r['transcendentals']:6.0f} transcendentals   {r['flops'] / max(r['us'], 1e-9) / 1e3:5.2f} Gflop/s")
+        r["bound_us"] = 0.0 if name == "empty_call" else (lim["empty_call_us"] + r["flops"] / lim["matmul_gflops"] / 1e3
+                                                          + res["disc_reads"] / lim["gathers_per_us"])
+        print(f"  {name.replace('_', ' '):28s} {r['us']:7.1f} us {r['flops'] / 1e3:8.0f} "
+              f"{r['flops'] / max(r['us'], 1e-9) / 1e3:8.2f} {r['bound_us']:6.1f} us")
+    s = res["search"]
+    print(f"  the search on this lot: {s['us_per_expansion']:.1f} us per expansion ({s['expansions']} expansions, "
+          f"{1e6 / s['us_per_expansion']:,.0f} per second, solved {s['success']}): the step calls {s['step_us']:.1f}, "
+          f"the shots {s['shot_us']:.1f}, the Python loop {s['loop_us']:.1f}, outside the search (maps, path) "
+          f"{s['rest_us']:.1f} us")
     cli.write_json(json_path, res)
     return 0
 

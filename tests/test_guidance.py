@@ -670,6 +670,8 @@ def test_the_learning_curve_reads_each_model_s_recall_at_the_area_and_its_plans_
     assert [r["train_scenarios"] for r in rows] == [200, 800]
     np.testing.assert_allclose([r["median_time_ratio"] for r in rows], [1.5 * 0.54, 1.2 * 0.54])
     np.testing.assert_allclose(rows[0]["recall_at_area"], 0.85)
+    chosen = tuning.learning_curve([dict(sweep("big", 1.2), chosen={"threshold": 0.3})], metas[:1])
+    assert chosen[0]["threshold"] == 0.3 and np.isclose(chosen[0]["median_time_ratio"], 1.2 * 0.3)  # its own τ
     with pytest.raises(schema.ConfigError, match="threshold 0.4"):
         tuning.learning_curve([sweep("big", 1.2)], metas[:1], 0.4)
 
