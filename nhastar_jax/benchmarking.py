@@ -154,3 +154,16 @@ def machine_limits(reps: int = 5) -> dict:
     t_e = best_of(lambda: np.asarray(empty(q)), 50 * reps)
     return {"matmul_gflops": 2 * n ** 3 / t_mm / 1e9, "gathers_per_us": idx.shape[0] / t_g / 1e6,
             "empty_call_us": 1e6 * t_e}
+
+
+def roofline(breakdown: dict, limits: dict) -> dict:
+    """A `step_breakdown` result and `machine_limits` -> each step call's bound in place
+    ("bound_us": the empty call + its flops at the matmul's rate + the cover's reads at the
+    gather rate), the limits stored under "machine"; returns the limits."""
+    breakdown["machine"] = limits
+    for name in ("cover", "cover_and_exact", "cover_and_exact_with_shot"):
+        r = breakdown[name]
+        r["bound_us"] = (limits["empty_call_us"] + r["flops"] / limits["matmul_gflops"] / 1e3
+                         + breakdown["disc_reads"] / limits["gathers_per_us"])
+    breakdown["empty_call"]["bound_us"] = 0.0
+    return limits

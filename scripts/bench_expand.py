@@ -86,15 +86,13 @@ def breakdown(exp, json_path):
     res = benchmarking.step_breakdown(problem.prepare(sc, cfg), cfg)
     print(f"{exp.level.name}: {res['nodes']} nodes the exact test clears; per node {res['sub_poses']} sub-poses, "
           f"{res['disc_reads']:,} disc-centre reads, exact test against {res['exact_edges']} edges ({exact.LOCAL_EDGES} near ones)")
-    lim = res["machine"] = benchmarking.machine_limits()
+    lim = benchmarking.roofline(res, benchmarking.machine_limits())
     print(f"this core: {lim['matmul_gflops']:.1f} Gflop/s (matmul), {lim['gathers_per_us']:.0f} random gathers a us, "
           f"an empty call {lim['empty_call_us']:.1f} us")
     print(f"  {'per call':28s} {'time':>10s} {'kflop':>8s} {'Gflop/s':>8s} {'bound':>9s}  (the roofline: the empty "
           f"call + the flops at the matmul's rate + the cover's {res['disc_reads']:,} reads at the gather rate)")
     for name in ("empty_call", "cover", "cover_and_exact", "cover_and_exact_with_shot"):
         r = res[name]
-        r["bound_us"] = 0.0 if name == "empty_call" else (lim["empty_call_us"] + r["flops"] / lim["matmul_gflops"] / 1e3
-                                                          + res["disc_reads"] / lim["gathers_per_us"])
         print(f"  {name.replace('_', ' '):28s} {r['us']:7.1f} us {r['flops'] / 1e3:8.0f} "
               f"{r['flops'] / max(r['us'], 1e-9) / 1e3:8.2f} {r['bound_us']:6.1f} us")
     s = res["search"]
