@@ -180,9 +180,8 @@ def learning_curve_figure(rows: list[dict], path: str, title: str = "") -> str:
     b.plot(n, [r["median_open_list_ratio"] for r in rows], "^-", label="open list vs weight 1.5")
     b.axhline(1.0, c="gray", lw=0.8)
     b.legend(fontsize=8, loc="best")
-    taus = sorted({r["threshold"] for r in rows})
-    b.set_ylabel("median ratio (τ " + " / ".join(f"{r['threshold']:g}" for r in rows) + ")" if len(taus) > 1
-                 else f"median ratio (τ {taus[0]:g})")
+    taus = [f"{r['threshold']:g}" for r in rows]                # each model's own τ, or one for all
+    b.set_ylabel(f"median ratio (τ {' / '.join(taus) if len(set(taus)) > 1 else taus[0]})")
     for ax in (a, b):
         ax.set_xscale("log")
         ax.minorticks_off()

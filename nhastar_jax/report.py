@@ -69,12 +69,16 @@ def heldout(s: dict) -> str:
     return table(rows, list(rows[0]))
 
 
+def _matched(m: dict) -> str:
+    """The cost-matched baseline of a `cost_matched` entry, by name."""
+    return "the conventional planner as configured" if m["weight"] is None else f"weight {m['weight']:g}"
+
+
 def matched_headline(name: str, s: dict) -> str:
     """The held-out study's main figure, first: the guided planner against the fastest
     conventional weight whose mean path cost is no higher, beside the planner as configured."""
     m = s["cost_matched"]["neural"]
-    w = "the planner as configured" if m["weight"] is None else f"weight {m['weight']:g}"
-    return (f"**`{name}` against the cost-matched conventional planner** ({w}, mean cost ratio "
+    return (f"**`{name}` against the cost-matched conventional planner** ({_matched(m)}, mean cost ratio "
             f"{_f(m['baseline_mean_cost_ratio'], '.3f')} against the guided planner's "
             f"{_f(m['mean_cost_ratio'], '.3f')}): the guided planner takes "
             f"**{_f(m['vs_baseline']['median_time_ratio'], '.3f')}** of its time (paired median, inference "
@@ -91,8 +95,7 @@ def weighted_lines(s: dict) -> str:
              for b in s["weighted_baselines"].values()]
 
     def who(m):
-        return ("the conventional planner as configured" if m["weight"] is None
-                else f"weight {m['weight']:g}") + f" (mean cost ratio {_f(m['baseline_mean_cost_ratio'], '.3f')})"
+        return _matched(m) + f" (mean cost ratio {_f(m['baseline_mean_cost_ratio'], '.3f')})"
     m = s["cost_matched"]["neural"]
     nv = m["vs_baseline"]
     text = (f"**Against a greedier conventional planner.** Weighted A* trades path cost for speed "

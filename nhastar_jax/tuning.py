@@ -215,6 +215,26 @@ def recall_at_area(quality: list[dict], area: float) -> float:
     return float(np.interp(area, xs, ys))
 
 
+def check_sweep(sw, where: str, need_chosen: bool) -> dict:
+    """A `tune_guidance.py` results file's contents, checked for what `learning_curve` reads;
+    a missing or malformed field is a `schema.ConfigError` naming `where` and the field."""
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if not isinstance(sw, dict):
+        raise schema.ConfigError(f"{where}: not a tune_guidance.py results file (a JSON object)")
+    if not isinstance(sw.get("checkpoint"), str):
+        raise schema.ConfigError(f"{where}: field 'checkpoint' must name the model's checkpoint folder")
+    for key, fields in (("sweep", ("threshold",)), ("quality", ("recall", "free_above"))):
+        rows = sw.get(key)
+        if not isinstance(rows, list) or not all(isinstance(r, dict) and all(number(r.get(f)) for f in fields)
+                                                 for r in rows):
+            raise schema.ConfigError(f"{where}: field '{key}' must be a list of rows with {' and '.join(fields)}")
+    if need_chosen and not (isinstance(sw.get("chosen"), dict) and number(sw["chosen"].get("threshold"))):
+        raise schema.ConfigError(f"{where}: field 'chosen' must hold the chosen threshold (or give --threshold)")
+    return sw
+
+
 def learning_curve(sweeps: list[dict], metas: list[dict], threshold: float | None = None,
                    area: float = 0.15) -> list[dict]:
     """One row per model trained on a dataset of another size, from its sweep (`guidance_sweep`

@@ -33,7 +33,7 @@ def main(argv=None):
     for out in (a.json, a.figure):
         if out:
             files.check_output(out)
-    sweeps = [files.read_json(f, "sweep") for f in a.sweeps]
+    sweeps = [tuning.check_sweep(files.read_json(f, "sweep"), f, a.threshold is None) for f in a.sweeps]
     metas = [checkpoint.read_meta(s["checkpoint"]) for s in sweeps]
     rows = tuning.learning_curve(sweeps, metas, a.threshold, a.area)
     print(f"| training scenarios | recall at {100 * a.area:.0f} % of free space | τ | open list | time vs weight 1.5 "

@@ -674,6 +674,12 @@ def test_the_learning_curve_reads_each_model_s_recall_at_the_area_and_its_plans_
     assert chosen[0]["threshold"] == 0.3 and np.isclose(chosen[0]["median_time_ratio"], 1.2 * 0.3)  # its own τ
     with pytest.raises(schema.ConfigError, match="threshold 0.4"):
         tuning.learning_curve([sweep("big", 1.2)], metas[:1], 0.4)
+    # a results file that is not a sweep is refused with its name and the field
+    with pytest.raises(schema.ConfigError, match="s.json: field 'quality'"):
+        tuning.check_sweep(dict(sweep("big", 1.2), quality=[{"recall": 0.5}]), "s.json", False)
+    with pytest.raises(schema.ConfigError, match="s.json: field 'chosen'"):
+        tuning.check_sweep(sweep("big", 1.2), "s.json", True)
+    assert tuning.check_sweep(sweep("big", 1.2), "s.json", False)["checkpoint"] == "big"
 
 
 def test_a_variant_s_summary_gives_its_time_against_the_conventional_weight_of_its_cost():
